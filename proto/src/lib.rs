@@ -1,0 +1,29 @@
+//! `cairn-proto`: the shared vocabulary of CAIRN. No IO.
+//!
+//! - [`ids`]: drone, mission, clue, task, approval and message identifiers.
+//! - [`time`]: the mission clock.
+//! - [`geometry`]: WGS84 positions, the local ENU frame, distance and bearing.
+//! - [`strategy`]: the five search strategies and distributions over them.
+//! - [`messages`]: what drones and the GCS say to each other.
+//! - [`envelope`]: the header every message travels in.
+//! - [`codec`]: JSON encoding with size limits and typed errors.
+//! - [`topics`]: the MQTT topic scheme.
+//! - [`validate`]: range and consistency checks applied on decode.
+
+pub mod codec;
+pub mod envelope;
+pub mod geometry;
+pub mod ids;
+pub mod messages;
+pub mod strategy;
+pub mod time;
+pub mod topics;
+pub mod validate;
+
+pub use codec::{decode, encode, DecodeError, MAX_MESSAGE_BYTES};
+pub use envelope::{Envelope, SCHEMA_VERSION};
+pub use geometry::{Enu, EnuFrame, GeoPoint, GeoPolygon, LatLon};
+pub use ids::{ApprovalId, ClueId, DroneId, MessageId, MissionId, NodeId, TaskId};
+pub use messages::*;
+pub use strategy::{Level, Strategy, StrategyDistribution};
+pub use time::MissionTime;
