@@ -1,1 +1,3 @@
-//! Placeholder until its issue lands.
+//! `cairn-kb`: CAIRN's domain knowledge as data, with its typed loader, validator and retriever.
+
+pub mod network;

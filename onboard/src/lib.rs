@@ -1,1 +1,1 @@
-//! Placeholder until its issue lands.
+//! `cairn-onboard`: the agent that runs on each drone's companion computer.
