@@ -25,7 +25,9 @@ impl DecodeError {
     /// The field path the error refers to, when there is one.
     pub fn field(&self) -> Option<&str> {
         match self {
-            DecodeError::Malformed { field, .. } | DecodeError::Invalid { field, .. } => Some(field),
+            DecodeError::Malformed { field, .. } | DecodeError::Invalid { field, .. } => {
+                Some(field)
+            }
             _ => None,
         }
     }
@@ -40,15 +42,24 @@ pub fn encode(envelope: &Envelope) -> Vec<u8> {
 /// Decodes and validates one message.
 pub fn decode(bytes: &[u8]) -> Result<Envelope, DecodeError> {
     if bytes.len() > MAX_MESSAGE_BYTES {
-        return Err(DecodeError::TooLarge { size: bytes.len(), limit: MAX_MESSAGE_BYTES });
+        return Err(DecodeError::TooLarge {
+            size: bytes.len(),
+            limit: MAX_MESSAGE_BYTES,
+        });
     }
     check_schema(bytes)?;
     let de = &mut serde_json::Deserializer::from_slice(bytes);
     let envelope: Envelope = serde_path_to_error::deserialize(de).map_err(|e| {
         let field = e.path().to_string();
-        DecodeError::Malformed { field, reason: e.into_inner().to_string() }
+        DecodeError::Malformed {
+            field,
+            reason: e.into_inner().to_string(),
+        }
     })?;
-    envelope.validate().map_err(|e| DecodeError::Invalid { field: e.field, reason: e.reason })?;
+    envelope.validate().map_err(|e| DecodeError::Invalid {
+        field: e.field,
+        reason: e.reason,
+    })?;
     Ok(envelope)
 }
 
@@ -58,14 +69,25 @@ fn check_schema(bytes: &[u8]) -> Result<(), DecodeError> {
     struct Header {
         schema: Option<serde_json::Value>,
     }
-    let header: Header = serde_json::from_slice(bytes)
-        .map_err(|e| DecodeError::Malformed { field: ".".into(), reason: e.to_string() })?;
+    let header: Header = serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed {
+        field: ".".into(),
+        reason: e.to_string(),
+    })?;
     match header.schema {
-        None => Err(DecodeError::Malformed { field: "schema".into(), reason: "missing field `schema`".into() }),
+        None => Err(DecodeError::Malformed {
+            field: "schema".into(),
+            reason: "missing field `schema`".into(),
+        }),
         Some(v) => match v.as_u64() {
             Some(n) if n == u64::from(SCHEMA_VERSION) => Ok(()),
-            Some(n) => Err(DecodeError::UnsupportedSchema { found: n, expected: SCHEMA_VERSION }),
-            None => Err(DecodeError::Malformed { field: "schema".into(), reason: format!("expected an integer, found {v}") }),
+            Some(n) => Err(DecodeError::UnsupportedSchema {
+                found: n,
+                expected: SCHEMA_VERSION,
+            }),
+            None => Err(DecodeError::Malformed {
+                field: "schema".into(),
+                reason: format!("expected an integer, found {v}"),
+            }),
         },
     }
 }

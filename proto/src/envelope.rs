@@ -27,7 +27,21 @@ pub struct Envelope {
 }
 
 impl Envelope {
-    pub fn new(id: MessageId, sender: NodeId, seq: u64, mission_time: MissionTime, message: Message) -> Self {
-        Self { schema: SCHEMA_VERSION, id, sender, seq, mission_time, wall_time_unix_ms: None, message }
+    pub fn new(
+        id: MessageId,
+        sender: NodeId,
+        seq: u64,
+        mission_time: MissionTime,
+        message: Message,
+    ) -> Self {
+        Self {
+            schema: SCHEMA_VERSION,
+            id,
+            sender,
+            seq,
+            mission_time,
+            wall_time_unix_ms: None,
+            message,
+        }
     }
 }

@@ -44,13 +44,18 @@ impl LatLon {
 
     /// Initial geodesic bearing to `other`, degrees clockwise from north in [0, 360).
     pub fn bearing_deg(&self, other: &LatLon) -> f64 {
-        Geodesic.bearing(self.to_geo(), other.to_geo()).rem_euclid(360.0)
+        Geodesic
+            .bearing(self.to_geo(), other.to_geo())
+            .rem_euclid(360.0)
     }
 
     /// The point `distance_m` away along `bearing_deg`.
     pub fn destination(&self, bearing_deg: f64, distance_m: f64) -> LatLon {
         let p = Geodesic.destination(self.to_geo(), bearing_deg, distance_m);
-        LatLon { lat: p.y(), lon: p.x() }
+        LatLon {
+            lat: p.y(),
+            lon: p.x(),
+        }
     }
 
     /// As a georust point (x = lon, y = lat).
@@ -74,11 +79,19 @@ pub struct GeoPoint {
 
 impl GeoPoint {
     pub const fn new(lat: f64, lon: f64, alt_amsl_m: f64, alt_rel_m: f64) -> Self {
-        Self { lat, lon, alt_amsl_m, alt_rel_m }
+        Self {
+            lat,
+            lon,
+            alt_amsl_m,
+            alt_rel_m,
+        }
     }
 
     pub fn latlon(&self) -> LatLon {
-        LatLon { lat: self.lat, lon: self.lon }
+        LatLon {
+            lat: self.lat,
+            lon: self.lon,
+        }
     }
 
     /// Whether coordinates are in range and altitudes finite.
@@ -118,12 +131,17 @@ impl GeoPoint {
         let lon = y.atan2(x);
         let theta = (z * WGS84_A).atan2(p * WGS84_B);
         let (st, ct) = theta.sin_cos();
-        let mut lat = (z + WGS84_EP2 * WGS84_B * st.powi(3)).atan2(p - WGS84_E2 * WGS84_A * ct.powi(3));
+        let mut lat =
+            (z + WGS84_EP2 * WGS84_B * st.powi(3)).atan2(p - WGS84_E2 * WGS84_A * ct.powi(3));
         let mut h = 0.0;
         for _ in 0..3 {
             let slat = lat.sin();
             let n = WGS84_A / (1.0 - WGS84_E2 * slat * slat).sqrt();
-            h = if lat.cos().abs() > 1e-9 { p / lat.cos() - n } else { z.abs() / slat.abs() - n * (1.0 - WGS84_E2) };
+            h = if lat.cos().abs() > 1e-9 {
+                p / lat.cos() - n
+            } else {
+                z.abs() / slat.abs() - n * (1.0 - WGS84_E2)
+            };
             lat = z.atan2(p * (1.0 - WGS84_E2 * n / (n + h)));
         }
         GeoPoint {
@@ -171,11 +189,21 @@ impl EnuFrame {
         let (slat, clat) = origin.lat.to_radians().sin_cos();
         let (slon, clon) = origin.lon.to_radians().sin_cos();
         let ecef_to_enu = Matrix3::new(
-            -slon, clon, 0.0, //
-            -slat * clon, -slat * slon, clat, //
-            clat * clon, clat * slon, slat,
+            -slon,
+            clon,
+            0.0, //
+            -slat * clon,
+            -slat * slon,
+            clat, //
+            clat * clon,
+            clat * slon,
+            slat,
         );
-        Self { origin, origin_ecef: origin.to_ecef(), ecef_to_enu }
+        Self {
+            origin,
+            origin_ecef: origin.to_ecef(),
+            ecef_to_enu,
+        }
     }
 
     pub fn origin(&self) -> &GeoPoint {
@@ -189,7 +217,11 @@ impl EnuFrame {
 
     pub fn to_enu(&self, p: &GeoPoint) -> Enu {
         let v = self.ecef_to_enu * (p.to_ecef() - self.origin_ecef);
-        Enu { e: v.x, n: v.y, u: v.z }
+        Enu {
+            e: v.x,
+            n: v.y,
+            u: v.z,
+        }
     }
 
     pub fn to_geo(&self, p: &Enu) -> GeoPoint {
@@ -199,7 +231,12 @@ impl EnuFrame {
 
     /// A horizontal position at the origin's altitude, in ENU (for 2-D geometry).
     pub fn latlon_to_enu(&self, p: &LatLon) -> Enu {
-        self.to_enu(&GeoPoint::new(p.lat, p.lon, self.origin.alt_amsl_m, self.origin.alt_rel_m))
+        self.to_enu(&GeoPoint::new(
+            p.lat,
+            p.lon,
+            self.origin.alt_amsl_m,
+            self.origin.alt_rel_m,
+        ))
     }
 
     pub fn enu_to_latlon(&self, p: &Enu) -> LatLon {
@@ -222,7 +259,10 @@ impl GeoPolygon {
     /// As a georust polygon (x = lon, y = lat).
     pub fn to_geo(&self) -> geo::Polygon<f64> {
         geo::Polygon::new(
-            self.exterior.iter().map(|p| geo::coord! { x: p.lon, y: p.lat }).collect(),
+            self.exterior
+                .iter()
+                .map(|p| geo::coord! { x: p.lon, y: p.lat })
+                .collect(),
             vec![],
         )
     }
@@ -230,7 +270,10 @@ impl GeoPolygon {
     /// Checks vertex count and coordinate ranges.
     pub fn check(&self) -> Result<(), String> {
         if self.exterior.len() < 3 {
-            return Err(format!("polygon has {} vertices, needs at least 3", self.exterior.len()));
+            return Err(format!(
+                "polygon has {} vertices, needs at least 3",
+                self.exterior.len()
+            ));
         }
         if let Some(i) = self.exterior.iter().position(|p| !p.is_valid()) {
             return Err(format!("vertex {i} is not a valid WGS84 position"));
@@ -256,11 +299,32 @@ mod tests {
     #[test]
     fn enu_axes_point_east_north_up() {
         let f = EnuFrame::new(HOME);
-        let north = f.to_enu(&GeoPoint::new(HOME.lat + 0.001, HOME.lon, HOME.alt_amsl_m, 0.0));
-        assert!(north.n > 110.0 && north.n < 112.0 && north.e.abs() < 1e-6, "{north:?}");
-        let east = f.to_enu(&GeoPoint::new(HOME.lat, HOME.lon + 0.001, HOME.alt_amsl_m, 0.0));
-        assert!(east.e > 84.0 && east.e < 86.0 && east.n.abs() < 0.01, "{east:?}");
-        let up = f.to_enu(&GeoPoint::new(HOME.lat, HOME.lon, HOME.alt_amsl_m + 30.0, 30.0));
+        let north = f.to_enu(&GeoPoint::new(
+            HOME.lat + 0.001,
+            HOME.lon,
+            HOME.alt_amsl_m,
+            0.0,
+        ));
+        assert!(
+            north.n > 110.0 && north.n < 112.0 && north.e.abs() < 1e-6,
+            "{north:?}"
+        );
+        let east = f.to_enu(&GeoPoint::new(
+            HOME.lat,
+            HOME.lon + 0.001,
+            HOME.alt_amsl_m,
+            0.0,
+        ));
+        assert!(
+            east.e > 84.0 && east.e < 86.0 && east.n.abs() < 0.01,
+            "{east:?}"
+        );
+        let up = f.to_enu(&GeoPoint::new(
+            HOME.lat,
+            HOME.lon,
+            HOME.alt_amsl_m + 30.0,
+            30.0,
+        ));
         assert!((up.u - 30.0).abs() < 1e-6 && up.e.abs() < 1e-6);
     }
 
@@ -277,7 +341,11 @@ mod tests {
         let home = GeoPoint::new(HOME.lat, HOME.lon, 0.0, 0.0);
         let f = EnuFrame::new(home);
         let target = f.to_geo(&Enu::new(300.0, 400.0, 0.0));
-        assert!((home.distance_m(&target) - 500.0).abs() < 0.05, "{}", home.distance_m(&target));
+        assert!(
+            (home.distance_m(&target) - 500.0).abs() < 0.05,
+            "{}",
+            home.distance_m(&target)
+        );
         let expected = 300.0f64.atan2(400.0).to_degrees();
         assert!((home.bearing_deg(&target) - expected).abs() < 0.01);
         let back = home.latlon().destination(expected, 500.0);
@@ -286,7 +354,11 @@ mod tests {
 
     #[test]
     fn polygon_check_reports_bad_vertex() {
-        let p = GeoPolygon::new(vec![LatLon::new(0.0, 0.0), LatLon::new(1.0, 0.0), LatLon::new(91.0, 1.0)]);
+        let p = GeoPolygon::new(vec![
+            LatLon::new(0.0, 0.0),
+            LatLon::new(1.0, 0.0),
+            LatLon::new(91.0, 1.0),
+        ]);
         assert!(p.check().unwrap_err().contains("vertex 2"));
     }
 }

@@ -15,11 +15,18 @@ pub struct IdError {
 }
 
 fn check_topic_safe(kind: &'static str, s: &str) -> Result<(), IdError> {
-    let err = |reason| IdError { kind, value: s.to_owned(), reason };
+    let err = |reason| IdError {
+        kind,
+        value: s.to_owned(),
+        reason,
+    };
     if s.is_empty() || s.len() > 32 {
         return Err(err("must be 1 to 32 characters"));
     }
-    if !s.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_') {
+    if !s
+        .bytes()
+        .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_')
+    {
         return Err(err("only a-z, 0-9, '-' and '_' are allowed"));
     }
     if s == "gcs" {
@@ -29,12 +36,21 @@ fn check_topic_safe(kind: &'static str, s: &str) -> Result<(), IdError> {
 }
 
 fn check_label(kind: &'static str, s: &str) -> Result<(), IdError> {
-    let err = |reason| IdError { kind, value: s.to_owned(), reason };
+    let err = |reason| IdError {
+        kind,
+        value: s.to_owned(),
+        reason,
+    };
     if s.is_empty() || s.len() > 64 {
         return Err(err("must be 1 to 64 characters"));
     }
-    if !s.bytes().all(|b| b.is_ascii_graphic() && b != b'/' && b != b'+' && b != b'#') {
-        return Err(err("only printable ASCII without '/', '+' or '#' is allowed"));
+    if !s
+        .bytes()
+        .all(|b| b.is_ascii_graphic() && b != b'/' && b != b'+' && b != b'#')
+    {
+        return Err(err(
+            "only printable ASCII without '/', '+' or '#' is allowed",
+        ));
     }
     Ok(())
 }
@@ -167,7 +183,9 @@ impl<'de> Deserialize<'de> for NodeId {
         if s == "gcs" {
             Ok(NodeId::Gcs)
         } else {
-            DroneId::new(s).map(NodeId::Drone).map_err(serde::de::Error::custom)
+            DroneId::new(s)
+                .map(NodeId::Drone)
+                .map_err(serde::de::Error::custom)
         }
     }
 }
@@ -191,6 +209,9 @@ mod tests {
     fn node_id_round_trips_as_plain_string() {
         let d = NodeId::Drone(DroneId::new("uav-2").unwrap());
         assert_eq!(serde_json::to_string(&d).unwrap(), "\"uav-2\"");
-        assert_eq!(serde_json::from_str::<NodeId>("\"gcs\"").unwrap(), NodeId::Gcs);
+        assert_eq!(
+            serde_json::from_str::<NodeId>("\"gcs\"").unwrap(),
+            NodeId::Gcs
+        );
     }
 }

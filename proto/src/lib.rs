@@ -20,7 +20,7 @@ pub mod time;
 pub mod topics;
 pub mod validate;
 
-pub use codec::{decode, encode, DecodeError, MAX_MESSAGE_BYTES};
+pub use codec::{DecodeError, MAX_MESSAGE_BYTES, decode, encode};
 pub use envelope::{Envelope, SCHEMA_VERSION};
 pub use geometry::{Enu, EnuFrame, GeoPoint, GeoPolygon, LatLon};
 pub use ids::{ApprovalId, ClueId, DroneId, MessageId, MissionId, NodeId, TaskId};

@@ -6,6 +6,7 @@ use crate::ids::{ApprovalId, ClueId, DroneId, MessageId, MissionId, TaskId};
 use crate::strategy::{Level, Strategy, StrategyDistribution};
 use crate::time::MissionTime;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// Every message kind. The tag names the kind; `body` holds it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -124,7 +125,7 @@ pub struct ClueReport {
     /// Natural-language description (from a VLM, or the simulator's clue library).
     pub description: Option<String>,
     /// Descriptive attributes, e.g. `colour = red`.
-    pub attributes: Vec<(String, String)>,
+    pub attributes: BTreeMap<String, String>,
     pub thumbnail: Option<Thumbnail>,
     /// Number of frames merged into this report.
     pub frames: u32,
@@ -145,13 +146,31 @@ pub enum SweepPattern {
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum TaskKind {
     /// Fly through waypoints in order (altitudes relative to home).
-    WaypointPath { waypoints: Vec<GeoPoint>, speed_m_s: Option<f64> },
+    WaypointPath {
+        waypoints: Vec<GeoPoint>,
+        speed_m_s: Option<f64>,
+    },
     /// Sweep a polygon at a fixed height above home.
-    AreaSweep { area: GeoPolygon, pattern: SweepPattern, altitude_rel_m: f64, speed_m_s: Option<f64> },
+    AreaSweep {
+        area: GeoPolygon,
+        pattern: SweepPattern,
+        altitude_rel_m: f64,
+        speed_m_s: Option<f64>,
+    },
     /// Circle a point to look at it.
-    Orbit { center: LatLon, radius_m: f64, altitude_rel_m: f64, turns: f64 },
+    Orbit {
+        center: LatLon,
+        radius_m: f64,
+        altitude_rel_m: f64,
+        turns: f64,
+    },
     /// Follow a polyline (trail, shoreline, contour), `offsets_m` either side.
-    FollowLine { line: Vec<LatLon>, altitude_rel_m: f64, offsets_m: Vec<f64>, speed_m_s: Option<f64> },
+    FollowLine {
+        line: Vec<LatLon>,
+        altitude_rel_m: f64,
+        offsets_m: Vec<f64>,
+        speed_m_s: Option<f64>,
+    },
     /// Hold position, for a time or until the next task.
     Hold { duration_s: Option<f64> },
     /// Fly home and land.
@@ -181,11 +200,15 @@ pub struct TaskAssignment {
 pub enum TaskState {
     Accepted,
     /// Refused, e.g. by the safety envelope; `reason` says why.
-    Rejected { reason: String },
+    Rejected {
+        reason: String,
+    },
     Active,
     Completed,
     /// Stopped before completion (failsafe, battery reserve, preemption).
-    Aborted { reason: String },
+    Aborted {
+        reason: String,
+    },
 }
 
 /// Progress on a task, reported by the drone.
@@ -210,7 +233,10 @@ pub enum ApprovalSubject {
     /// Switch the dominant strategy (belief-entropy guardrail).
     StrategySwitch { from: Strategy, to: Strategy },
     /// Run tasks that cost more than the autonomy threshold (cost-benefit guardrail).
-    CostlyTasks { tasks: Vec<TaskAssignment>, cost_minutes: f64 },
+    CostlyTasks {
+        tasks: Vec<TaskAssignment>,
+        cost_minutes: f64,
+    },
     /// Advocates disagree about a plan.
     AdvocateConcern { concerns: Vec<String> },
     /// Whether a clue is real (e.g. a possible sighting of the person).
@@ -238,7 +264,9 @@ pub enum Verdict {
     Approve,
     Reject,
     /// Approve with a different strategy.
-    Modify { strategy: Strategy },
+    Modify {
+        strategy: Strategy,
+    },
 }
 
 /// A human decision, with who made it.

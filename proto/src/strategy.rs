@@ -86,11 +86,23 @@ impl StrategyDistribution {
     pub const SUM_TOLERANCE: f64 = 1e-6;
 
     pub fn from_array(p: [f64; 5]) -> Self {
-        Self { trail: p[0], shelter: p[1], waterways: p[2], contour: p[3], region: p[4] }
+        Self {
+            trail: p[0],
+            shelter: p[1],
+            waterways: p[2],
+            contour: p[3],
+            region: p[4],
+        }
     }
 
     pub fn to_array(&self) -> [f64; 5] {
-        [self.trail, self.shelter, self.waterways, self.contour, self.region]
+        [
+            self.trail,
+            self.shelter,
+            self.waterways,
+            self.contour,
+            self.region,
+        ]
     }
 
     /// Uniform belief, 0.2 each.
@@ -214,7 +226,10 @@ mod tests {
 
     #[test]
     fn strategy_parses_paper_spelling() {
-        assert_eq!("Waterways Search".parse::<Strategy>(), Ok(Strategy::Waterways));
+        assert_eq!(
+            "Waterways Search".parse::<Strategy>(),
+            Ok(Strategy::Waterways)
+        );
         assert!("lake".parse::<Strategy>().is_err());
     }
 

@@ -7,7 +7,9 @@ use std::time::Duration;
 
 /// Milliseconds since the mission clock's epoch (mission start). Virtual in the harness,
 /// derived from a monotonic clock in deployed shells.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, Default,
+)]
 #[serde(transparent)]
 pub struct MissionTime(pub u64);
 
@@ -49,7 +51,14 @@ impl Sub<MissionTime> for MissionTime {
 impl fmt::Display for MissionTime {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let s = self.0 / 1000;
-        write!(f, "T+{:02}:{:02}:{:02}.{:03}", s / 3600, (s / 60) % 60, s % 60, self.0 % 1000)
+        write!(
+            f,
+            "T+{:02}:{:02}:{:02}.{:03}",
+            s / 3600,
+            (s / 60) % 60,
+            s % 60,
+            self.0 % 1000
+        )
     }
 }
 

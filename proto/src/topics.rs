@@ -122,14 +122,28 @@ pub fn parse(topic: &str) -> Result<Topic, TopicError> {
     let [mission, node, channel] = parts.as_slice() else {
         return Err(TopicError::Shape(topic.to_owned()));
     };
-    let bad_id = |source| TopicError::BadId { topic: topic.to_owned(), source };
+    let bad_id = |source| TopicError::BadId {
+        topic: topic.to_owned(),
+        source,
+    };
     let mission = MissionId::new(*mission).map_err(bad_id)?;
-    let node = if *node == "gcs" { NodeId::Gcs } else { NodeId::Drone(DroneId::new(*node).map_err(bad_id)?) };
+    let node = if *node == "gcs" {
+        NodeId::Gcs
+    } else {
+        NodeId::Drone(DroneId::new(*node).map_err(bad_id)?)
+    };
     let channel = Channel::ALL
         .into_iter()
         .find(|c| c.as_str() == *channel)
-        .ok_or_else(|| TopicError::UnknownChannel { topic: topic.to_owned(), channel: (*channel).to_owned() })?;
-    Ok(Topic { mission, node, channel })
+        .ok_or_else(|| TopicError::UnknownChannel {
+            topic: topic.to_owned(),
+            channel: (*channel).to_owned(),
+        })?;
+    Ok(Topic {
+        mission,
+        node,
+        channel,
+    })
 }
 
 #[cfg(test)]
@@ -143,17 +157,35 @@ mod tests {
         for c in Channel::ALL {
             let t = drone_topic(&m, &d, c);
             let p = parse(&t).unwrap();
-            assert_eq!((p.mission.clone(), p.node.clone(), p.channel), (m.clone(), NodeId::Drone(d.clone()), c));
+            assert_eq!(
+                (p.mission.clone(), p.node.clone(), p.channel),
+                (m.clone(), NodeId::Drone(d.clone()), c)
+            );
         }
-        assert_eq!(gcs_topic(&m, Channel::Belief), "cairn/v1/lost-girl/gcs/belief");
-        assert_eq!(all_drones_filter(&m, Channel::Clues), "cairn/v1/lost-girl/+/clues");
+        assert_eq!(
+            gcs_topic(&m, Channel::Belief),
+            "cairn/v1/lost-girl/gcs/belief"
+        );
+        assert_eq!(
+            all_drones_filter(&m, Channel::Clues),
+            "cairn/v1/lost-girl/+/clues"
+        );
     }
 
     #[test]
     fn bad_topics_are_named() {
         assert!(matches!(parse("other/x"), Err(TopicError::NotCairn(_))));
-        assert!(matches!(parse("cairn/v1/m/uav-1"), Err(TopicError::Shape(_))));
-        assert!(matches!(parse("cairn/v1/m/uav-1/nope"), Err(TopicError::UnknownChannel { .. })));
-        assert!(matches!(parse("cairn/v1/M/uav-1/clues"), Err(TopicError::BadId { .. })));
+        assert!(matches!(
+            parse("cairn/v1/m/uav-1"),
+            Err(TopicError::Shape(_))
+        ));
+        assert!(matches!(
+            parse("cairn/v1/m/uav-1/nope"),
+            Err(TopicError::UnknownChannel { .. })
+        ));
+        assert!(matches!(
+            parse("cairn/v1/M/uav-1/clues"),
+            Err(TopicError::BadId { .. })
+        ));
     }
 }

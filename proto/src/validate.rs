@@ -16,28 +16,53 @@ pub struct ValidationError {
 type Result = std::result::Result<(), ValidationError>;
 
 fn fail(field: impl Into<String>, reason: impl Into<String>) -> Result {
-    Err(ValidationError { field: field.into(), reason: reason.into() })
+    Err(ValidationError {
+        field: field.into(),
+        reason: reason.into(),
+    })
 }
 
 /// Prefixes the field path of an error from a nested check.
 fn within(prefix: &str, r: Result) -> Result {
-    r.map_err(|e| ValidationError { field: format!("{prefix}.{}", e.field), reason: e.reason })
+    r.map_err(|e| ValidationError {
+        field: format!("{prefix}.{}", e.field),
+        reason: e.reason,
+    })
 }
 
 fn finite(field: &str, v: f64) -> Result {
-    if v.is_finite() { Ok(()) } else { fail(field, format!("{v} is not a finite number")) }
+    if v.is_finite() {
+        Ok(())
+    } else {
+        fail(field, format!("{v} is not a finite number"))
+    }
 }
 
 fn in_range(field: &str, v: f64, lo: f64, hi: f64) -> Result {
-    if v.is_finite() && (lo..=hi).contains(&v) { Ok(()) } else { fail(field, format!("{v} is not in [{lo}, {hi}]")) }
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        fail(field, format!("{v} is not in [{lo}, {hi}]"))
+    }
 }
 
 fn non_negative(field: &str, v: f64) -> Result {
-    if v.is_finite() && v >= 0.0 { Ok(()) } else { fail(field, format!("{v} is not a finite non-negative number")) }
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        fail(field, format!("{v} is not a finite non-negative number"))
+    }
 }
 
 fn text(field: &str, s: &str, max: usize) -> Result {
-    if s.len() > max { fail(field, format!("{} bytes, over the {max}-byte limit", s.len())) } else { Ok(()) }
+    if s.len() > max {
+        fail(
+            field,
+            format!("{} bytes, over the {max}-byte limit", s.len()),
+        )
+    } else {
+        Ok(())
+    }
 }
 
 fn latlon(field: &str, p: &LatLon) -> Result {
@@ -47,13 +72,26 @@ fn latlon(field: &str, p: &LatLon) -> Result {
 
 fn geopoint(field: &str, p: &GeoPoint) -> Result {
     latlon(field, &p.latlon())?;
-    in_range(&format!("{field}.alt_amsl_m"), p.alt_amsl_m, -500.0, 12_000.0)?;
-    in_range(&format!("{field}.alt_rel_m"), p.alt_rel_m, -5_000.0, 12_000.0)
+    in_range(
+        &format!("{field}.alt_amsl_m"),
+        p.alt_amsl_m,
+        -500.0,
+        12_000.0,
+    )?;
+    in_range(
+        &format!("{field}.alt_rel_m"),
+        p.alt_rel_m,
+        -5_000.0,
+        12_000.0,
+    )
 }
 
 fn polygon(field: &str, p: &GeoPolygon) -> Result {
     if p.exterior.len() < 3 || p.exterior.len() > 10_000 {
-        return fail(format!("{field}.exterior"), format!("{} vertices, expected 3 to 10000", p.exterior.len()));
+        return fail(
+            format!("{field}.exterior"),
+            format!("{} vertices, expected 3 to 10000", p.exterior.len()),
+        );
     }
     for (i, v) in p.exterior.iter().enumerate() {
         latlon(&format!("{field}.exterior[{i}]"), v)?;
@@ -76,7 +114,10 @@ pub trait Validate {
 impl Validate for Envelope {
     fn validate(&self) -> Result {
         if self.schema != SCHEMA_VERSION {
-            return fail("schema", format!("version {} is not {SCHEMA_VERSION}", self.schema));
+            return fail(
+                "schema",
+                format!("version {} is not {SCHEMA_VERSION}", self.schema),
+            );
         }
         within("message.body", self.message.validate())
     }
@@ -96,7 +137,11 @@ impl Validate for Message {
             Message::MissionBriefing(m) => m.validate(),
             Message::MissionCommand(_) | Message::Presence(_) => Ok(()),
             Message::Ack(m) => {
-                if m.messages.len() > 1024 { fail("messages", "more than 1024 ids in one ack") } else { Ok(()) }
+                if m.messages.len() > 1024 {
+                    fail("messages", "more than 1024 ids in one ack")
+                } else {
+                    Ok(())
+                }
             }
         }
     }
@@ -123,15 +168,27 @@ impl Validate for ClueReport {
         in_range("c_cv", self.c_cv, 0.0, 1.0)?;
         geopoint("position", &self.position)?;
         non_negative("error_radius_m", self.error_radius_m)?;
-        text("description", self.description.as_deref().unwrap_or(""), 4096)?;
+        text(
+            "description",
+            self.description.as_deref().unwrap_or(""),
+            4096,
+        )?;
         let b = &self.bbox;
-        for (name, v) in [("x", b.x), ("y", b.y), ("width", b.width), ("height", b.height)] {
+        for (name, v) in [
+            ("x", b.x),
+            ("y", b.y),
+            ("width", b.width),
+            ("height", b.height),
+        ] {
             non_negative(&format!("bbox.{name}"), v)?;
         }
         if let Some(t) = &self.thumbnail
             && t.jpeg.len() > Thumbnail::MAX_BYTES
         {
-            return fail("thumbnail.jpeg", format!("{} bytes, over {}", t.jpeg.len(), Thumbnail::MAX_BYTES));
+            return fail(
+                "thumbnail.jpeg",
+                format!("{} bytes, over {}", t.jpeg.len(), Thumbnail::MAX_BYTES),
+            );
         }
         Ok(())
     }
@@ -141,7 +198,10 @@ impl Validate for TaskKind {
     fn validate(&self) -> Result {
         let alt = |v: f64| in_range("altitude_rel_m", v, 0.0, 1000.0);
         match self {
-            TaskKind::WaypointPath { waypoints, speed_m_s } => {
+            TaskKind::WaypointPath {
+                waypoints,
+                speed_m_s,
+            } => {
                 if waypoints.is_empty() {
                     return fail("waypoints", "no waypoints");
                 }
@@ -150,10 +210,18 @@ impl Validate for TaskKind {
                 }
                 optional_speed("speed_m_s", *speed_m_s)
             }
-            TaskKind::AreaSweep { area, pattern, altitude_rel_m, speed_m_s } => {
+            TaskKind::AreaSweep {
+                area,
+                pattern,
+                altitude_rel_m,
+                speed_m_s,
+            } => {
                 polygon("area", area)?;
                 let spacing = match pattern {
-                    SweepPattern::Lawnmower { spacing_m, heading_deg } => {
+                    SweepPattern::Lawnmower {
+                        spacing_m,
+                        heading_deg,
+                    } => {
                         finite("pattern.heading_deg", *heading_deg)?;
                         *spacing_m
                     }
@@ -163,13 +231,23 @@ impl Validate for TaskKind {
                 alt(*altitude_rel_m)?;
                 optional_speed("speed_m_s", *speed_m_s)
             }
-            TaskKind::Orbit { center, radius_m, altitude_rel_m, turns } => {
+            TaskKind::Orbit {
+                center,
+                radius_m,
+                altitude_rel_m,
+                turns,
+            } => {
                 latlon("center", center)?;
                 in_range("radius_m", *radius_m, 1.0, 2000.0)?;
                 in_range("turns", *turns, 0.0, 100.0)?;
                 alt(*altitude_rel_m)
             }
-            TaskKind::FollowLine { line, altitude_rel_m, offsets_m, speed_m_s } => {
+            TaskKind::FollowLine {
+                line,
+                altitude_rel_m,
+                offsets_m,
+                speed_m_s,
+            } => {
                 if line.len() < 2 {
                     return fail("line", "a line needs at least 2 points");
                 }
@@ -210,7 +288,11 @@ impl Validate for ApprovalRequest {
     fn validate(&self) -> Result {
         text("question", &self.question, 4096)?;
         text("rationale", &self.rationale, 16_384)?;
-        if let ApprovalSubject::CostlyTasks { tasks, cost_minutes } = &self.subject {
+        if let ApprovalSubject::CostlyTasks {
+            tasks,
+            cost_minutes,
+        } = &self.subject
+        {
             non_negative("subject.cost_minutes", *cost_minutes)?;
             for (i, t) in tasks.iter().enumerate() {
                 within(&format!("subject.tasks[{i}]"), t.validate())?;
@@ -237,8 +319,18 @@ impl Validate for MissionBriefing {
         geopoint("lkp", &self.lkp)?;
         geopoint("home", &self.home)?;
         non_negative("minutes_since_lkp", self.minutes_since_lkp)?;
-        in_range("weather.temperature_c", self.weather.temperature_c, -80.0, 60.0)?;
-        in_range("weather.wind_speed_m_s", self.weather.wind_speed_m_s, 0.0, 100.0)?;
+        in_range(
+            "weather.temperature_c",
+            self.weather.temperature_c,
+            -80.0,
+            60.0,
+        )?;
+        in_range(
+            "weather.wind_speed_m_s",
+            self.weather.wind_speed_m_s,
+            0.0,
+            100.0,
+        )?;
         finite("weather.wind_from_deg", self.weather.wind_from_deg)?;
         if let Some(g) = &self.geofence {
             polygon("geofence", g)?;
