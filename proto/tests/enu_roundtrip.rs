@@ -1,5 +1,7 @@
 //! Geodetic ↔ ENU conversions round-trip to under 1 cm anywhere within 20 km of the origin.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures: a panic is a test failure
+
 use cairn_proto::{Enu, EnuFrame, GeoPoint};
 use proptest::prelude::*;
 

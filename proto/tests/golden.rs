@@ -2,6 +2,8 @@
 //! A schema change makes these fail, so it shows in review. Regenerate deliberately with
 //! `CAIRN_UPDATE_GOLDEN=1 cargo test -p cairn-proto --test golden`.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures: a panic is a test failure
+
 use cairn_proto::*;
 use std::path::PathBuf;
 

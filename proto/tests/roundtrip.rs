@@ -1,6 +1,8 @@
 //! Every message type survives encode → decode unchanged, and corrupted payloads are
 //! refused with an error, never a panic.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures: a panic is a test failure
+
 mod common;
 
 use cairn_proto::{DecodeError, MAX_MESSAGE_BYTES, decode, encode};

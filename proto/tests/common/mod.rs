@@ -1,5 +1,6 @@
 //! proptest strategies producing valid instances of every wire type.
 #![allow(dead_code)]
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures: a panic is a test failure
 
 use cairn_proto::*;
 use proptest::collection::vec;
