@@ -1,3 +1,62 @@
-//! `cairn-kb`: CAIRN's domain knowledge as data, with its typed loader, validator and retriever.
+//! `cairn-kb`: CAIRN's domain knowledge as data (DESIGN.md principle 5), with its typed
+//! loader, validator and retriever.
+//!
+//! The data lives in files under `knowledge_base/`:
+//!
+//! | folder | contents | type |
+//! |---|---|---|
+//! | `profiles/*.toml` | lost-person profiles, ISRID rings and find locations | [`Profile`] |
+//! | `guidance/*.toml` | SAR guidance entries with tag paths, stages and citations | [`GuidanceEntry`] |
+//! | `clues/*.toml` | the clue library | [`ClueTemplate`] |
+//! | `scenarios/*.toml` | the paper's scenarios and their clue sets | [`Scenario`] |
+//! | `prompts/<stage>.txt` | prompt templates per pipeline stage | [`Prompts`] |
+//! | `network/` | the Bayesian network (owned by [`network`]) | |
+//!
+//! Every load error names the file, the entry and the field ([`KbError`]).
+//!
+//! # API used by the GCS (kept stable)
+//!
+//! ```no_run
+//! use cairn_kb::{KnowledgeBase, PromptVars, Retriever, RetrieverConfig, Stage};
+//! # fn main() -> Result<(), cairn_kb::KbError> {
+//! let kb = KnowledgeBase::embedded()?;              // or KnowledgeBase::load("knowledge_base")?
+//! let girl = kb.profile("child_4_6").expect("profile");
+//! let retriever = Retriever::new(&kb, RetrieverConfig::default()); // BM25-only fallback, warns
+//! for hit in retriever.search("red hat floating in the lake", Stage::Tactics, &["tactics/water"], 5) {
+//!     let entry = kb.entry(&hit.entry_id).expect("hit names an entry");
+//!     println!("{} ({:.3}): {} [{}]", entry.id, hit.score, entry.text, entry.source);
+//! }
+//! let prompt = kb.prompts().render(
+//!     Stage::Relevance,
+//!     &PromptVars::new().trusted("profile", &girl.name).untrusted("clue_description", "a red hat"),
+//! );
+//! # Ok(()) }
+//! ```
 
+pub mod clue;
+mod embedded;
+pub mod error;
+pub mod guidance;
+pub mod kb;
 pub mod network;
+pub mod profile;
+pub mod prompts;
+pub mod retrieval;
+mod source;
+pub mod stage;
+
+pub use clue::{
+    ClueKind, ClueTemplate, Colour, Condition, ExpectedAction, LocationType, Material, Scenario,
+    ScenarioClue, Size,
+};
+pub use error::KbError;
+pub use guidance::GuidanceEntry;
+pub use kb::KnowledgeBase;
+pub use profile::{
+    AgeClass, Attraction, CitedFact, DistanceRing, EcoRegion, ElevationTendency, Experience,
+    FindFeature, FindLocations, FindShare, MentalState, Mobility, Profile, Terrain,
+};
+pub use prompts::{PromptVars, Prompts, Template};
+pub use retrieval::embed::{EmbedError, Embedder};
+pub use retrieval::{Hit, RetrievalMode, Retriever, RetrieverConfig};
+pub use stage::Stage;
