@@ -1,1 +1,4 @@
-//! `cairn-onboard`: the agent that runs on each drone's companion computer.
+pub mod config;
+pub mod safety;
+pub mod shell;
+pub mod vehicle_state;

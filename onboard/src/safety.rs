@@ -1,0 +1,1424 @@
+//! The hard safety envelope (DESIGN.md principle 3), modelled on ArduPilot's `AC_Fence`:
+//! [`SafetyEnvelope::check_target`] / [`SafetyEnvelope::check_path`] vet a destination before it
+//! is used, [`SafetyEnvelope::check`] returns the set of breaches (actual, and predicted from
+//! the stopping distance at the current speed), and breach actions are the [`FailsafeAction`]
+//! enum. A failsafe latches and overrides the mission until cleared.
+//!
+//! Only this module can construct an [`ApprovedCommand`], the one type the MAVLink link accepts.
+//! The envelope depends on nothing that plans or reasons; it is sans-IO (time is an input).
+//!
+//! Geometry runs in the local ENU frame anchored at home (`cairn_proto::EnuFrame`), with
+//! georust `geo` polygons whose x = east and y = north, in metres.
+
+use crate::vehicle_state::VehicleState;
+use cairn_proto::{EnuFrame, GeoPoint, GeoPolygon, GpsFix, LatLon, MissionTime};
+use geo::{BoundingRect, Contains, Distance, Euclidean, Line, LineString, Polygon, Rect, coord};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// What to do about a breach. Ordered by severity: a latched failsafe only escalates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailsafeAction {
+    /// Stop and hold position (brake).
+    Hold,
+    /// Return to launch and land there.
+    Rtl,
+    /// Land where it is.
+    Land,
+}
+
+impl fmt::Display for FailsafeAction {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            FailsafeAction::Hold => "hold",
+            FailsafeAction::Rtl => "rtl",
+            FailsafeAction::Land => "land",
+        })
+    }
+}
+
+/// Whether a target above the ceiling (or below the floor) is moved to the limit or refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AltitudePolicy {
+    #[default]
+    Clamp,
+    Refuse,
+}
+
+/// Breach actions per kind of breach.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BreachActions {
+    /// Outside the inclusion area, inside an exclusion zone, or beyond max range.
+    pub fence: FailsafeAction,
+    /// Above the ceiling.
+    pub altitude: FailsafeAction,
+    /// The stopping point at the current velocity lies outside the envelope.
+    pub predicted: FailsafeAction,
+    /// Battery at the reserve (percentage plus energy to return home).
+    pub battery_reserve: FailsafeAction,
+    /// Battery at the critical level.
+    pub battery_critical: FailsafeAction,
+    /// GPS fix lost (below 3-D) while flying.
+    pub gps_loss: FailsafeAction,
+}
+
+impl Default for BreachActions {
+    fn default() -> Self {
+        Self {
+            fence: FailsafeAction::Rtl,
+            altitude: FailsafeAction::Rtl,
+            predicted: FailsafeAction::Hold,
+            battery_reserve: FailsafeAction::Rtl,
+            battery_critical: FailsafeAction::Land,
+            gps_loss: FailsafeAction::Land,
+        }
+    }
+}
+
+/// Safety envelope configuration (`[safety]` in the TOML file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Lowest target altitude above home, m (takeoff and landing are exempt).
+    pub min_alt_rel_m: f64,
+    /// Highest altitude above home, m. Default 120 m: the FAA Part 107 400 ft limit.
+    pub max_alt_rel_m: f64,
+    /// Clamp out-of-range target altitudes to the limit, or refuse the target.
+    pub altitude_policy: AltitudePolicy,
+    /// Largest horizontal distance from home, m.
+    pub max_range_m: f64,
+    /// Inclusion polygons (WGS84): a target must lie inside one; empty = range limit only.
+    pub inclusion: Vec<GeoPolygon>,
+    /// Exclusion polygons (WGS84): no target or path may enter them.
+    pub exclusion: Vec<GeoPolygon>,
+    /// Targets and paths keep this distance from every fence edge, m.
+    pub fence_margin_m: f64,
+    /// Fastest commanded horizontal speed, m/s; faster requests are clamped.
+    pub max_speed_m_s: f64,
+    /// Deceleration assumed for the stopping distance, m/s².
+    pub max_decel_m_s2: f64,
+    /// Delay before braking starts, s (adds `v * t` to the stopping distance).
+    pub reaction_time_s: f64,
+    /// Battery percentage that must remain on landing.
+    pub battery_reserve_pct: f64,
+    /// Battery percentage at which the aircraft lands where it is.
+    pub battery_critical_pct: f64,
+    /// Assumed battery drain, percent per minute, until a faster drain is observed.
+    pub battery_drain_pct_per_min: f64,
+    /// Extra percentage on top of the energy to return home.
+    pub return_margin_pct: f64,
+    /// Horizontal speed of the flight home, m/s (for the return-energy estimate).
+    pub return_speed_m_s: f64,
+    /// Descent speed for the landing, m/s (for the return-energy estimate).
+    pub descent_speed_m_s: f64,
+    /// Failsafe action per breach kind.
+    pub actions: BreachActions,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            min_alt_rel_m: 5.0,
+            max_alt_rel_m: 120.0,
+            altitude_policy: AltitudePolicy::Clamp,
+            max_range_m: 2000.0,
+            inclusion: Vec::new(),
+            exclusion: Vec::new(),
+            fence_margin_m: 10.0,
+            max_speed_m_s: 12.0,
+            max_decel_m_s2: 3.0,
+            reaction_time_s: 0.5,
+            battery_reserve_pct: 25.0,
+            battery_critical_pct: 12.0,
+            battery_drain_pct_per_min: 2.0,
+            return_margin_pct: 3.0,
+            return_speed_m_s: 8.0,
+            descent_speed_m_s: 1.5,
+            actions: BreachActions::default(),
+        }
+    }
+}
+
+/// A configuration value that does not make sense, naming the field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("`{field}`: {reason}")]
+pub struct SafetyConfigError {
+    pub field: String,
+    pub reason: String,
+}
+
+impl SafetyConfig {
+    /// Checks every field; `prefix` is prepended to field names (e.g. `safety`).
+    pub fn validate(&self, prefix: &str) -> Result<(), SafetyConfigError> {
+        let err = |f: &str, r: String| {
+            Err(SafetyConfigError {
+                field: format!("{prefix}.{f}"),
+                reason: r,
+            })
+        };
+        let pos = |f: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                err(f, format!("{v} must be a positive number"))
+            }
+        };
+        pos("max_alt_rel_m", self.max_alt_rel_m)?;
+        if !(self.min_alt_rel_m.is_finite()
+            && self.min_alt_rel_m >= 0.0
+            && self.min_alt_rel_m < self.max_alt_rel_m)
+        {
+            return err(
+                "min_alt_rel_m",
+                format!("{} must be in [0, max_alt_rel_m)", self.min_alt_rel_m),
+            );
+        }
+        pos("max_range_m", self.max_range_m)?;
+        if !(self.fence_margin_m.is_finite() && self.fence_margin_m >= 0.0) {
+            return err(
+                "fence_margin_m",
+                format!("{} must be >= 0", self.fence_margin_m),
+            );
+        }
+        pos("max_speed_m_s", self.max_speed_m_s)?;
+        pos("max_decel_m_s2", self.max_decel_m_s2)?;
+        if !(self.reaction_time_s.is_finite() && self.reaction_time_s >= 0.0) {
+            return err(
+                "reaction_time_s",
+                format!("{} must be >= 0", self.reaction_time_s),
+            );
+        }
+        for (f, v) in [
+            ("battery_reserve_pct", self.battery_reserve_pct),
+            ("battery_critical_pct", self.battery_critical_pct),
+            ("return_margin_pct", self.return_margin_pct),
+        ] {
+            if !(v.is_finite() && (0.0..100.0).contains(&v)) {
+                return err(f, format!("{v} must be in [0, 100)"));
+            }
+        }
+        if self.battery_critical_pct > self.battery_reserve_pct {
+            return err(
+                "battery_critical_pct",
+                "must not exceed battery_reserve_pct".into(),
+            );
+        }
+        pos("battery_drain_pct_per_min", self.battery_drain_pct_per_min)?;
+        pos("return_speed_m_s", self.return_speed_m_s)?;
+        pos("descent_speed_m_s", self.descent_speed_m_s)?;
+        for (name, list) in [
+            ("inclusion", &self.inclusion),
+            ("exclusion", &self.exclusion),
+        ] {
+            for (i, p) in list.iter().enumerate() {
+                if let Err(r) = p.check() {
+                    return err(&format!("{name}[{i}]"), r);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why a target, a path or a command was refused.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Refusal {
+    InvalidCoordinates,
+    AboveCeiling {
+        alt_rel_m: f64,
+        max_m: f64,
+    },
+    BelowFloor {
+        alt_rel_m: f64,
+        min_m: f64,
+    },
+    BeyondRange {
+        distance_m: f64,
+        max_m: f64,
+    },
+    OutsideInclusion {
+        margin_m: f64,
+    },
+    InsideExclusion {
+        zone: usize,
+        margin_m: f64,
+    },
+    PathLeavesInclusion {
+        leg: usize,
+        margin_m: f64,
+    },
+    PathCrossesExclusion {
+        leg: usize,
+        zone: usize,
+        margin_m: f64,
+    },
+    FailsafeActive {
+        action: FailsafeAction,
+    },
+    NotReady {
+        what: String,
+    },
+}
+
+impl fmt::Display for Refusal {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Refusal::InvalidCoordinates => {
+                write!(f, "target coordinates are not a valid WGS84 position")
+            }
+            Refusal::AboveCeiling { alt_rel_m, max_m } => {
+                write!(
+                    f,
+                    "target altitude {alt_rel_m:.1} m is above the {max_m:.0} m ceiling"
+                )
+            }
+            Refusal::BelowFloor { alt_rel_m, min_m } => {
+                write!(
+                    f,
+                    "target altitude {alt_rel_m:.1} m is below the {min_m:.0} m floor"
+                )
+            }
+            Refusal::BeyondRange { distance_m, max_m } => {
+                write!(
+                    f,
+                    "target is {distance_m:.0} m from home, beyond the {max_m:.0} m range"
+                )
+            }
+            Refusal::OutsideInclusion { margin_m } => {
+                write!(
+                    f,
+                    "target is outside the geofence (or within its {margin_m:.0} m margin)"
+                )
+            }
+            Refusal::InsideExclusion { zone, margin_m } => {
+                write!(
+                    f,
+                    "target is inside exclusion zone {zone} (or within its {margin_m:.0} m margin)"
+                )
+            }
+            Refusal::PathLeavesInclusion { leg, margin_m } => {
+                write!(
+                    f,
+                    "path leg {leg} leaves the geofence (or comes within its {margin_m:.0} m margin)"
+                )
+            }
+            Refusal::PathCrossesExclusion {
+                leg,
+                zone,
+                margin_m,
+            } => {
+                write!(
+                    f,
+                    "path leg {leg} crosses exclusion zone {zone} (or comes within its {margin_m:.0} m margin)"
+                )
+            }
+            Refusal::FailsafeActive { action } => {
+                write!(f, "failsafe `{action}` is active and overrides the mission")
+            }
+            Refusal::NotReady { what } => write!(f, "not ready: {what}"),
+        }
+    }
+}
+
+/// The envelope's verdict on one target, with its reason.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "verdict", rename_all = "snake_case")]
+pub enum TargetDecision {
+    Approved {
+        target: GeoPoint,
+    },
+    /// Approved after moving the altitude into the allowed band.
+    Clamped {
+        target: GeoPoint,
+        requested_alt_rel_m: f64,
+        reason: String,
+    },
+    Refused {
+        refusal: Refusal,
+        reason: String,
+    },
+}
+
+impl TargetDecision {
+    fn refused(refusal: Refusal) -> Self {
+        let reason = refusal.to_string();
+        TargetDecision::Refused { refusal, reason }
+    }
+    /// The target to fly to, when approved (possibly clamped).
+    pub fn target(&self) -> Option<GeoPoint> {
+        match self {
+            TargetDecision::Approved { target } | TargetDecision::Clamped { target, .. } => {
+                Some(*target)
+            }
+            TargetDecision::Refused { .. } => None,
+        }
+    }
+    pub fn reason(&self) -> String {
+        match self {
+            TargetDecision::Approved { .. } => "inside the envelope".into(),
+            TargetDecision::Clamped { reason, .. } | TargetDecision::Refused { reason, .. } => {
+                reason.clone()
+            }
+        }
+    }
+}
+
+/// A flight-affecting action the envelope approved.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Approved {
+    Arm,
+    Disarm,
+    Takeoff {
+        alt_rel_m: f64,
+    },
+    /// Fly to `target` (altitude relative to home) at up to `speed_m_s`.
+    Goto {
+        target: GeoPoint,
+        speed_m_s: f64,
+    },
+    /// Stop and hold at `at`.
+    Hold {
+        at: GeoPoint,
+    },
+    ReturnToLaunch,
+    Land,
+}
+
+/// The only value the MAVLink link accepts as a flight command. Its fields are private and it
+/// has no public constructor: only [`SafetyEnvelope`] makes one.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ApprovedCommand {
+    action: Approved,
+    approved_at: MissionTime,
+    reason: String,
+}
+
+impl ApprovedCommand {
+    fn new(action: Approved, approved_at: MissionTime, reason: impl Into<String>) -> Self {
+        Self {
+            action,
+            approved_at,
+            reason: reason.into(),
+        }
+    }
+    pub fn action(&self) -> &Approved {
+        &self.action
+    }
+    pub fn approved_at(&self) -> MissionTime {
+        self.approved_at
+    }
+    pub fn reason(&self) -> &str {
+        &self.reason
+    }
+}
+
+/// One way the vehicle is (or is about to be) outside the envelope.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Breach {
+    AboveCeiling {
+        alt_rel_m: f64,
+    },
+    BeyondRange {
+        distance_m: f64,
+    },
+    OutsideInclusion,
+    InsideExclusion {
+        zone: usize,
+    },
+    /// The stopping point (position + stopping distance along the velocity) is outside.
+    Predicted {
+        stopping_distance_m: f64,
+        cause: Box<Breach>,
+    },
+    BatteryReserve {
+        battery_pct: f64,
+        needed_pct: f64,
+    },
+    BatteryCritical {
+        battery_pct: f64,
+    },
+    GpsLoss,
+}
+
+impl Breach {
+    fn kind(&self) -> &'static str {
+        match self {
+            Breach::AboveCeiling { .. } => "above_ceiling",
+            Breach::BeyondRange { .. } => "beyond_range",
+            Breach::OutsideInclusion => "outside_inclusion",
+            Breach::InsideExclusion { .. } => "inside_exclusion",
+            Breach::Predicted { .. } => "predicted",
+            Breach::BatteryReserve { .. } => "battery_reserve",
+            Breach::BatteryCritical { .. } => "battery_critical",
+            Breach::GpsLoss => "gps_loss",
+        }
+    }
+}
+
+impl fmt::Display for Breach {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Breach::AboveCeiling { alt_rel_m } => {
+                write!(f, "altitude {alt_rel_m:.1} m above the ceiling")
+            }
+            Breach::BeyondRange { distance_m } => {
+                write!(f, "{distance_m:.0} m from home, beyond max range")
+            }
+            Breach::OutsideInclusion => write!(f, "outside the geofence"),
+            Breach::InsideExclusion { zone } => write!(f, "inside exclusion zone {zone}"),
+            Breach::Predicted {
+                stopping_distance_m,
+                cause,
+            } => {
+                write!(
+                    f,
+                    "predicted breach within stopping distance {stopping_distance_m:.1} m: {cause}"
+                )
+            }
+            Breach::BatteryReserve {
+                battery_pct,
+                needed_pct,
+            } => {
+                write!(
+                    f,
+                    "battery {battery_pct:.1} % at the return reserve ({needed_pct:.1} % needed to return home)"
+                )
+            }
+            Breach::BatteryCritical { battery_pct } => {
+                write!(f, "battery {battery_pct:.1} % critical")
+            }
+            Breach::GpsLoss => write!(f, "GPS fix lost"),
+        }
+    }
+}
+
+/// The result of one continuous check.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EnvelopeStatus {
+    pub breaches: Vec<Breach>,
+    /// The action that now overrides the mission, if any (latched).
+    pub failsafe: Option<FailsafeAction>,
+    /// Set when this check latched or escalated the failsafe.
+    pub newly_triggered: Option<(FailsafeAction, String)>,
+}
+
+/// A fence polygon in local ENU metres with its bounding box, for a cheap pre-test.
+#[derive(Debug, Clone)]
+struct Zone {
+    poly: Polygon<f64>,
+    bbox: Rect<f64>,
+}
+
+impl Zone {
+    fn new(frame: &EnuFrame, p: &GeoPolygon) -> Option<Zone> {
+        let ring: Vec<_> = p
+            .exterior
+            .iter()
+            .map(|ll| {
+                let e = frame.latlon_to_enu(ll);
+                coord! { x: e.e, y: e.n }
+            })
+            .collect();
+        let poly = Polygon::new(LineString::new(ring), vec![]);
+        let bbox = poly.bounding_rect()?;
+        Some(Zone { poly, bbox })
+    }
+
+    /// Whether the box grown by `m` touches the segment's box (if not, distance > m).
+    fn near(&self, a: geo::Coord<f64>, b: geo::Coord<f64>, m: f64) -> bool {
+        let (min, max) = (self.bbox.min(), self.bbox.max());
+        a.x.max(b.x) >= min.x - m
+            && a.x.min(b.x) <= max.x + m
+            && a.y.max(b.y) >= min.y - m
+            && a.y.min(b.y) <= max.y + m
+    }
+
+    /// Whether the segment stays inside the polygon with at least `m` to its edge.
+    fn segment_inside(&self, a: geo::Coord<f64>, b: geo::Coord<f64>, m: f64) -> bool {
+        if !self.poly.contains(&a) || !self.poly.contains(&b) {
+            return false;
+        }
+        if a == b {
+            return Euclidean.distance(&geo::Point(a), self.poly.exterior()) >= m;
+        }
+        Euclidean.distance(&Line::new(a, b), self.poly.exterior()) >= m
+    }
+
+    /// Whether the segment keeps at least `m` from the polygon (0 when it crosses or is inside).
+    fn segment_clear(&self, a: geo::Coord<f64>, b: geo::Coord<f64>, m: f64) -> bool {
+        if !self.near(a, b, m) {
+            return true;
+        }
+        if a == b {
+            return Euclidean.distance(&geo::Point(a), &self.poly) >= m;
+        }
+        Euclidean.distance(&Line::new(a, b), &self.poly) >= m
+    }
+}
+
+/// The hard safety envelope. Build it once home is known.
+#[derive(Debug, Clone)]
+pub struct SafetyEnvelope {
+    config: SafetyConfig,
+    frame: EnuFrame,
+    home: GeoPoint,
+    inclusion: Vec<Zone>,
+    exclusion: Vec<Zone>,
+    failsafe: Option<(FailsafeAction, String)>,
+    /// (time, battery %) at the start of the drain window.
+    drain_anchor: Option<(MissionTime, f64)>,
+    observed_drain_pct_per_min: Option<f64>,
+}
+
+impl SafetyEnvelope {
+    /// `config` must have passed [`SafetyConfig::validate`].
+    pub fn new(config: SafetyConfig, home: GeoPoint) -> Self {
+        let frame = EnuFrame::new(GeoPoint::new(home.lat, home.lon, home.alt_amsl_m, 0.0));
+        let inclusion = config
+            .inclusion
+            .iter()
+            .filter_map(|p| Zone::new(&frame, p))
+            .collect();
+        let exclusion = config
+            .exclusion
+            .iter()
+            .filter_map(|p| Zone::new(&frame, p))
+            .collect();
+        Self {
+            config,
+            frame,
+            home,
+            inclusion,
+            exclusion,
+            failsafe: None,
+            drain_anchor: None,
+            observed_drain_pct_per_min: None,
+        }
+    }
+
+    pub fn config(&self) -> &SafetyConfig {
+        &self.config
+    }
+    pub fn home(&self) -> &GeoPoint {
+        &self.home
+    }
+    pub fn frame(&self) -> &EnuFrame {
+        &self.frame
+    }
+    /// The latched failsafe and why.
+    pub fn failsafe(&self) -> Option<(FailsafeAction, &str)> {
+        self.failsafe.as_ref().map(|(a, r)| (*a, r.as_str()))
+    }
+
+    fn xy(&self, p: &LatLon) -> geo::Coord<f64> {
+        let e = self.frame.latlon_to_enu(p);
+        coord! { x: e.e, y: e.n }
+    }
+
+    /// Horizontal checks of one point with margin `m`.
+    fn point_refusal(&self, c: geo::Coord<f64>, m: f64) -> Option<Refusal> {
+        let range = c.x.hypot(c.y);
+        if range > self.config.max_range_m - m.min(self.config.max_range_m) {
+            return Some(Refusal::BeyondRange {
+                distance_m: range,
+                max_m: self.config.max_range_m,
+            });
+        }
+        if !self.inclusion.is_empty() && !self.inclusion.iter().any(|z| z.segment_inside(c, c, m)) {
+            return Some(Refusal::OutsideInclusion { margin_m: m });
+        }
+        if let Some(zone) = self
+            .exclusion
+            .iter()
+            .position(|z| !z.segment_clear(c, c, m))
+        {
+            return Some(Refusal::InsideExclusion { zone, margin_m: m });
+        }
+        None
+    }
+
+    /// Vets one target point (not the path to it). Altitude is clamped or refused per config.
+    pub fn check_target(&self, target: &GeoPoint) -> TargetDecision {
+        if !target.is_valid() {
+            return TargetDecision::refused(Refusal::InvalidCoordinates);
+        }
+        let mut t = *target;
+        let mut clamp_reason = None;
+        let (lo, hi) = (self.config.min_alt_rel_m, self.config.max_alt_rel_m);
+        if t.alt_rel_m > hi || t.alt_rel_m < lo {
+            if self.config.altitude_policy == AltitudePolicy::Refuse {
+                return TargetDecision::refused(if t.alt_rel_m > hi {
+                    Refusal::AboveCeiling {
+                        alt_rel_m: t.alt_rel_m,
+                        max_m: hi,
+                    }
+                } else {
+                    Refusal::BelowFloor {
+                        alt_rel_m: t.alt_rel_m,
+                        min_m: lo,
+                    }
+                });
+            }
+            let alt = t.alt_rel_m.clamp(lo, hi);
+            clamp_reason = Some(format!(
+                "altitude {:.1} m clamped to {alt:.1} m (allowed {lo:.0} to {hi:.0} m)",
+                t.alt_rel_m
+            ));
+            t.alt_amsl_m += alt - t.alt_rel_m;
+            t.alt_rel_m = alt;
+        }
+        if let Some(r) = self.point_refusal(self.xy(&t.latlon()), self.config.fence_margin_m) {
+            return TargetDecision::refused(r);
+        }
+        match clamp_reason {
+            Some(reason) => TargetDecision::Clamped {
+                target: t,
+                requested_alt_rel_m: target.alt_rel_m,
+                reason,
+            },
+            None => TargetDecision::Approved { target: t },
+        }
+    }
+
+    fn leg_refusal(&self, leg: usize, a: geo::Coord<f64>, b: geo::Coord<f64>) -> Option<Refusal> {
+        let m = self.config.fence_margin_m;
+        if !self.inclusion.is_empty() && !self.inclusion.iter().any(|z| z.segment_inside(a, b, m)) {
+            return Some(Refusal::PathLeavesInclusion { leg, margin_m: m });
+        }
+        if let Some(zone) = self
+            .exclusion
+            .iter()
+            .position(|z| !z.segment_clear(a, b, m))
+        {
+            return Some(Refusal::PathCrossesExclusion {
+                leg,
+                zone,
+                margin_m: m,
+            });
+        }
+        None
+    }
+
+    /// Vets a path from `from` (the current position; its own point is not vetted, so a
+    /// vehicle near an edge can still leave it inward) through `waypoints`. Returns the
+    /// approved (possibly clamped) waypoints, or the first refusal.
+    pub fn check_path(
+        &self,
+        from: &GeoPoint,
+        waypoints: &[GeoPoint],
+    ) -> Result<Vec<GeoPoint>, Refusal> {
+        let mut out = Vec::with_capacity(waypoints.len());
+        let mut prev = self.xy(&from.latlon());
+        for (leg, w) in waypoints.iter().enumerate() {
+            let d = self.check_target(w);
+            let Some(t) = d.target() else {
+                return Err(match d {
+                    TargetDecision::Refused { refusal, .. } => refusal,
+                    _ => Refusal::InvalidCoordinates,
+                });
+            };
+            let c = self.xy(&t.latlon());
+            if let Some(r) = self.leg_refusal(leg, prev, c) {
+                return Err(r);
+            }
+            prev = c;
+            out.push(t);
+        }
+        Ok(out)
+    }
+
+    /// Vets a target and the straight path to it from the vehicle's position, and approves
+    /// the move. Refused while a failsafe is active.
+    pub fn approve_goto(
+        &self,
+        state: &VehicleState,
+        target: &GeoPoint,
+        speed_m_s: f64,
+        now: MissionTime,
+    ) -> Result<(ApprovedCommand, TargetDecision), Refusal> {
+        if let Some((action, _)) = &self.failsafe {
+            return Err(Refusal::FailsafeActive { action: *action });
+        }
+        let Some(from) = state.position else {
+            return Err(Refusal::NotReady {
+                what: "no vehicle position".into(),
+            });
+        };
+        let decision = self.check_target(target);
+        let Some(t) = decision.target() else {
+            return Err(match decision {
+                TargetDecision::Refused { refusal, .. } => refusal,
+                _ => Refusal::InvalidCoordinates,
+            });
+        };
+        if let Some(r) = self.leg_refusal(0, self.xy(&from.latlon()), self.xy(&t.latlon())) {
+            return Err(r);
+        }
+        let speed = if speed_m_s.is_finite() && speed_m_s > 0.0 {
+            speed_m_s.min(self.config.max_speed_m_s)
+        } else {
+            self.config.max_speed_m_s
+        };
+        let reason = decision.reason();
+        Ok((
+            ApprovedCommand::new(
+                Approved::Goto {
+                    target: t,
+                    speed_m_s: speed,
+                },
+                now,
+                reason,
+            ),
+            decision,
+        ))
+    }
+
+    /// Preflight: arming needs a 3-D fix, a position inside the envelope and battery above the reserve.
+    pub fn approve_arm(
+        &self,
+        state: &VehicleState,
+        now: MissionTime,
+    ) -> Result<ApprovedCommand, Refusal> {
+        if let Some((action, _)) = &self.failsafe {
+            return Err(Refusal::FailsafeActive { action: *action });
+        }
+        if matches!(state.gps_fix, GpsFix::NoFix | GpsFix::Fix2d) {
+            return Err(Refusal::NotReady {
+                what: "no 3-D GPS fix".into(),
+            });
+        }
+        let Some(p) = state.position else {
+            return Err(Refusal::NotReady {
+                what: "no vehicle position".into(),
+            });
+        };
+        let battery = state.battery_pct.unwrap_or(0.0);
+        if battery <= self.config.battery_reserve_pct + self.config.return_margin_pct {
+            return Err(Refusal::NotReady {
+                what: format!("battery {battery:.0} % is at the reserve"),
+            });
+        }
+        if let Some(r) = self.point_refusal(self.xy(&p.latlon()), 0.0) {
+            return Err(r);
+        }
+        Ok(ApprovedCommand::new(
+            Approved::Arm,
+            now,
+            "preflight checks passed",
+        ))
+    }
+
+    pub fn approve_takeoff(
+        &self,
+        alt_rel_m: f64,
+        now: MissionTime,
+    ) -> Result<ApprovedCommand, Refusal> {
+        if let Some((action, _)) = &self.failsafe {
+            return Err(Refusal::FailsafeActive { action: *action });
+        }
+        if !alt_rel_m.is_finite() || alt_rel_m <= 0.0 {
+            return Err(Refusal::BelowFloor {
+                alt_rel_m,
+                min_m: self.config.min_alt_rel_m,
+            });
+        }
+        let alt = alt_rel_m.min(self.config.max_alt_rel_m);
+        Ok(ApprovedCommand::new(
+            Approved::Takeoff { alt_rel_m: alt },
+            now,
+            "takeoff below the ceiling",
+        ))
+    }
+
+    /// Holding where the vehicle is, returning home and landing are always safe actions.
+    pub fn approve_hold(&self, at: GeoPoint, now: MissionTime) -> ApprovedCommand {
+        ApprovedCommand::new(Approved::Hold { at }, now, "hold is always allowed")
+    }
+    pub fn approve_rtl(&self, now: MissionTime) -> ApprovedCommand {
+        ApprovedCommand::new(
+            Approved::ReturnToLaunch,
+            now,
+            "return to launch is always allowed",
+        )
+    }
+    pub fn approve_land(&self, now: MissionTime) -> ApprovedCommand {
+        ApprovedCommand::new(Approved::Land, now, "landing is always allowed")
+    }
+    /// Disarming is only approved on the ground.
+    pub fn approve_disarm(
+        &self,
+        state: &VehicleState,
+        now: MissionTime,
+    ) -> Result<ApprovedCommand, Refusal> {
+        if state.airborne() {
+            return Err(Refusal::NotReady {
+                what: "vehicle is in the air".into(),
+            });
+        }
+        Ok(ApprovedCommand::new(Approved::Disarm, now, "on the ground"))
+    }
+
+    /// Stopping distance at horizontal speed `v`: `v·t_react + v²/(2a)`.
+    pub fn stopping_distance(&self, v: f64) -> f64 {
+        v * self.config.reaction_time_s + v * v / (2.0 * self.config.max_decel_m_s2)
+    }
+
+    /// Battery percentage needed to fly home from `p` and land, plus margin and reserve.
+    pub fn battery_needed_pct(&self, p: &GeoPoint) -> f64 {
+        let c = self.xy(&p.latlon());
+        let secs = c.x.hypot(c.y) / self.config.return_speed_m_s
+            + p.alt_rel_m.max(0.0) / self.config.descent_speed_m_s;
+        let drain = self
+            .observed_drain_pct_per_min
+            .unwrap_or(0.0)
+            .max(self.config.battery_drain_pct_per_min);
+        self.config.battery_reserve_pct + self.config.return_margin_pct + secs / 60.0 * drain
+    }
+
+    fn update_drain(&mut self, pct: f64, now: MissionTime) {
+        match self.drain_anchor {
+            None => self.drain_anchor = Some((now, pct)),
+            Some((t0, p0)) => {
+                let dt = now.since(t0).as_secs_f64();
+                if pct > p0 + 1.0 {
+                    self.drain_anchor = Some((now, pct)); // battery swapped or estimate reset
+                } else if dt >= 10.0 {
+                    let rate = (p0 - pct).max(0.0) / dt * 60.0;
+                    self.observed_drain_pct_per_min = Some(match self.observed_drain_pct_per_min {
+                        Some(r) => 0.7 * r + 0.3 * rate,
+                        None => rate,
+                    });
+                    self.drain_anchor = Some((now, pct));
+                }
+            }
+        }
+    }
+
+    /// Breaches of the current position at `c` / altitude (no margin).
+    fn position_breaches(&self, c: geo::Coord<f64>, alt_rel_m: f64, out: &mut Vec<Breach>) {
+        if alt_rel_m > self.config.max_alt_rel_m {
+            out.push(Breach::AboveCeiling { alt_rel_m });
+        }
+        let range = c.x.hypot(c.y);
+        if range > self.config.max_range_m {
+            out.push(Breach::BeyondRange { distance_m: range });
+        }
+        if !self.inclusion.is_empty() && !self.inclusion.iter().any(|z| z.poly.contains(&c)) {
+            out.push(Breach::OutsideInclusion);
+        }
+        for (zone, z) in self.exclusion.iter().enumerate() {
+            if z.near(c, c, 0.0) && z.poly.contains(&c) {
+                out.push(Breach::InsideExclusion { zone });
+            }
+        }
+    }
+
+    fn action_for(&self, b: &Breach) -> FailsafeAction {
+        let a = &self.config.actions;
+        match b {
+            Breach::AboveCeiling { .. } => a.altitude,
+            Breach::BeyondRange { .. }
+            | Breach::OutsideInclusion
+            | Breach::InsideExclusion { .. } => a.fence,
+            Breach::Predicted { .. } => a.predicted,
+            Breach::BatteryReserve { .. } => a.battery_reserve,
+            Breach::BatteryCritical { .. } => a.battery_critical,
+            Breach::GpsLoss => a.gps_loss,
+        }
+    }
+
+    /// The continuous check (call on every position update). Only an airborne vehicle
+    /// breaches. Latches or escalates the failsafe; never clears it.
+    pub fn check(&mut self, state: &VehicleState, now: MissionTime) -> EnvelopeStatus {
+        let mut breaches = Vec::new();
+        if let Some(pct) = state.battery_pct {
+            self.update_drain(pct, now);
+        }
+        if state.airborne() {
+            if let Some(p) = state.position {
+                let c = self.xy(&p.latlon());
+                self.position_breaches(c, p.alt_rel_m, &mut breaches);
+                if breaches.is_empty() {
+                    let v = state.ground_speed();
+                    let d = self.stopping_distance(v);
+                    if v > 0.1 {
+                        let (vn, ve) = (state.velocity_ned_m_s[0], state.velocity_ned_m_s[1]);
+                        let s = coord! { x: c.x + ve / v * d, y: c.y + vn / v * d };
+                        // Vertical: climbing stops after v_up·t + v_up²/(2a).
+                        let vu = -state.velocity_ned_m_s[2];
+                        let alt_stop = p.alt_rel_m
+                            + if vu > 0.0 {
+                                self.stopping_distance(vu)
+                            } else {
+                                0.0
+                            };
+                        let mut predicted = Vec::new();
+                        self.position_breaches(s, alt_stop, &mut predicted);
+                        if let Some(cause) = predicted.into_iter().next() {
+                            breaches.push(Breach::Predicted {
+                                stopping_distance_m: d,
+                                cause: Box::new(cause),
+                            });
+                        }
+                    }
+                }
+                if let Some(pct) = state.battery_pct {
+                    if pct <= self.config.battery_critical_pct {
+                        breaches.push(Breach::BatteryCritical { battery_pct: pct });
+                    } else {
+                        let needed = self.battery_needed_pct(&p);
+                        if pct <= needed {
+                            breaches.push(Breach::BatteryReserve {
+                                battery_pct: pct,
+                                needed_pct: needed,
+                            });
+                        }
+                    }
+                }
+            }
+            if matches!(state.gps_fix, GpsFix::NoFix | GpsFix::Fix2d) {
+                breaches.push(Breach::GpsLoss);
+            }
+        }
+        let mut newly_triggered = None;
+        if let Some((b, action)) = breaches
+            .iter()
+            .map(|b| (b, self.action_for(b)))
+            .max_by_key(|(_, a)| *a)
+        {
+            let escalate = self.failsafe.as_ref().is_none_or(|(cur, _)| action > *cur);
+            if escalate {
+                let reason = format!("{}: {b}", b.kind());
+                self.failsafe = Some((action, reason.clone()));
+                newly_triggered = Some((action, reason));
+            }
+        }
+        EnvelopeStatus {
+            breaches,
+            failsafe: self.failsafe.as_ref().map(|(a, _)| *a),
+            newly_triggered,
+        }
+    }
+
+    /// Clears the latched failsafe (operator resume) if no breach is active now. Battery
+    /// breaches can never be cleared in flight.
+    pub fn clear_failsafe(&mut self, state: &VehicleState, now: MissionTime) -> Result<(), String> {
+        let was = self.failsafe.take();
+        let status = self.check(state, now);
+        if status.breaches.is_empty() {
+            self.failsafe = None;
+            Ok(())
+        } else {
+            self.failsafe = was.or(self.failsafe.take());
+            Err(format!("breach still active: {}", status.breaches[0]))
+        }
+    }
+
+    /// The command that carries out the latched failsafe.
+    pub fn failsafe_command(
+        &self,
+        state: &VehicleState,
+        now: MissionTime,
+    ) -> Option<ApprovedCommand> {
+        let (action, reason) = self.failsafe.as_ref()?;
+        let action = match action {
+            FailsafeAction::Hold => match state.position {
+                Some(at) => Approved::Hold { at },
+                None => Approved::Land,
+            },
+            FailsafeAction::Rtl => Approved::ReturnToLaunch,
+            FailsafeAction::Land => Approved::Land,
+        };
+        Some(ApprovedCommand::new(action, now, reason.clone()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vehicle_state::{Flavour, FlightMode, LandedState, TelemetryUpdate};
+
+    const HOME: GeoPoint = GeoPoint::new(47.3977, 8.5456, 488.0, 0.0);
+
+    fn frame() -> EnuFrame {
+        EnuFrame::new(HOME)
+    }
+    fn at(e: f64, n: f64, u: f64) -> GeoPoint {
+        let mut p = frame().to_geo(&cairn_proto::Enu::new(e, n, u));
+        p.alt_rel_m = u;
+        p
+    }
+    fn square(cx: f64, cy: f64, half: f64) -> GeoPolygon {
+        let f = frame();
+        GeoPolygon::new(
+            [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+                .iter()
+                .map(|(x, y)| {
+                    f.enu_to_latlon(&cairn_proto::Enu::new(cx + x * half, cy + y * half, 0.0))
+                })
+                .collect(),
+        )
+    }
+    fn envelope() -> SafetyEnvelope {
+        let cfg = SafetyConfig {
+            inclusion: vec![square(0.0, 0.0, 500.0)],
+            exclusion: vec![square(200.0, 0.0, 50.0)],
+            ..SafetyConfig::default()
+        };
+        cfg.validate("safety").unwrap();
+        SafetyEnvelope::new(cfg, HOME)
+    }
+    fn flying(p: GeoPoint, vel_ne: (f64, f64), battery: f64) -> VehicleState {
+        let mut s = VehicleState::default();
+        let t = MissionTime::ZERO;
+        s.apply(
+            &TelemetryUpdate::Heartbeat {
+                flavour: Flavour::Px4,
+                mode: FlightMode::Offboard,
+                armed: true,
+            },
+            t,
+        );
+        s.apply(&TelemetryUpdate::Landed(LandedState::InAir), t);
+        s.apply(
+            &TelemetryUpdate::Gps {
+                fix: GpsFix::Fix3d,
+                satellites: 12,
+            },
+            t,
+        );
+        s.apply(
+            &TelemetryUpdate::Battery {
+                remaining_pct: Some(battery),
+                voltage_v: Some(16.0),
+            },
+            t,
+        );
+        s.apply(
+            &TelemetryUpdate::Position {
+                position: p,
+                velocity_ned_m_s: [vel_ne.0, vel_ne.1, 0.0],
+                heading_deg: 0.0,
+            },
+            t,
+        );
+        s
+    }
+
+    #[test]
+    fn target_inside_is_approved_and_outside_refused_with_reason() {
+        let env = envelope();
+        assert!(matches!(
+            env.check_target(&at(100.0, 100.0, 40.0)),
+            TargetDecision::Approved { .. }
+        ));
+        let d = env.check_target(&at(600.0, 0.0, 40.0));
+        assert!(
+            matches!(
+                d,
+                TargetDecision::Refused {
+                    refusal: Refusal::BeyondRange { .. } | Refusal::OutsideInclusion { .. },
+                    ..
+                }
+            ),
+            "{d:?}"
+        );
+        // Within the 10 m margin of the inclusion edge.
+        let d = env.check_target(&at(0.0, 495.0, 40.0));
+        assert!(
+            d.reason().contains("outside the geofence"),
+            "{}",
+            d.reason()
+        );
+        let d = env.check_target(&at(200.0, 0.0, 40.0));
+        assert!(matches!(
+            d,
+            TargetDecision::Refused {
+                refusal: Refusal::InsideExclusion { zone: 0, .. },
+                ..
+            }
+        ));
+        // Near, but outside, the exclusion margin.
+        assert!(env.check_target(&at(200.0, 65.0, 40.0)).target().is_some());
+        assert!(env.check_target(&at(200.0, 55.0, 40.0)).target().is_none());
+    }
+
+    #[test]
+    fn altitude_is_clamped_or_refused_per_policy() {
+        let env = envelope();
+        let d = env.check_target(&at(10.0, 10.0, 200.0));
+        let TargetDecision::Clamped {
+            target,
+            requested_alt_rel_m,
+            reason,
+        } = d
+        else {
+            panic!("{d:?}")
+        };
+        assert_eq!(target.alt_rel_m, 120.0);
+        assert!(
+            (target.alt_amsl_m - (HOME.alt_amsl_m + 120.0)).abs() < 0.1,
+            "{}",
+            target.alt_amsl_m
+        );
+        assert_eq!(requested_alt_rel_m, 200.0);
+        assert!(reason.contains("clamped"));
+        let mut cfg = env.config().clone();
+        cfg.altitude_policy = AltitudePolicy::Refuse;
+        let env = SafetyEnvelope::new(cfg, HOME);
+        assert!(matches!(
+            env.check_target(&at(10.0, 10.0, 200.0)),
+            TargetDecision::Refused {
+                refusal: Refusal::AboveCeiling { .. },
+                ..
+            }
+        ));
+        assert!(matches!(
+            env.check_target(&at(10.0, 10.0, 1.0)),
+            TargetDecision::Refused {
+                refusal: Refusal::BelowFloor { .. },
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn path_through_exclusion_is_refused_even_if_endpoints_are_fine() {
+        let env = envelope();
+        let from = at(0.0, 0.0, 30.0);
+        let r = env.check_path(&from, &[at(400.0, 0.0, 30.0)]).unwrap_err();
+        assert!(
+            matches!(
+                r,
+                Refusal::PathCrossesExclusion {
+                    leg: 0,
+                    zone: 0,
+                    ..
+                }
+            ),
+            "{r:?}"
+        );
+        assert!(r.to_string().contains("crosses exclusion zone 0"));
+        // Around it is fine.
+        let ok = env
+            .check_path(&from, &[at(0.0, 150.0, 30.0), at(400.0, 150.0, 30.0)])
+            .unwrap();
+        assert_eq!(ok.len(), 2);
+        // Second leg refused, named.
+        let r = env
+            .check_path(
+                &from,
+                &[
+                    at(0.0, 150.0, 30.0),
+                    at(400.0, 0.0, 30.0),
+                    at(400.0, -150.0, 30.0),
+                ],
+            )
+            .unwrap_err();
+        assert!(
+            matches!(r, Refusal::PathCrossesExclusion { leg: 1, .. }),
+            "{r:?}"
+        );
+    }
+
+    #[test]
+    fn path_leaving_a_concave_inclusion_is_refused() {
+        let f = frame();
+        let ll = |e: f64, n: f64| f.enu_to_latlon(&cairn_proto::Enu::new(e, n, 0.0));
+        // A U shape: the notch between the arms is outside.
+        let u = GeoPolygon::new(vec![
+            ll(-300.0, -300.0),
+            ll(300.0, -300.0),
+            ll(300.0, 300.0),
+            ll(100.0, 300.0),
+            ll(100.0, -100.0),
+            ll(-100.0, -100.0),
+            ll(-100.0, 300.0),
+            ll(-300.0, 300.0),
+        ]);
+        let env = SafetyEnvelope::new(
+            SafetyConfig {
+                inclusion: vec![u],
+                ..SafetyConfig::default()
+            },
+            HOME,
+        );
+        let from = at(-200.0, 200.0, 30.0);
+        assert!(env.check_target(&at(200.0, 200.0, 30.0)).target().is_some());
+        let r = env
+            .check_path(&from, &[at(200.0, 200.0, 30.0)])
+            .unwrap_err();
+        assert!(
+            matches!(r, Refusal::PathLeavesInclusion { leg: 0, .. }),
+            "{r:?}"
+        );
+        assert!(
+            env.check_path(
+                &from,
+                &[
+                    at(-200.0, -200.0, 30.0),
+                    at(200.0, -200.0, 30.0),
+                    at(200.0, 200.0, 30.0)
+                ]
+            )
+            .is_ok()
+        );
+    }
+
+    #[test]
+    fn predicted_breach_uses_stopping_distance() {
+        let mut env = envelope();
+        // 50 m inside the edge; at 3 m/s stop in 3 m: fine. At 15 m/s stop in 45 m: fine.
+        // At 20 m/s: 10 + 66.7 m > 50 m: predicted breach.
+        let p = at(0.0, 450.0, 30.0);
+        assert!(
+            env.check(&flying(p, (3.0, 0.0), 90.0), MissionTime::ZERO)
+                .breaches
+                .is_empty()
+        );
+        let s = env.check(&flying(p, (20.0, 0.0), 90.0), MissionTime::ZERO);
+        assert!(
+            matches!(s.breaches.as_slice(), [Breach::Predicted { .. }]),
+            "{s:?}"
+        );
+        assert_eq!(s.failsafe, Some(FailsafeAction::Hold));
+        // Flying away from the edge at the same speed is fine (after clearing).
+        assert!(
+            env.clear_failsafe(&flying(p, (-20.0, 0.0), 90.0), MissionTime::ZERO)
+                .is_ok()
+        );
+        assert!(env.failsafe().is_none());
+    }
+
+    #[test]
+    fn failsafe_latches_escalates_and_refuses_mission_commands() {
+        let mut env = envelope();
+        let outside = at(200.0, 0.0, 30.0);
+        let s = env.check(&flying(outside, (0.0, 0.0), 90.0), MissionTime::ZERO);
+        assert_eq!(s.breaches, vec![Breach::InsideExclusion { zone: 0 }]);
+        assert_eq!(s.failsafe, Some(FailsafeAction::Rtl));
+        assert!(s.newly_triggered.is_some());
+        // Back inside: still latched, goto refused until cleared.
+        let inside = flying(at(0.0, 0.0, 30.0), (0.0, 0.0), 90.0);
+        assert_eq!(
+            env.check(&inside, MissionTime::ZERO).failsafe,
+            Some(FailsafeAction::Rtl)
+        );
+        let r = env
+            .approve_goto(&inside, &at(10.0, 0.0, 30.0), 5.0, MissionTime::ZERO)
+            .unwrap_err();
+        assert!(matches!(
+            r,
+            Refusal::FailsafeActive {
+                action: FailsafeAction::Rtl
+            }
+        ));
+        assert_eq!(
+            env.failsafe_command(&inside, MissionTime::ZERO)
+                .map(|c| c.action().clone()),
+            Some(Approved::ReturnToLaunch)
+        );
+        // Critical battery escalates to land; a hold-level breach does not downgrade.
+        let s = env.check(
+            &flying(at(0.0, 0.0, 30.0), (0.0, 0.0), 5.0),
+            MissionTime::ZERO,
+        );
+        assert_eq!(s.failsafe, Some(FailsafeAction::Land));
+        assert!(
+            env.clear_failsafe(
+                &flying(at(0.0, 0.0, 30.0), (0.0, 0.0), 5.0),
+                MissionTime::ZERO
+            )
+            .is_err()
+        );
+        assert!(env.clear_failsafe(&inside, MissionTime::ZERO).is_ok());
+    }
+
+    #[test]
+    fn battery_reserve_includes_energy_to_return_home() {
+        let mut env = envelope();
+        // Near home, 30 % is above reserve (25) + margin (3) + a few seconds of flight.
+        assert!(
+            env.check(
+                &flying(at(10.0, 0.0, 10.0), (0.0, 0.0), 30.0),
+                MissionTime::ZERO
+            )
+            .breaches
+            .is_empty()
+        );
+        // 450 m out and 60 m up: 56 s + 40 s at 2 %/min = 3.2 % more; 30 % is not enough.
+        let far = at(0.0, 450.0, 60.0);
+        let needed = env.battery_needed_pct(&far);
+        assert!(needed > 31.0 && needed < 32.0, "{needed}");
+        let s = env.check(&flying(far, (0.0, 0.0), 30.0), MissionTime::ZERO);
+        assert!(
+            matches!(s.breaches.as_slice(), [Breach::BatteryReserve { .. }]),
+            "{s:?}"
+        );
+        assert_eq!(s.failsafe, Some(FailsafeAction::Rtl));
+    }
+
+    #[test]
+    fn observed_drain_raises_the_estimate() {
+        let mut env = envelope();
+        let p = at(0.0, 450.0, 60.0);
+        let before = env.battery_needed_pct(&p);
+        for (i, pct) in [90.0, 88.0, 86.0].iter().enumerate() {
+            let s = flying(p, (0.0, 0.0), *pct);
+            env.check(&s, MissionTime::from_millis(i as u64 * 10_000));
+        }
+        // 2 % per 10 s = 12 %/min, far above the 2 %/min prior.
+        assert!(env.battery_needed_pct(&p) > before + 10.0);
+    }
+
+    #[test]
+    fn arming_needs_fix_battery_and_position() {
+        let env = envelope();
+        let mut s = flying(at(0.0, 0.0, 0.0), (0.0, 0.0), 95.0);
+        assert!(env.approve_arm(&s, MissionTime::ZERO).is_ok());
+        s.gps_fix = GpsFix::Fix2d;
+        assert!(
+            env.approve_arm(&s, MissionTime::ZERO)
+                .unwrap_err()
+                .to_string()
+                .contains("GPS")
+        );
+        s.gps_fix = GpsFix::Fix3d;
+        s.battery_pct = Some(20.0);
+        assert!(env.approve_arm(&s, MissionTime::ZERO).is_err());
+    }
+
+    #[test]
+    fn config_errors_name_the_field() {
+        let cfg = SafetyConfig {
+            max_alt_rel_m: -1.0,
+            ..SafetyConfig::default()
+        };
+        assert_eq!(
+            cfg.validate("safety").unwrap_err().field,
+            "safety.max_alt_rel_m"
+        );
+        let cfg = SafetyConfig {
+            battery_critical_pct: 30.0,
+            ..SafetyConfig::default()
+        };
+        assert_eq!(
+            cfg.validate("safety").unwrap_err().field,
+            "safety.battery_critical_pct"
+        );
+        let cfg = SafetyConfig {
+            exclusion: vec![GeoPolygon::new(vec![LatLon::new(0.0, 0.0)])],
+            ..SafetyConfig::default()
+        };
+        assert_eq!(
+            cfg.validate("safety").unwrap_err().field,
+            "safety.exclusion[0]"
+        );
+    }
+}
