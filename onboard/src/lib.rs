@@ -1,4 +1,5 @@
 pub mod config;
+pub mod mission;
 pub mod safety;
 pub mod shell;
 pub mod vehicle_state;

@@ -1,0 +1,1488 @@
+//! The mission state machine ([`MissionState`]) and the task executors.
+//!
+//! Sans-IO: inputs are tasks, mission commands, failsafe events, inspect requests and
+//! [`Mission::tick`] with the vehicle state and time; outputs ([`MissionOutput`]) are state
+//! transitions (each with a cause), flight requests (which the agent passes through the
+//! [`SafetyEnvelope`] before anything reaches the flight controller) and task status reports.
+
+use crate::config::FlightConfig;
+use crate::safety::{FailsafeAction, SafetyEnvelope};
+use crate::vehicle_state::{LandedState, VehicleState};
+use cairn_proto::{
+    DroneId, Enu, EnuFrame, GeoPoint, GeoPolygon, GpsFix, LatLon, MissionCommand, MissionTime,
+    SweepPattern, TaskAssignment, TaskId, TaskKind, TaskState, TaskStatus,
+};
+use geo::{Area, BoundingRect, Centroid, Contains, LineString, Polygon, coord};
+use serde::Serialize;
+use std::collections::VecDeque;
+use std::time::Duration;
+
+/// Where the mission stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MissionState {
+    Idle,
+    Preflight,
+    Arming,
+    Takeoff,
+    Transit,
+    ExecutingTask,
+    Inspecting,
+    AwaitingTask,
+    ReturningHome,
+    Landing,
+    Landed,
+    /// The safety envelope (or a link-loss policy) overrides the mission.
+    Failsafe,
+}
+
+impl MissionState {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            MissionState::Idle => "idle",
+            MissionState::Preflight => "preflight",
+            MissionState::Arming => "arming",
+            MissionState::Takeoff => "takeoff",
+            MissionState::Transit => "transit",
+            MissionState::ExecutingTask => "executing_task",
+            MissionState::Inspecting => "inspecting",
+            MissionState::AwaitingTask => "awaiting_task",
+            MissionState::ReturningHome => "returning_home",
+            MissionState::Landing => "landing",
+            MissionState::Landed => "landed",
+            MissionState::Failsafe => "failsafe",
+        }
+    }
+    fn airborne_task_state(&self) -> bool {
+        matches!(
+            self,
+            MissionState::Transit
+                | MissionState::ExecutingTask
+                | MissionState::Inspecting
+                | MissionState::AwaitingTask
+        )
+    }
+}
+
+/// A flight action the mission wants; the agent turns it into an
+/// [`ApprovedCommand`](crate::safety::ApprovedCommand) only if the envelope approves.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum FlightRequest {
+    Arm,
+    Takeoff {
+        alt_rel_m: f64,
+    },
+    Goto {
+        target: GeoPoint,
+        speed_m_s: f64,
+    },
+    /// Hold where the vehicle is.
+    Hold,
+    Land,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum MissionOutput {
+    Transition {
+        from: MissionState,
+        to: MissionState,
+        cause: String,
+    },
+    Request(FlightRequest),
+    TaskStatus(TaskStatus),
+}
+
+/// A task being flown: its route and progress.
+#[derive(Debug, Clone)]
+struct ActiveTask {
+    id: TaskId,
+    route: Vec<GeoPoint>,
+    next: usize,
+    speed_m_s: f64,
+    /// Hold tasks: when the hold ends (None = until the next task).
+    hold_for: Option<Duration>,
+    hold_until: Option<MissionTime>,
+    is_hold: bool,
+    distance_flown_m: f64,
+    area_cap_m2: Option<f64>,
+    last_position: Option<GeoPoint>,
+}
+
+/// A pending Inspect: fly over `point`, hover, then resume.
+#[derive(Debug, Clone)]
+struct Inspection {
+    point: LatLon,
+    resume: MissionState,
+    hover_until: Option<MissionTime>,
+}
+
+/// The mission state machine.
+#[derive(Debug)]
+pub struct Mission {
+    cfg: FlightConfig,
+    drone: DroneId,
+    state: MissionState,
+    started: bool,
+    queue: Vec<TaskAssignment>,
+    current: Option<ActiveTask>,
+    inspection: Option<Inspection>,
+    failsafe: Option<FailsafeAction>,
+    paused: bool,
+    last_goto: Option<(GeoPoint, MissionTime)>,
+    arm_requested_at: Option<MissionTime>,
+    preflight_blocker: Option<String>,
+    out: VecDeque<MissionOutput>,
+}
+
+/// Re-send the current target this often (ArduPilot GUIDED targets are not acknowledged).
+const GOTO_REFRESH: Duration = Duration::from_secs(5);
+const ARM_RETRY: Duration = Duration::from_secs(5);
+
+impl Mission {
+    pub fn new(cfg: FlightConfig, drone: DroneId) -> Self {
+        Self {
+            cfg,
+            drone,
+            state: MissionState::Idle,
+            started: false,
+            queue: Vec::new(),
+            current: None,
+            inspection: None,
+            failsafe: None,
+            paused: false,
+            last_goto: None,
+            arm_requested_at: None,
+            preflight_blocker: None,
+            out: VecDeque::new(),
+        }
+    }
+
+    pub fn state(&self) -> MissionState {
+        self.state
+    }
+    pub fn current_task(&self) -> Option<&TaskId> {
+        self.current.as_ref().map(|t| &t.id)
+    }
+    pub fn queued(&self) -> usize {
+        self.queue.len()
+    }
+    pub fn poll_output(&mut self) -> Option<MissionOutput> {
+        self.out.pop_front()
+    }
+
+    fn transition(&mut self, to: MissionState, cause: impl Into<String>) {
+        if self.state != to {
+            let from = self.state;
+            self.state = to;
+            self.last_goto = None;
+            self.out.push_back(MissionOutput::Transition {
+                from,
+                to,
+                cause: cause.into(),
+            });
+        }
+    }
+
+    fn status(&mut self, task: &TaskId, state: TaskState, t: Option<&ActiveTask>) {
+        let (progress, area, dist) = match t {
+            Some(t) => (
+                progress_of(t),
+                area_of(t, self.cfg.camera_swath_m),
+                t.distance_flown_m,
+            ),
+            None => (0.0, 0.0, 0.0),
+        };
+        let progress = if matches!(state, TaskState::Completed) {
+            1.0
+        } else {
+            progress
+        };
+        self.out.push_back(MissionOutput::TaskStatus(TaskStatus {
+            task: task.clone(),
+            drone: self.drone.clone(),
+            state,
+            progress,
+            area_covered_m2: area,
+            distance_flown_m: dist,
+        }));
+    }
+
+    fn goto(&mut self, target: GeoPoint, speed_m_s: f64, now: MissionTime) {
+        let same = self
+            .last_goto
+            .is_some_and(|(t, at)| t == target && now.since(at) < GOTO_REFRESH);
+        if !same {
+            self.last_goto = Some((target, now));
+            self.out
+                .push_back(MissionOutput::Request(FlightRequest::Goto {
+                    target,
+                    speed_m_s,
+                }));
+        }
+    }
+
+    fn hold(&mut self) {
+        self.last_goto = None;
+        self.out
+            .push_back(MissionOutput::Request(FlightRequest::Hold));
+    }
+
+    /// A task from the GCS: vetted (when home is known) and queued, or started at once when
+    /// it preempts. Tasks the envelope refuses are reported `Rejected` with the reason.
+    pub fn assign(
+        &mut self,
+        task: TaskAssignment,
+        envelope: Option<&SafetyEnvelope>,
+        state: &VehicleState,
+        now: MissionTime,
+    ) {
+        if task.drone != self.drone {
+            let reason = format!("task is addressed to {}, not {}", task.drone, self.drone);
+            self.status(&task.task, TaskState::Rejected { reason }, None);
+            return;
+        }
+        if self.current.as_ref().is_some_and(|c| c.id == task.task)
+            || self.queue.iter().any(|q| q.task == task.task)
+        {
+            return; // a re-delivery of a task we already hold
+        }
+        if let (Some(env), Some(from)) = (envelope, state.position)
+            && let Err(reason) = plan_and_vet(&task.kind, env, &from, &self.cfg)
+        {
+            self.status(&task.task, TaskState::Rejected { reason }, None);
+            return;
+        }
+        self.status(&task.task, TaskState::Accepted, None);
+        if matches!(task.kind, TaskKind::ReturnHome) && task.preempt {
+            self.abort_current("preempted by return home");
+            self.queue.clear();
+            if self.state.airborne_task_state() {
+                self.transition(
+                    MissionState::ReturningHome,
+                    format!("task {} returns home", task.task),
+                );
+            }
+            self.status(&task.task, TaskState::Completed, None);
+            return;
+        }
+        if task.preempt {
+            self.abort_current(&format!("preempted by task {}", task.task));
+            self.queue.insert(0, task);
+        } else {
+            // Stable by priority: higher first, FIFO among equals.
+            let at = self
+                .queue
+                .iter()
+                .position(|q| q.priority < task.priority)
+                .unwrap_or(self.queue.len());
+            self.queue.insert(at, task);
+        }
+        if !self.started && self.cfg.auto_start && self.state == MissionState::Idle {
+            self.start("first task with auto_start");
+        }
+        // Idle in the air, or the current task was just preempted: begin at once.
+        if self.current.is_none()
+            && self.state.airborne_task_state()
+            && self.state != MissionState::Inspecting
+        {
+            self.start_next(envelope, state, now);
+        }
+    }
+
+    fn start(&mut self, cause: &str) {
+        self.started = true;
+        self.transition(MissionState::Preflight, cause.to_string());
+    }
+
+    fn abort_current(&mut self, reason: &str) {
+        if let Some(t) = self.current.take() {
+            let id = t.id.clone();
+            self.status(
+                &id,
+                TaskState::Aborted {
+                    reason: reason.into(),
+                },
+                Some(&t),
+            );
+        }
+        self.inspection = None;
+    }
+
+    /// Starts the highest-priority queued task (re-vetting it from the current position).
+    fn start_next(
+        &mut self,
+        envelope: Option<&SafetyEnvelope>,
+        state: &VehicleState,
+        now: MissionTime,
+    ) {
+        while !self.queue.is_empty() {
+            let task = self.queue.remove(0);
+            if matches!(task.kind, TaskKind::ReturnHome) {
+                self.queue.clear();
+                self.transition(
+                    MissionState::ReturningHome,
+                    format!("task {} returns home", task.task),
+                );
+                self.status(&task.task, TaskState::Completed, None);
+                return;
+            }
+            let (Some(env), Some(from)) = (envelope, state.position) else {
+                self.queue.insert(0, task);
+                return;
+            };
+            match plan_and_vet(&task.kind, env, &from, &self.cfg) {
+                Err(reason) => self.status(&task.task, TaskState::Rejected { reason }, None),
+                Ok(route) => {
+                    let speed = task_speed(&task.kind).unwrap_or(self.cfg.cruise_speed_m_s);
+                    let hold_for = match task.kind {
+                        TaskKind::Hold { duration_s } => duration_s.map(Duration::from_secs_f64),
+                        _ => None,
+                    };
+                    let is_hold = matches!(task.kind, TaskKind::Hold { .. });
+                    let area_cap_m2 = match &task.kind {
+                        TaskKind::AreaSweep { area, .. } => {
+                            Some(polygon_enu(env.frame(), area).unsigned_area())
+                        }
+                        _ => None,
+                    };
+                    let active = ActiveTask {
+                        id: task.task.clone(),
+                        route,
+                        next: 0,
+                        speed_m_s: speed,
+                        hold_for,
+                        hold_until: None,
+                        is_hold,
+                        distance_flown_m: 0.0,
+                        area_cap_m2,
+                        last_position: None,
+                    };
+                    self.status(&task.task, TaskState::Active, Some(&active));
+                    self.current = Some(active);
+                    if is_hold {
+                        self.transition(
+                            MissionState::ExecutingTask,
+                            format!("holding for task {}", task.task),
+                        );
+                        self.hold();
+                    } else {
+                        self.transition(
+                            MissionState::Transit,
+                            format!("task {} started", task.task),
+                        );
+                    }
+                    let _ = now;
+                    return;
+                }
+            }
+        }
+        if self.state != MissionState::AwaitingTask && self.state.airborne_task_state() {
+            self.transition(MissionState::AwaitingTask, "no task queued");
+            self.hold();
+        }
+    }
+
+    /// A mission-level command from the GCS.
+    pub fn command(&mut self, cmd: MissionCommand, _now: MissionTime) {
+        match cmd {
+            MissionCommand::Start => {
+                if matches!(self.state, MissionState::Idle | MissionState::Landed) {
+                    self.start("start command");
+                }
+            }
+            MissionCommand::Pause => {
+                if self.state.airborne_task_state() {
+                    self.paused = true;
+                    self.hold();
+                }
+            }
+            MissionCommand::Resume => {
+                self.paused = false;
+                self.last_goto = None;
+            }
+            MissionCommand::ReturnHome | MissionCommand::Abort => {
+                let why = if cmd == MissionCommand::Abort {
+                    "abort command"
+                } else {
+                    "return-home command"
+                };
+                self.abort_current(why);
+                for t in std::mem::take(&mut self.queue) {
+                    self.status(&t.task, TaskState::Aborted { reason: why.into() }, None);
+                }
+                if self.state.airborne_task_state() || self.state == MissionState::Takeoff {
+                    self.transition(MissionState::ReturningHome, why);
+                } else if matches!(self.state, MissionState::Preflight | MissionState::Arming) {
+                    self.transition(MissionState::Idle, why);
+                }
+            }
+            MissionCommand::Land => {
+                self.abort_current("land command");
+                if self.state != MissionState::Landed && self.state != MissionState::Idle {
+                    self.transition(MissionState::Landing, "land command");
+                    self.out
+                        .push_back(MissionOutput::Request(FlightRequest::Land));
+                }
+            }
+        }
+    }
+
+    /// The envelope (or a link policy) took over: abort the task and stay out of the way.
+    pub fn failsafe(&mut self, action: FailsafeAction, reason: &str) {
+        if self.failsafe.is_some_and(|a| a >= action) && self.state == MissionState::Failsafe {
+            return;
+        }
+        self.failsafe = Some(action);
+        self.abort_current(&format!("failsafe {action}: {reason}"));
+        if !matches!(self.state, MissionState::Landed | MissionState::Idle) {
+            self.transition(
+                MissionState::Failsafe,
+                format!("failsafe {action}: {reason}"),
+            );
+        }
+    }
+
+    pub fn failsafe_active(&self) -> Option<FailsafeAction> {
+        self.failsafe
+    }
+
+    /// The override ended (operator resume with no breach left): hold, then continue the queue.
+    pub fn failsafe_cleared(
+        &mut self,
+        envelope: Option<&SafetyEnvelope>,
+        state: &VehicleState,
+        now: MissionTime,
+    ) {
+        self.failsafe = None;
+        if self.state == MissionState::Failsafe {
+            if state.airborne() {
+                self.transition(MissionState::AwaitingTask, "failsafe cleared");
+                self.hold();
+                self.start_next(envelope, state, now);
+            } else {
+                self.transition(MissionState::Landed, "failsafe cleared on the ground");
+            }
+        }
+    }
+
+    /// Hook for the Local Planner / perception (issues 6, 7): look closer at `point`.
+    pub fn inspect(&mut self, point: LatLon, _now: MissionTime) -> Result<(), String> {
+        if !point.is_valid() {
+            return Err("inspect point is not a valid WGS84 position".into());
+        }
+        match self.state {
+            MissionState::Transit | MissionState::ExecutingTask | MissionState::AwaitingTask => {
+                let resume = self.state;
+                self.inspection = Some(Inspection {
+                    point,
+                    resume,
+                    hover_until: None,
+                });
+                self.transition(
+                    MissionState::Inspecting,
+                    format!("inspect {:.6},{:.6}", point.lat, point.lon),
+                );
+                Ok(())
+            }
+            s => Err(format!("cannot inspect while {}", s.as_str())),
+        }
+    }
+
+    /// Advances the machine with fresh vehicle state.
+    pub fn tick(
+        &mut self,
+        state: &VehicleState,
+        envelope: Option<&SafetyEnvelope>,
+        now: MissionTime,
+    ) {
+        if let Some(t) = self.current.as_mut()
+            && let Some(p) = state.position
+        {
+            if matches!(self.state, MissionState::ExecutingTask) {
+                if let Some(last) = t.last_position {
+                    t.distance_flown_m += last.distance_m(&p);
+                }
+                t.last_position = Some(p);
+            } else {
+                t.last_position = None;
+            }
+        }
+        match self.state {
+            MissionState::Idle | MissionState::Landed => {
+                if self.state == MissionState::Idle && self.cfg.auto_start && !self.queue.is_empty()
+                {
+                    self.start("queued task with auto_start");
+                }
+            }
+            MissionState::Preflight => match preflight_blocker(state, envelope) {
+                Some(why) => {
+                    if self.preflight_blocker.as_deref() != Some(&why) {
+                        self.preflight_blocker = Some(why);
+                    }
+                }
+                None => {
+                    self.preflight_blocker = None;
+                    self.transition(MissionState::Arming, "preflight checks passed");
+                    self.arm_requested_at = Some(now);
+                    self.out
+                        .push_back(MissionOutput::Request(FlightRequest::Arm));
+                }
+            },
+            MissionState::Arming => {
+                if state.armed {
+                    self.transition(MissionState::Takeoff, "armed");
+                    self.out
+                        .push_back(MissionOutput::Request(FlightRequest::Takeoff {
+                            alt_rel_m: self.cfg.takeoff_alt_m,
+                        }));
+                } else if self
+                    .arm_requested_at
+                    .is_none_or(|t| now.since(t) >= ARM_RETRY)
+                {
+                    self.arm_requested_at = Some(now);
+                    self.out
+                        .push_back(MissionOutput::Request(FlightRequest::Arm));
+                }
+            }
+            MissionState::Takeoff => {
+                if let Some(p) = state.position
+                    && p.alt_rel_m >= 0.9 * self.cfg.takeoff_alt_m
+                {
+                    self.transition(MissionState::AwaitingTask, "takeoff altitude reached");
+                    self.hold();
+                    self.start_next(envelope, state, now);
+                } else if !state.armed {
+                    self.transition(MissionState::Arming, "disarmed during takeoff");
+                }
+            }
+            MissionState::Transit | MissionState::ExecutingTask => {
+                if !self.paused {
+                    self.fly_task(state, envelope, now);
+                }
+            }
+            MissionState::Inspecting => self.fly_inspection(state, now),
+            MissionState::AwaitingTask => {
+                if !self.queue.is_empty() && !self.paused {
+                    self.start_next(envelope, state, now);
+                }
+            }
+            MissionState::ReturningHome => {
+                if let (Some(env), Some(p)) = (envelope, state.position) {
+                    let home = env.home();
+                    let mut target = env
+                        .frame()
+                        .to_geo(&Enu::new(0.0, 0.0, self.cfg.return_alt_m));
+                    target.alt_rel_m = self
+                        .cfg
+                        .return_alt_m
+                        .max(p.alt_rel_m.min(self.cfg.return_alt_m));
+                    if p.distance_m(home) <= self.cfg.acceptance_radius_m.max(2.0) {
+                        self.transition(MissionState::Landing, "home reached");
+                        self.out
+                            .push_back(MissionOutput::Request(FlightRequest::Land));
+                    } else {
+                        self.goto(target, self.cfg.cruise_speed_m_s, now);
+                    }
+                }
+                if !state.airborne() && state.armed && matches!(state.landed, LandedState::OnGround)
+                {
+                    self.transition(MissionState::Landed, "on the ground");
+                }
+            }
+            MissionState::Landing | MissionState::Failsafe => {
+                if !state.armed
+                    || (matches!(state.landed, LandedState::OnGround)
+                        && self.state == MissionState::Landing)
+                {
+                    if self.state == MissionState::Failsafe {
+                        if !state.armed && !matches!(self.failsafe, Some(FailsafeAction::Hold)) {
+                            self.transition(MissionState::Landed, "failsafe landing complete");
+                        }
+                    } else {
+                        self.transition(MissionState::Landed, "landed");
+                    }
+                }
+            }
+        }
+    }
+
+    fn fly_task(
+        &mut self,
+        state: &VehicleState,
+        envelope: Option<&SafetyEnvelope>,
+        now: MissionTime,
+    ) {
+        let Some(p) = state.position else { return };
+        let accept = self.cfg.acceptance_radius_m;
+        let Some(t) = self.current.as_mut() else {
+            self.start_next(envelope, state, now);
+            return;
+        };
+        if t.is_hold {
+            let until = *t
+                .hold_until
+                .get_or_insert_with(|| now + t.hold_for.unwrap_or(Duration::MAX / 4));
+            // An indefinite hold ends when another task is queued.
+            if now >= until || (t.hold_for.is_none() && !self.queue.is_empty()) {
+                self.complete_current(envelope, state, now);
+            }
+            return;
+        }
+        let mut reached = None;
+        if let Some(wp) = t.route.get(t.next) {
+            let dz = (wp.alt_rel_m - p.alt_rel_m).abs();
+            if p.distance_m(wp) <= accept && dz <= accept.max(3.0) {
+                reached = Some(t.next);
+                t.next += 1;
+            }
+        }
+        if let Some(i) = reached {
+            if i == 0 && self.state == MissionState::Transit {
+                let id = t.id.clone();
+                self.transition(
+                    MissionState::ExecutingTask,
+                    format!("reached start of task {id}"),
+                );
+            }
+            let snapshot = self.current.clone();
+            if let Some(t) = snapshot.as_ref() {
+                if t.next >= t.route.len() {
+                    self.complete_current(envelope, state, now);
+                    return;
+                }
+                self.status(&t.id, TaskState::Active, Some(t));
+            }
+        }
+        if let Some(t) = self.current.as_ref()
+            && let Some(wp) = t.route.get(t.next).copied()
+        {
+            let speed = t.speed_m_s;
+            self.goto(wp, speed, now);
+        }
+    }
+
+    fn complete_current(
+        &mut self,
+        envelope: Option<&SafetyEnvelope>,
+        state: &VehicleState,
+        now: MissionTime,
+    ) {
+        if let Some(t) = self.current.take() {
+            let id = t.id.clone();
+            self.status(&id, TaskState::Completed, Some(&t));
+        }
+        self.transition(MissionState::AwaitingTask, "task completed");
+        self.hold();
+        self.start_next(envelope, state, now);
+    }
+
+    fn fly_inspection(&mut self, state: &VehicleState, now: MissionTime) {
+        let Some(p) = state.position else { return };
+        let Some(insp) = self.inspection.clone() else {
+            self.transition(MissionState::AwaitingTask, "no inspection pending");
+            return;
+        };
+        let target = GeoPoint::new(insp.point.lat, insp.point.lon, p.alt_amsl_m, p.alt_rel_m);
+        match insp.hover_until {
+            None => {
+                if p.latlon().distance_m(&insp.point) <= self.cfg.acceptance_radius_m {
+                    let until = now + Duration::from_secs_f64(self.cfg.inspect_hold_s);
+                    if let Some(i) = self.inspection.as_mut() {
+                        i.hover_until = Some(until);
+                    }
+                    self.hold();
+                } else {
+                    self.goto(target, self.cfg.cruise_speed_m_s, now);
+                }
+            }
+            Some(until) if now >= until => {
+                self.inspection = None;
+                let back = if self.current.is_some() {
+                    insp.resume
+                } else {
+                    MissionState::AwaitingTask
+                };
+                self.transition(back, "inspection done");
+                if back == MissionState::AwaitingTask {
+                    self.hold();
+                }
+            }
+            Some(_) => {}
+        }
+    }
+}
+
+/// Why the vehicle may not arm yet, if anything.
+fn preflight_blocker(state: &VehicleState, envelope: Option<&SafetyEnvelope>) -> Option<String> {
+    if state.heartbeat_at.is_none() {
+        return Some("no flight-controller heartbeat".into());
+    }
+    if envelope.is_none() || state.home.is_none() {
+        return Some("no home position".into());
+    }
+    if matches!(state.gps_fix, GpsFix::NoFix | GpsFix::Fix2d) {
+        return Some("no 3-D GPS fix".into());
+    }
+    if state.position.is_none() {
+        return Some("no position".into());
+    }
+    if state.battery_pct.is_none() {
+        return Some("no battery telemetry".into());
+    }
+    None
+}
+
+fn task_speed(kind: &TaskKind) -> Option<f64> {
+    match kind {
+        TaskKind::WaypointPath { speed_m_s, .. }
+        | TaskKind::AreaSweep { speed_m_s, .. }
+        | TaskKind::FollowLine { speed_m_s, .. } => *speed_m_s,
+        _ => None,
+    }
+}
+
+fn progress_of(t: &ActiveTask) -> f64 {
+    if t.is_hold {
+        return 0.0;
+    }
+    if t.route.is_empty() {
+        return 1.0;
+    }
+    (t.next as f64 / t.route.len() as f64).clamp(0.0, 1.0)
+}
+
+fn area_of(t: &ActiveTask, swath_m: f64) -> f64 {
+    let a = t.distance_flown_m * swath_m;
+    match t.area_cap_m2 {
+        Some(cap) => a.min(cap),
+        None => a,
+    }
+}
+
+fn polygon_enu(frame: &EnuFrame, p: &GeoPolygon) -> Polygon<f64> {
+    Polygon::new(
+        LineString::new(
+            p.exterior
+                .iter()
+                .map(|ll| {
+                    let e = frame.latlon_to_enu(ll);
+                    coord! { x: e.e, y: e.n }
+                })
+                .collect(),
+        ),
+        vec![],
+    )
+}
+
+fn at(frame: &EnuFrame, e: f64, n: f64, alt_rel_m: f64) -> GeoPoint {
+    let mut g = frame.to_geo(&Enu::new(e, n, alt_rel_m));
+    g.alt_rel_m = alt_rel_m;
+    g
+}
+
+/// Plans the route of a task and has the envelope vet it from `from`.
+pub fn plan_and_vet(
+    kind: &TaskKind,
+    env: &SafetyEnvelope,
+    from: &GeoPoint,
+    cfg: &FlightConfig,
+) -> Result<Vec<GeoPoint>, String> {
+    let route = plan(kind, env.frame(), from, cfg)?;
+    env.check_path(from, &route).map_err(|r| r.to_string())
+}
+
+/// The waypoints that fly a task, in the frame's ENU geometry (altitudes relative to home).
+pub fn plan(
+    kind: &TaskKind,
+    frame: &EnuFrame,
+    from: &GeoPoint,
+    cfg: &FlightConfig,
+) -> Result<Vec<GeoPoint>, String> {
+    match kind {
+        TaskKind::WaypointPath { waypoints, .. } => {
+            if waypoints.is_empty() {
+                return Err("waypoint path has no waypoints".into());
+            }
+            let home_amsl = frame.origin().alt_amsl_m;
+            Ok(waypoints
+                .iter()
+                .map(|w| GeoPoint::new(w.lat, w.lon, home_amsl + w.alt_rel_m, w.alt_rel_m))
+                .collect())
+        }
+        TaskKind::AreaSweep {
+            area,
+            pattern,
+            altitude_rel_m,
+            ..
+        } => {
+            area.check().map_err(|e| format!("sweep area: {e}"))?;
+            let poly = polygon_enu(frame, area);
+            let pts = match pattern {
+                SweepPattern::Lawnmower {
+                    spacing_m,
+                    heading_deg,
+                } => lawnmower(&poly, *spacing_m, *heading_deg)?,
+                SweepPattern::ExpandingSquare { spacing_m } => expanding_square(&poly, *spacing_m)?,
+            };
+            if pts.is_empty() {
+                return Err("sweep pattern has no track inside the area".into());
+            }
+            Ok(pts
+                .into_iter()
+                .map(|(e, n)| at(frame, e, n, *altitude_rel_m))
+                .collect())
+        }
+        TaskKind::Orbit {
+            center,
+            radius_m,
+            altitude_rel_m,
+            turns,
+        } => {
+            if !(radius_m.is_finite() && *radius_m > 0.0 && turns.is_finite() && *turns > 0.0) {
+                return Err("orbit needs a positive radius and number of turns".into());
+            }
+            let c = frame.latlon_to_enu(center);
+            let f = frame.latlon_to_enu(&from.latlon());
+            let start = (f.n - c.n).atan2(f.e - c.e);
+            let steps = ((turns * 24.0).ceil() as usize).clamp(3, 2400);
+            Ok((0..=steps)
+                .map(|i| {
+                    let a = start + i as f64 / 24.0 * std::f64::consts::TAU;
+                    at(
+                        frame,
+                        c.e + radius_m * a.cos(),
+                        c.n + radius_m * a.sin(),
+                        *altitude_rel_m,
+                    )
+                })
+                .collect())
+        }
+        TaskKind::FollowLine {
+            line,
+            altitude_rel_m,
+            offsets_m,
+            ..
+        } => {
+            if line.len() < 2 {
+                return Err("line needs at least 2 points".into());
+            }
+            let pts: Vec<(f64, f64)> = line
+                .iter()
+                .map(|ll| {
+                    let e = frame.latlon_to_enu(ll);
+                    (e.e, e.n)
+                })
+                .collect();
+            let offsets: &[f64] = if offsets_m.is_empty() {
+                &[0.0]
+            } else {
+                offsets_m
+            };
+            let mut out = Vec::new();
+            for (k, off) in offsets.iter().enumerate() {
+                let mut pass = offset_polyline(&pts, *off);
+                if k % 2 == 1 {
+                    pass.reverse();
+                }
+                out.extend(
+                    pass.into_iter()
+                        .map(|(e, n)| at(frame, e, n, *altitude_rel_m)),
+                );
+            }
+            Ok(out)
+        }
+        TaskKind::Hold { .. } => Ok(Vec::new()),
+        TaskKind::ReturnHome => {
+            let _ = cfg;
+            Ok(vec![at(frame, 0.0, 0.0, cfg.return_alt_m)])
+        }
+    }
+}
+
+/// A polyline shifted `off` metres to the right of its direction of travel.
+fn offset_polyline(pts: &[(f64, f64)], off: f64) -> Vec<(f64, f64)> {
+    let n = pts.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = if i + 1 < n {
+                (pts[i], pts[i + 1])
+            } else {
+                (pts[i - 1], pts[i])
+            };
+            let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+            let len = dx.hypot(dy).max(1e-9);
+            // Right of (dx, dy) in ENU is (dy, -dx).
+            (pts[i].0 + off * dy / len, pts[i].1 - off * dx / len)
+        })
+        .collect()
+}
+
+/// Parallel tracks `spacing` apart along bearing `heading_deg`, serpentine, clipped to the
+/// polygon and inset by half a spacing at the ends.
+fn lawnmower(
+    poly: &Polygon<f64>,
+    spacing: f64,
+    heading_deg: f64,
+) -> Result<Vec<(f64, f64)>, String> {
+    if !(spacing.is_finite() && spacing >= 1.0) {
+        return Err(format!("sweep spacing {spacing} m is below 1 m"));
+    }
+    // Rotate so the tracks run along +x: track direction (sin h, cos h) in ENU maps to x.
+    let h = heading_deg.to_radians();
+    let (ux, uy) = (h.sin(), h.cos());
+    let to_local = |x: f64, y: f64| (x * ux + y * uy, -x * uy + y * ux);
+    let to_world = |a: f64, b: f64| (a * ux - b * uy, a * uy + b * ux);
+    let ring: Vec<(f64, f64)> = poly
+        .exterior()
+        .coords()
+        .map(|c| to_local(c.x, c.y))
+        .collect();
+    let (ymin, ymax) = ring.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+        (lo.min(p.1), hi.max(p.1))
+    });
+    let tracks = ((ymax - ymin) / spacing).floor() as usize + 1;
+    if tracks > 2000 {
+        return Err(format!(
+            "sweep would need {tracks} tracks; spacing too small for the area"
+        ));
+    }
+    let mut out = Vec::new();
+    for k in 0..tracks {
+        let y = ymin + spacing * (k as f64 + 0.5);
+        if y > ymax {
+            break;
+        }
+        let mut xs: Vec<f64> = ring
+            .windows(2)
+            .filter_map(|w| {
+                let (a, b) = (w[0], w[1]);
+                if (a.1 <= y) != (b.1 <= y) {
+                    Some(a.0 + (y - a.1) / (b.1 - a.1) * (b.0 - a.0))
+                } else {
+                    None
+                }
+            })
+            .collect();
+        xs.sort_by(f64::total_cmp);
+        let mut segs: Vec<(f64, f64)> = xs
+            .chunks_exact(2)
+            .filter_map(|c| {
+                let inset = (spacing / 2.0).min((c[1] - c[0]) / 2.0);
+                (c[1] - c[0] > 1.0).then_some((c[0] + inset, c[1] - inset))
+            })
+            .collect();
+        if k % 2 == 1 {
+            segs.reverse();
+            for s in segs.iter_mut() {
+                *s = (s.1, s.0);
+            }
+        }
+        for (x0, x1) in segs {
+            out.push(to_world(x0, y));
+            out.push(to_world(x1, y));
+        }
+    }
+    Ok(out)
+}
+
+/// A square spiral outward from the centroid (legs s, s, 2s, 2s, ...), keeping only the
+/// corners that lie inside the polygon.
+fn expanding_square(poly: &Polygon<f64>, spacing: f64) -> Result<Vec<(f64, f64)>, String> {
+    if !(spacing.is_finite() && spacing >= 1.0) {
+        return Err(format!("sweep spacing {spacing} m is below 1 m"));
+    }
+    let c = poly.centroid().ok_or("sweep area has no centroid")?;
+    let bb = poly.bounding_rect().ok_or("sweep area is empty")?;
+    let reach = (bb.width().max(bb.height())) * 0.75 + spacing;
+    let (mut x, mut y) = (c.x(), c.y());
+    let mut out = Vec::new();
+    if poly.contains(&geo::Point::new(x, y)) {
+        out.push((x, y));
+    }
+    let dirs = [(0.0, 1.0), (1.0, 0.0), (0.0, -1.0), (-1.0, 0.0)];
+    let mut leg = 0usize;
+    loop {
+        let len = spacing * ((leg / 2) + 1) as f64;
+        if len > 2.0 * reach || leg > 4000 {
+            break;
+        }
+        let (dx, dy) = dirs[leg % 4];
+        x += dx * len;
+        y += dy * len;
+        if poly.contains(&geo::Point::new(x, y)) {
+            out.push((x, y));
+        }
+        leg += 1;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::safety::SafetyConfig;
+    use crate::vehicle_state::{Flavour, FlightMode, TelemetryUpdate};
+    use cairn_proto::Strategy;
+
+    const HOME: GeoPoint = GeoPoint::new(47.3977, 8.5456, 488.0, 0.0);
+
+    fn frame() -> EnuFrame {
+        EnuFrame::new(HOME)
+    }
+    fn p(e: f64, n: f64, u: f64) -> GeoPoint {
+        at(&frame(), e, n, u)
+    }
+    fn square(cx: f64, cy: f64, half: f64) -> GeoPolygon {
+        let f = frame();
+        GeoPolygon::new(
+            [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+                .iter()
+                .map(|(x, y)| f.enu_to_latlon(&Enu::new(cx + x * half, cy + y * half, 0.0)))
+                .collect(),
+        )
+    }
+    fn drone() -> DroneId {
+        DroneId::new("uav-1").unwrap()
+    }
+    fn env() -> SafetyEnvelope {
+        SafetyEnvelope::new(
+            SafetyConfig {
+                inclusion: vec![square(0.0, 0.0, 600.0)],
+                exclusion: vec![square(300.0, 0.0, 50.0)],
+                ..SafetyConfig::default()
+            },
+            HOME,
+        )
+    }
+    fn task(id: &str, kind: TaskKind) -> TaskAssignment {
+        TaskAssignment {
+            task: TaskId::new(id).unwrap(),
+            drone: drone(),
+            kind,
+            priority: 1,
+            strategy: Some(Strategy::Trail),
+            rationale: "test".into(),
+            preempt: false,
+        }
+    }
+
+    /// A kinematic stand-in for the vehicle: flies straight at the last goto.
+    struct Toy {
+        s: VehicleState,
+        target: Option<GeoPoint>,
+    }
+    impl Toy {
+        fn new() -> Self {
+            let mut s = VehicleState::default();
+            let t = MissionTime::ZERO;
+            s.apply(
+                &TelemetryUpdate::Heartbeat {
+                    flavour: Flavour::ArduPilot,
+                    mode: FlightMode::Guided,
+                    armed: false,
+                },
+                t,
+            );
+            s.apply(
+                &TelemetryUpdate::Gps {
+                    fix: GpsFix::Fix3d,
+                    satellites: 10,
+                },
+                t,
+            );
+            s.apply(
+                &TelemetryUpdate::Battery {
+                    remaining_pct: Some(95.0),
+                    voltage_v: None,
+                },
+                t,
+            );
+            s.apply(&TelemetryUpdate::Home(HOME), t);
+            s.apply(&TelemetryUpdate::Landed(LandedState::OnGround), t);
+            s.apply(
+                &TelemetryUpdate::Position {
+                    position: HOME,
+                    velocity_ned_m_s: [0.0; 3],
+                    heading_deg: 0.0,
+                },
+                t,
+            );
+            Self { s, target: None }
+        }
+        fn obey(&mut self, out: &MissionOutput, log: &mut Vec<MissionOutput>) {
+            log.push(out.clone());
+            if let MissionOutput::Request(r) = out {
+                match r {
+                    FlightRequest::Arm => self.s.armed = true,
+                    FlightRequest::Takeoff { alt_rel_m } => {
+                        self.s.landed = LandedState::InAir;
+                        self.target = Some(p(0.0, 0.0, *alt_rel_m));
+                    }
+                    FlightRequest::Goto { target, .. } => self.target = Some(*target),
+                    FlightRequest::Hold => self.target = self.s.position,
+                    FlightRequest::Land => {
+                        let pos = self.s.position.unwrap();
+                        self.target = Some(GeoPoint::new(pos.lat, pos.lon, HOME.alt_amsl_m, 0.0));
+                    }
+                }
+            }
+        }
+        fn step(&mut self, dt: f64) {
+            let (Some(t), Some(pos)) = (self.target, self.s.position) else {
+                return;
+            };
+            let f = frame();
+            let (a, b) = (f.to_enu(&pos), f.to_enu(&t));
+            let d = ((b.e - a.e).powi(2) + (b.n - a.n).powi(2) + (b.u - a.u).powi(2)).sqrt();
+            let step = (8.0 * dt).min(d);
+            let k = if d > 1e-9 { step / d } else { 0.0 };
+            let np = p(
+                a.e + (b.e - a.e) * k,
+                a.n + (b.n - a.n) * k,
+                a.u + (b.u - a.u) * k,
+            );
+            self.s.position = Some(np);
+            if np.alt_rel_m < 0.2 && self.s.landed == LandedState::InAir && t.alt_rel_m < 0.2 {
+                self.s.landed = LandedState::OnGround;
+                self.s.armed = false;
+            }
+        }
+    }
+
+    fn fly(
+        m: &mut Mission,
+        toy: &mut Toy,
+        env: &SafetyEnvelope,
+        secs: f64,
+        t0: &mut u64,
+        log: &mut Vec<MissionOutput>,
+    ) {
+        let steps = (secs * 10.0) as u64;
+        for _ in 0..steps {
+            *t0 += 100;
+            let now = MissionTime::from_millis(*t0);
+            toy.step(0.1);
+            m.tick(&toy.s, Some(env), now);
+            while let Some(o) = m.poll_output() {
+                toy.obey(&o, log);
+            }
+        }
+    }
+
+    fn transitions(log: &[MissionOutput]) -> Vec<MissionState> {
+        log.iter()
+            .filter_map(|o| {
+                if let MissionOutput::Transition { to, .. } = o {
+                    Some(*to)
+                } else {
+                    None
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn full_mission_takeoff_waypoints_hold_return_land() {
+        let env = env();
+        let mut m = Mission::new(FlightConfig::default(), drone());
+        let mut toy = Toy::new();
+        let mut log = Vec::new();
+        let mut t = 0;
+        m.assign(
+            task(
+                "t1",
+                TaskKind::WaypointPath {
+                    waypoints: vec![p(100.0, 0.0, 30.0), p(100.0, 100.0, 40.0)],
+                    speed_m_s: Some(6.0),
+                },
+            ),
+            Some(&env),
+            &toy.s,
+            MissionTime::ZERO,
+        );
+        m.assign(
+            task("t2", TaskKind::ReturnHome),
+            Some(&env),
+            &toy.s,
+            MissionTime::ZERO,
+        );
+        fly(&mut m, &mut toy, &env, 200.0, &mut t, &mut log);
+        let tr = transitions(&log);
+        use MissionState::*;
+        assert_eq!(
+            tr,
+            vec![
+                Preflight,
+                Arming,
+                Takeoff,
+                AwaitingTask,
+                Transit,
+                ExecutingTask,
+                AwaitingTask,
+                ReturningHome,
+                Landing,
+                Landed
+            ],
+            "{log:#?}"
+        );
+        // Every transition has a cause.
+        assert!(
+            log.iter()
+                .all(|o| !matches!(o, MissionOutput::Transition { cause, .. } if cause.is_empty()))
+        );
+        let done = log.iter().find_map(|o| match o {
+            MissionOutput::TaskStatus(s)
+                if s.task.as_str() == "t1" && s.state == TaskState::Completed =>
+            {
+                Some(s.clone())
+            }
+            _ => None,
+        });
+        let done = done.expect("t1 completed");
+        assert_eq!(done.progress, 1.0);
+        assert!(
+            done.distance_flown_m > 95.0 && done.distance_flown_m < 120.0,
+            "{}",
+            done.distance_flown_m
+        );
+    }
+
+    #[test]
+    fn task_crossing_exclusion_is_rejected_with_reason() {
+        let env = env();
+        let mut m = Mission::new(FlightConfig::default(), drone());
+        let toy = Toy::new();
+        m.assign(
+            task(
+                "t9",
+                TaskKind::WaypointPath {
+                    waypoints: vec![p(500.0, 0.0, 30.0)],
+                    speed_m_s: None,
+                },
+            ),
+            Some(&env),
+            &toy.s,
+            MissionTime::ZERO,
+        );
+        let reason = std::iter::from_fn(|| m.poll_output())
+            .find_map(|o| match o {
+                MissionOutput::TaskStatus(TaskStatus {
+                    state: TaskState::Rejected { reason },
+                    ..
+                }) => Some(reason),
+                _ => None,
+            })
+            .expect("rejected");
+        assert!(reason.contains("exclusion zone 0"), "{reason}");
+        assert_eq!(m.queued(), 0);
+    }
+
+    #[test]
+    fn lawnmower_covers_the_area_inside_the_polygon() {
+        let f = frame();
+        let area = square(-200.0, 200.0, 100.0);
+        let kind = TaskKind::AreaSweep {
+            area: area.clone(),
+            pattern: SweepPattern::Lawnmower {
+                spacing_m: 40.0,
+                heading_deg: 0.0,
+            },
+            altitude_rel_m: 40.0,
+            speed_m_s: None,
+        };
+        let route = plan(&kind, &f, &HOME, &FlightConfig::default()).unwrap();
+        // 200 m wide / 40 m = 5 tracks, 2 points each, all inside.
+        assert_eq!(route.len(), 10);
+        let poly = polygon_enu(&f, &area);
+        for w in &route {
+            let e = f.latlon_to_enu(&w.latlon());
+            assert!(poly.contains(&geo::Point::new(e.e, e.n)), "{e:?}");
+            assert_eq!(w.alt_rel_m, 40.0);
+        }
+        // Heading 0 = tracks run north-south: first track's ends differ in northing.
+        let (a, b) = (
+            f.latlon_to_enu(&route[0].latlon()),
+            f.latlon_to_enu(&route[1].latlon()),
+        );
+        assert!(
+            (a.e - b.e).abs() < 1e-6 && (b.n - a.n).abs() > 150.0,
+            "{a:?} {b:?}"
+        );
+        let sq = TaskKind::AreaSweep {
+            area,
+            pattern: SweepPattern::ExpandingSquare { spacing_m: 30.0 },
+            altitude_rel_m: 40.0,
+            speed_m_s: None,
+        };
+        let route = plan(&sq, &f, &HOME, &FlightConfig::default()).unwrap();
+        assert!(route.len() >= 10, "{}", route.len());
+    }
+
+    #[test]
+    fn sweep_reports_area_covered_capped_by_polygon() {
+        let env = env();
+        let mut m = Mission::new(FlightConfig::default(), drone());
+        let mut toy = Toy::new();
+        let mut log = Vec::new();
+        let mut t = 0;
+        let area = square(-200.0, 200.0, 60.0);
+        m.assign(
+            task(
+                "s1",
+                TaskKind::AreaSweep {
+                    area,
+                    pattern: SweepPattern::Lawnmower {
+                        spacing_m: 30.0,
+                        heading_deg: 90.0,
+                    },
+                    altitude_rel_m: 30.0,
+                    speed_m_s: None,
+                },
+            ),
+            Some(&env),
+            &toy.s,
+            MissionTime::ZERO,
+        );
+        fly(&mut m, &mut toy, &env, 300.0, &mut t, &mut log);
+        let done = log
+            .iter()
+            .find_map(|o| match o {
+                MissionOutput::TaskStatus(s) if s.state == TaskState::Completed => Some(s.clone()),
+                _ => None,
+            })
+            .expect("sweep completed");
+        assert!(
+            done.area_covered_m2 > 10_000.0 && done.area_covered_m2 <= 14_400.0 + 1.0,
+            "{}",
+            done.area_covered_m2
+        );
+    }
+
+    #[test]
+    fn failsafe_aborts_the_task_and_overrides() {
+        let env = env();
+        let mut m = Mission::new(FlightConfig::default(), drone());
+        let mut toy = Toy::new();
+        let mut log = Vec::new();
+        let mut t = 0;
+        m.assign(
+            task(
+                "t1",
+                TaskKind::WaypointPath {
+                    waypoints: vec![p(0.0, 400.0, 30.0)],
+                    speed_m_s: None,
+                },
+            ),
+            Some(&env),
+            &toy.s,
+            MissionTime::ZERO,
+        );
+        fly(&mut m, &mut toy, &env, 20.0, &mut t, &mut log);
+        assert_eq!(m.state(), MissionState::Transit);
+        m.failsafe(FailsafeAction::Rtl, "battery_reserve");
+        assert_eq!(m.state(), MissionState::Failsafe);
+        let aborted = std::iter::from_fn(|| m.poll_output()).any(|o| {
+            matches!(
+                o,
+                MissionOutput::TaskStatus(TaskStatus {
+                    state: TaskState::Aborted { .. },
+                    ..
+                })
+            )
+        });
+        assert!(aborted);
+        // No flight requests come from the mission while in failsafe.
+        fly(&mut m, &mut toy, &env, 5.0, &mut t, &mut log);
+        let n = log.len();
+        fly(&mut m, &mut toy, &env, 5.0, &mut t, &mut log);
+        assert_eq!(log.len(), n);
+    }
+
+    #[test]
+    fn inspect_hovers_then_resumes_the_task() {
+        let env = env();
+        let mut cfg = FlightConfig::default();
+        cfg.inspect_hold_s = 3.0;
+        let mut m = Mission::new(cfg, drone());
+        let mut toy = Toy::new();
+        let mut log = Vec::new();
+        let mut t = 0;
+        m.assign(
+            task(
+                "t1",
+                TaskKind::WaypointPath {
+                    waypoints: vec![p(0.0, 300.0, 30.0)],
+                    speed_m_s: None,
+                },
+            ),
+            Some(&env),
+            &toy.s,
+            MissionTime::ZERO,
+        );
+        fly(&mut m, &mut toy, &env, 15.0, &mut t, &mut log);
+        assert_eq!(m.state(), MissionState::Transit);
+        m.inspect(p(-50.0, 50.0, 0.0).latlon(), MissionTime::from_millis(t))
+            .unwrap();
+        fly(&mut m, &mut toy, &env, 30.0, &mut t, &mut log);
+        let tr = transitions(&log);
+        let i = tr
+            .iter()
+            .position(|s| *s == MissionState::Inspecting)
+            .unwrap();
+        assert_eq!(tr[i + 1], MissionState::Transit);
+        fly(&mut m, &mut toy, &env, 60.0, &mut t, &mut log);
+        assert_eq!(m.state(), MissionState::AwaitingTask);
+    }
+
+    #[test]
+    fn tasks_for_other_drones_and_orbits_and_lines() {
+        let env = env();
+        let mut m = Mission::new(FlightConfig::default(), drone());
+        let toy = Toy::new();
+        let mut other = task(
+            "x",
+            TaskKind::Hold {
+                duration_s: Some(1.0),
+            },
+        );
+        other.drone = DroneId::new("uav-2").unwrap();
+        m.assign(other, Some(&env), &toy.s, MissionTime::ZERO);
+        assert!(matches!(
+            m.poll_output(),
+            Some(MissionOutput::TaskStatus(TaskStatus {
+                state: TaskState::Rejected { .. },
+                ..
+            }))
+        ));
+        let f = frame();
+        let orbit = TaskKind::Orbit {
+            center: p(-100.0, -100.0, 0.0).latlon(),
+            radius_m: 30.0,
+            altitude_rel_m: 25.0,
+            turns: 1.0,
+        };
+        let r = plan(&orbit, &f, &HOME, &FlightConfig::default()).unwrap();
+        assert_eq!(r.len(), 25);
+        for w in &r {
+            let d = w.latlon().distance_m(&p(-100.0, -100.0, 0.0).latlon());
+            assert!((d - 30.0).abs() < 0.5, "{d}");
+        }
+        let line = TaskKind::FollowLine {
+            line: vec![p(0.0, 0.0, 0.0).latlon(), p(0.0, 200.0, 0.0).latlon()],
+            altitude_rel_m: 30.0,
+            offsets_m: vec![-20.0, 20.0],
+            speed_m_s: None,
+        };
+        let r = plan(&line, &f, &HOME, &FlightConfig::default()).unwrap();
+        assert_eq!(r.len(), 4);
+        let e0 = f.latlon_to_enu(&r[0].latlon());
+        let e2 = f.latlon_to_enu(&r[2].latlon());
+        // Line runs north: right is east; -20 is west; second pass east and reversed.
+        assert!(
+            (e0.e + 20.0).abs() < 0.01 && (e2.e - 20.0).abs() < 0.01 && e2.n > 199.0,
+            "{e0:?} {e2:?}"
+        );
+    }
+}
