@@ -6,3 +6,4 @@
 
 pub mod belief;
 pub mod context;
+pub mod guardrails;
