@@ -17,6 +17,7 @@ fn main() {
         let mut names: Vec<String> = std::fs::read_dir(&path)
             .map(|rd| {
                 rd.filter_map(|e| e.ok())
+                    .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
                     .map(|e| e.file_name().to_string_lossy().into_owned())
                     .collect()
             })

@@ -44,7 +44,8 @@ impl KnowledgeBase {
                     source,
                 })?;
                 let name = e.file_name().to_string_lossy().into_owned();
-                if is_data_file(sub, &name) {
+                let is_file = e.file_type().is_ok_and(|t| t.is_file());
+                if is_file && is_data_file(sub, &name) {
                     names.push(name);
                 }
             }

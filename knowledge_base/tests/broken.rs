@@ -1,5 +1,8 @@
 //! Deliberately broken data files: each error names the file, the entry and the field.
 
+// Tests may unwrap: a panic is a failure with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::path::Path;
 
 use cairn_kb::{KbError, KnowledgeBase};
@@ -14,6 +17,9 @@ fn copy_kb() -> tempfile::TempDir {
         std::fs::create_dir_all(tmp.path().join(d)).unwrap();
         for e in std::fs::read_dir(src.join(d)).unwrap() {
             let e = e.unwrap();
+            if !e.file_type().unwrap().is_file() {
+                continue;
+            }
             std::fs::copy(e.path(), tmp.path().join(d).join(e.file_name())).unwrap();
         }
     }

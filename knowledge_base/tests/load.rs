@@ -1,5 +1,8 @@
 //! The shipped knowledge base loads, is complete, and matches its folder.
 
+// Tests may unwrap: a panic is a failure with its message.
+#![allow(clippy::unwrap_used)]
+
 use cairn_kb::{KnowledgeBase, Stage};
 
 fn kb_dir() -> std::path::PathBuf {

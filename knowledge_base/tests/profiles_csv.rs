@@ -1,6 +1,9 @@
 //! Profile numbers against their source tables, `shared/data/isrid_distance_rings.csv` and
 //! `shared/data/find_locations.csv` (Koester 2008 / ISRID).
 
+// Tests may unwrap: a panic is a failure with its message.
+#![allow(clippy::unwrap_used)]
+
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
