@@ -1,3 +1,4 @@
+pub mod autopilot;
 pub mod config;
 pub mod mission;
 pub mod safety;

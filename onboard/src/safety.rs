@@ -417,6 +417,22 @@ impl ApprovedCommand {
     }
 }
 
+/// A mission (waypoint list) the envelope vetted leg by leg, for upload to the autopilot.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ApprovedMission {
+    waypoints: Vec<GeoPoint>,
+    approved_at: MissionTime,
+}
+
+impl ApprovedMission {
+    pub fn waypoints(&self) -> &[GeoPoint] {
+        &self.waypoints
+    }
+    pub fn approved_at(&self) -> MissionTime {
+        self.approved_at
+    }
+}
+
 /// One way the vehicle is (or is about to be) outside the envelope.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -777,6 +793,23 @@ impl SafetyEnvelope {
             ),
             decision,
         ))
+    }
+
+    /// Vets a whole waypoint mission from `from` for upload to the flight controller.
+    pub fn approve_mission(
+        &self,
+        from: &GeoPoint,
+        waypoints: &[GeoPoint],
+        now: MissionTime,
+    ) -> Result<ApprovedMission, Refusal> {
+        if let Some((action, _)) = &self.failsafe {
+            return Err(Refusal::FailsafeActive { action: *action });
+        }
+        let waypoints = self.check_path(from, waypoints)?;
+        Ok(ApprovedMission {
+            waypoints,
+            approved_at: now,
+        })
     }
 
     /// Preflight: arming needs a 3-D fix, a position inside the envelope and battery above the reserve.
