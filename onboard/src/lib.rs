@@ -1,5 +1,24 @@
+//! `cairn-onboard`: the agent that runs on each drone's companion computer.
+//!
+//! Sans-IO cores (DESIGN.md principle 1), each a state machine that takes inputs and the
+//! mission time and returns outputs:
+//! - [`safety`]: the hard [`safety::SafetyEnvelope`], the only maker of
+//!   [`safety::ApprovedCommand`].
+//! - [`vehicle_state`]: typed state from telemetry, with staleness.
+//! - [`mission`]: the [`mission::MissionState`] machine and the task executors.
+//! - [`autopilot`]: the MAVLink protocol (PX4 / ArduPilot modes, commands, mission upload,
+//!   link loss).
+//! - [`gcs_link`]: store-and-forward outbox, de-duplication and GCS-link-loss policy.
+//! - [`agent`]: wires the cores together.
+//!
+//! Thin shells: [`shell`] (tokio: MAVLink over UDP/TCP/serial, MQTT via rumqttc, the journal
+//! file and the flight log), [`flight_log`] (MCAP), [`config`] (TOML).
+
+pub mod agent;
 pub mod autopilot;
 pub mod config;
+pub mod flight_log;
+pub mod gcs_link;
 pub mod mission;
 pub mod safety;
 pub mod shell;

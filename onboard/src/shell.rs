@@ -1,4 +1,26 @@
-//! Thin IO shells (tokio): MAVLink transport, MQTT client, journal file, flight log file.
+//! Thin IO shells (tokio) around the sans-IO [`Agent`]: the MAVLink transport (UDP, TCP,
+//! serial through the `mavlink` crate, on a reader thread), the MQTT client (rumqttc, last
+//! will = Presence offline), the store-and-forward journal file (append + fsync before
+//! publishing, replay on restart) and the MCAP flight log. The mission clock is monotonic
+//! time since start, times `clock_speedup`.
+
+use crate::agent::{Agent, AgentStats, MqttPublish};
+use crate::config::OnboardConfig;
+use crate::flight_log::FlightLog;
+use crate::gcs_link::{JournalOp, OutboxRecord, replay_journal};
+use crate::mission::MissionState;
+use crate::vehicle_state::VehicleState;
+use cairn_proto::{ClueReport, LatLon, MessageId, MissionTime};
+use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::error::MessageReadError;
+use mavlink::{MavConnection, MavHeader};
+use rumqttc::{AsyncClient, Event, LastWill, MqttOptions, Packet, QoS};
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::{mpsc, oneshot};
 
 /// Normalises a connection string to the `mavlink` crate's form (`tcp:` means `tcpout:`),
 /// or says why it is not one.
@@ -24,4 +46,500 @@ pub fn mavlink_address(url: &str) -> Result<String, String> {
         ));
     }
     Ok(format!("{scheme}:{rest}"))
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ShellError {
+    #[error("config: {0}")]
+    Config(#[from] crate::config::ConfigError),
+    #[error("journal `{path}`: {source}")]
+    Journal {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    FlightLog(#[from] crate::flight_log::FlightLogError),
+    #[error("MAVLink: {0}")]
+    Mavlink(String),
+}
+
+/// The mission clock: monotonic, scaled for a sped-up simulator.
+#[derive(Debug, Clone, Copy)]
+pub struct Clock {
+    start: Instant,
+    speedup: f64,
+}
+
+impl Clock {
+    pub fn new(speedup: f64) -> Self {
+        Self {
+            start: Instant::now(),
+            speedup,
+        }
+    }
+    pub fn now(&self) -> MissionTime {
+        MissionTime::from_secs_f64(self.start.elapsed().as_secs_f64() * self.speedup)
+    }
+    /// Real time until mission time `t`.
+    pub fn until(&self, t: MissionTime) -> Duration {
+        Duration::from_secs_f64(t.since(self.now()).as_secs_f64() / self.speedup)
+    }
+}
+
+/// The append-only store-and-forward journal (`outbox.journal`).
+pub struct Journal {
+    path: PathBuf,
+    file: File,
+    acks_since_compact: usize,
+}
+
+impl Journal {
+    /// Opens (creating) the journal in `dir`, returns it and the records still unacknowledged.
+    /// The file is compacted to just those records (write, fsync, rename).
+    pub fn open(dir: &Path) -> Result<(Journal, Vec<OutboxRecord>), ShellError> {
+        let err = |path: &Path, source| ShellError::Journal {
+            path: path.display().to_string(),
+            source,
+        };
+        std::fs::create_dir_all(dir).map_err(|e| err(dir, e))?;
+        let path = dir.join("outbox.journal");
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(err(&path, e)),
+        };
+        let (pending, bad) = replay_journal(&text);
+        if bad > 0 {
+            tracing::warn!(bad, path = %path.display(), "journal had unreadable lines (torn write?)");
+        }
+        Self::rewrite(&path, &pending).map_err(|e| err(&path, e))?;
+        let file = OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(&path)
+            .map_err(|e| err(&path, e))?;
+        Ok((
+            Journal {
+                path,
+                file,
+                acks_since_compact: 0,
+            },
+            pending,
+        ))
+    }
+
+    fn rewrite(path: &Path, pending: &[OutboxRecord]) -> std::io::Result<()> {
+        let tmp = path.with_extension("journal.tmp");
+        let mut f = File::create(&tmp)?;
+        for r in pending {
+            let line = serde_json::to_string(&JournalOp::Put { record: r.clone() })
+                .map_err(std::io::Error::other)?;
+            writeln!(f, "{line}")?;
+        }
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)?;
+        if let Some(dir) = path.parent()
+            && let Ok(d) = File::open(dir)
+        {
+            let _ = d.sync_all();
+        }
+        Ok(())
+    }
+
+    /// Appends one op and fsyncs it (a `Put` is durable before it is published).
+    pub fn append(&mut self, op: &JournalOp) -> Result<(), ShellError> {
+        let err = |source| ShellError::Journal {
+            path: self.path.display().to_string(),
+            source,
+        };
+        let line = serde_json::to_string(op).map_err(|e| err(std::io::Error::other(e)))?;
+        writeln!(self.file, "{line}").map_err(err)?;
+        self.file.sync_data().map_err(err)?;
+        if matches!(op, JournalOp::Ack { .. }) {
+            self.acks_since_compact += 1;
+        }
+        Ok(())
+    }
+
+    /// Rewrites the file with only `pending` once many acks have piled up.
+    pub fn maybe_compact(
+        &mut self,
+        pending: impl FnOnce() -> Vec<OutboxRecord>,
+    ) -> Result<(), ShellError> {
+        if self.acks_since_compact < 500 {
+            return Ok(());
+        }
+        let err = |source| ShellError::Journal {
+            path: self.path.display().to_string(),
+            source,
+        };
+        Self::rewrite(&self.path, &pending()).map_err(err)?;
+        self.file = OpenOptions::new()
+            .append(true)
+            .open(&self.path)
+            .map_err(err)?;
+        self.acks_since_compact = 0;
+        Ok(())
+    }
+}
+
+/// What the agent is doing, refreshed after every input (for tests and monitoring).
+#[derive(Debug, Clone)]
+pub struct AgentStatus {
+    pub now: MissionTime,
+    pub mission_state: MissionState,
+    pub vehicle: VehicleState,
+    pub stats: AgentStats,
+    pub outbox_len: usize,
+    pub mqtt_connected: bool,
+    pub mavlink_link_up: bool,
+    pub failsafe: Option<String>,
+    pub flight_log: Option<PathBuf>,
+    pub outbox_sent_total: u64,
+}
+
+enum Control {
+    Clue(ClueReport, oneshot::Sender<MessageId>),
+    Inspect(LatLon, oneshot::Sender<Result<(), String>>),
+    Shutdown,
+}
+
+/// A running agent's handle: feed it clue reports and inspect requests (perception and the
+/// Local Planner hooks), read its status, stop it.
+#[derive(Clone)]
+pub struct AgentHandle {
+    tx: mpsc::UnboundedSender<Control>,
+    status: Arc<Mutex<Option<AgentStatus>>>,
+}
+
+impl AgentHandle {
+    pub async fn report_clue(&self, clue: ClueReport) -> Option<MessageId> {
+        let (tx, rx) = oneshot::channel();
+        self.tx.send(Control::Clue(clue, tx)).ok()?;
+        rx.await.ok()
+    }
+    pub async fn inspect(&self, point: LatLon) -> Result<(), String> {
+        let (tx, rx) = oneshot::channel();
+        self.tx
+            .send(Control::Inspect(point, tx))
+            .map_err(|_| "agent stopped".to_string())?;
+        rx.await.map_err(|_| "agent stopped".to_string())?
+    }
+    pub fn status(&self) -> Option<AgentStatus> {
+        self.status.lock().ok().and_then(|s| s.clone())
+    }
+    pub fn shutdown(&self) {
+        let _ = self.tx.send(Control::Shutdown);
+    }
+}
+
+enum MavIn {
+    Msg(MavHeader, Box<MavMessage>),
+    DecodeError(String),
+}
+
+type SharedConn = Arc<Mutex<Option<Arc<mavlink::Connection<MavMessage>>>>>;
+
+/// Reader thread: (re)connects and forwards every decoded frame. Blocking IO stays here.
+fn spawn_mavlink_reader(
+    address: String,
+    conn: SharedConn,
+    tx: mpsc::UnboundedSender<MavIn>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) {
+    std::thread::spawn(move || {
+        use std::sync::atomic::Ordering;
+        while !stop.load(Ordering::Relaxed) {
+            let c = match mavlink::connect::<MavMessage>(&address) {
+                Ok(c) => Arc::new(c),
+                Err(e) => {
+                    tracing::debug!(%address, error = %e, "MAVLink connect failed; retrying");
+                    std::thread::sleep(Duration::from_millis(500));
+                    continue;
+                }
+            };
+            tracing::info!(%address, "MAVLink transport open");
+            if let Ok(mut g) = conn.lock() {
+                *g = Some(c.clone());
+            }
+            loop {
+                if stop.load(Ordering::Relaxed) {
+                    return;
+                }
+                match c.recv() {
+                    Ok((h, m)) => {
+                        if tx.send(MavIn::Msg(h, Box::new(m))).is_err() {
+                            return;
+                        }
+                    }
+                    Err(MessageReadError::Io(e))
+                        if matches!(
+                            e.kind(),
+                            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                        ) => {}
+                    Err(MessageReadError::Io(e)) => {
+                        tracing::warn!(error = %e, "MAVLink transport error; reconnecting");
+                        break;
+                    }
+                    Err(MessageReadError::Parse(e)) => {
+                        if tx.send(MavIn::DecodeError(e.to_string())).is_err() {
+                            return;
+                        }
+                    }
+                }
+            }
+            if let Ok(mut g) = conn.lock() {
+                *g = None;
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    });
+}
+
+enum MqttIn {
+    Connected(bool),
+    Publish(String, Vec<u8>),
+}
+
+fn random_nonce() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    // RandomState is seeded from the OS; mixed with time and pid so restarts never repeat.
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0),
+    );
+    h.write_u32(std::process::id());
+    h.finish()
+}
+
+/// Starts the agent on the current tokio runtime. Returns once the journal and log are open.
+pub fn spawn(
+    cfg: OnboardConfig,
+) -> Result<(AgentHandle, tokio::task::JoinHandle<Result<(), ShellError>>), ShellError> {
+    cfg.validate()?;
+    let address = mavlink_address(&cfg.autopilot.url).map_err(ShellError::Mavlink)?;
+    let clock = Clock::new(cfg.clock_speedup);
+    let (journal, pending) = Journal::open(&cfg.gcs.outbox_dir)?;
+    let stamp = format!(
+        "{}-{}",
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0),
+        std::process::id()
+    );
+    let flight_log = FlightLog::create(&cfg.log.dir, cfg.drone.as_str(), &stamp)?;
+    let mut agent = Agent::new(cfg.clone(), random_nonce());
+    agent.restore_outbox(pending, clock.now());
+
+    let (ctl_tx, ctl_rx) = mpsc::unbounded_channel();
+    let status = Arc::new(Mutex::new(None));
+    let handle = AgentHandle {
+        tx: ctl_tx,
+        status: status.clone(),
+    };
+    let task = tokio::spawn(run_loop(
+        agent, cfg, address, clock, journal, flight_log, ctl_rx, status,
+    ));
+    Ok((handle, task))
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn run_loop(
+    mut agent: Agent,
+    cfg: OnboardConfig,
+    address: String,
+    clock: Clock,
+    mut journal: Journal,
+    flight_log: FlightLog,
+    mut ctl_rx: mpsc::UnboundedReceiver<Control>,
+    status: Arc<Mutex<Option<AgentStatus>>>,
+) -> Result<(), ShellError> {
+    // MAVLink reader thread.
+    let conn: SharedConn = Arc::new(Mutex::new(None));
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (mav_tx, mut mav_rx) = mpsc::unbounded_channel();
+    spawn_mavlink_reader(address, conn.clone(), mav_tx, stop.clone());
+
+    // MQTT client with last will.
+    let client_id = format!("cairn-{}-{}", cfg.drone, std::process::id());
+    let mut opts = MqttOptions::new(client_id, cfg.gcs.host.clone(), cfg.gcs.port);
+    opts.set_keep_alive(Duration::from_secs(cfg.gcs.keep_alive_s));
+    opts.set_clean_session(true);
+    opts.set_max_packet_size(
+        cairn_proto::MAX_MESSAGE_BYTES + 1024,
+        cairn_proto::MAX_MESSAGE_BYTES + 1024,
+    );
+    let (will_topic, will_payload) = agent.presence(false, "connection lost (last will)");
+    opts.set_last_will(LastWill::new(
+        will_topic,
+        will_payload,
+        QoS::AtLeastOnce,
+        true,
+    ));
+    let (client, mut eventloop) = AsyncClient::new(opts, 256);
+    let (mq_tx, mut mq_rx) = mpsc::unbounded_channel();
+    let subs = agent.subscriptions();
+    let sub_client = client.clone();
+    let mqtt_task = tokio::spawn(async move {
+        loop {
+            match eventloop.poll().await {
+                Ok(Event::Incoming(Packet::ConnAck(_))) => {
+                    for s in &subs {
+                        let _ = sub_client.try_subscribe(s.clone(), QoS::AtLeastOnce);
+                    }
+                    if mq_tx.send(MqttIn::Connected(true)).is_err() {
+                        return;
+                    }
+                }
+                Ok(Event::Incoming(Packet::Publish(p))) => {
+                    if mq_tx
+                        .send(MqttIn::Publish(p.topic.clone(), p.payload.to_vec()))
+                        .is_err()
+                    {
+                        return;
+                    }
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    tracing::debug!(error = %e, "MQTT connection error");
+                    if mq_tx.send(MqttIn::Connected(false)).is_err() {
+                        return;
+                    }
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                }
+            }
+        }
+    });
+
+    let mut flight_log = Some(flight_log);
+    let mut mav_seq: u8 = 0;
+    let mut mqtt_connected = false;
+    let result: Result<(), ShellError> = loop {
+        let deadline = agent.poll_timeout();
+        tokio::select! {
+            m = mav_rx.recv() => match m {
+                Some(MavIn::Msg(h, msg)) => agent.handle_mavlink(h.system_id, h.component_id, &msg, clock.now()),
+                Some(MavIn::DecodeError(e)) => agent.mavlink_decode_error(e, clock.now()),
+                None => break Err(ShellError::Mavlink("reader thread stopped".into())),
+            },
+            m = mq_rx.recv() => match m {
+                Some(MqttIn::Connected(up)) => {
+                    mqtt_connected = up;
+                    agent.handle_mqtt_connected(up, clock.now());
+                }
+                Some(MqttIn::Publish(topic, payload)) => agent.handle_mqtt(&topic, &payload, clock.now()),
+                None => break Ok(()),
+            },
+            c = ctl_rx.recv() => match c {
+                Some(Control::Clue(clue, reply)) => {
+                    let id = agent.report_clue(clue, clock.now());
+                    let _ = reply.send(id);
+                }
+                Some(Control::Inspect(p, reply)) => {
+                    let _ = reply.send(agent.request_inspect(p, clock.now()));
+                }
+                Some(Control::Shutdown) | None => break Ok(()),
+            },
+            _ = tokio::time::sleep(clock.until(deadline)) => agent.handle_timeout(clock.now()),
+        }
+        let now = clock.now();
+        // 1. Durable first: journal appends are fsynced before anything is published.
+        let mut journal_error = None;
+        while let Some(op) = agent.poll_journal() {
+            if let Err(e) = journal.append(&op) {
+                journal_error = Some(e);
+                break;
+            }
+        }
+        if let Some(e) = journal_error {
+            break Err(e);
+        }
+        // 2. MAVLink out.
+        let current = conn.lock().ok().and_then(|g| g.clone());
+        while let Some(msg) = agent.poll_mavlink(now) {
+            if let Some(c) = &current {
+                let header = MavHeader {
+                    system_id: u32::from(cfg.autopilot.system_id),
+                    component_id: cfg.autopilot.component_id,
+                    sequence: mav_seq,
+                };
+                mav_seq = mav_seq.wrapping_add(1);
+                if let Err(e) = c.send(&header, &msg) {
+                    tracing::debug!(error = %e, "MAVLink send failed");
+                }
+            }
+        }
+        // 3. MQTT out.
+        while let Some(MqttPublish {
+            topic,
+            payload,
+            qos,
+            retain,
+        }) = agent.poll_mqtt(now)
+        {
+            let qos = if qos == 0 {
+                QoS::AtMostOnce
+            } else {
+                QoS::AtLeastOnce
+            };
+            if let Err(e) = client.try_publish(topic, qos, retain, payload) {
+                tracing::debug!(error = %e, "MQTT publish queue full; the outbox will re-send");
+            }
+        }
+        // 4. Flight log; a new file per flight after landing.
+        let mut rotate = false;
+        while let Some(r) = agent.poll_log() {
+            if r.topic == "/mission/transition" && r.data["to"] == "landed" {
+                rotate = true;
+            }
+            if let Some(l) = flight_log.as_mut()
+                && let Err(e) = l.write(&r)
+            {
+                tracing::error!(error = %e, "flight log write failed");
+            }
+        }
+        if rotate && let Some(l) = flight_log.take() {
+            match l.finish() {
+                Ok(p) => tracing::info!(path = %p.display(), "flight log closed"),
+                Err(e) => tracing::error!(error = %e, "flight log finish failed"),
+            }
+            let stamp = format!("{}-{}", now.as_millis(), std::process::id());
+            flight_log = FlightLog::create(&cfg.log.dir, cfg.drone.as_str(), &stamp).ok();
+        }
+        if let Err(e) = journal.maybe_compact(|| agent.pending_records()) {
+            break Err(e);
+        }
+        if let Ok(mut s) = status.lock() {
+            *s = Some(AgentStatus {
+                now,
+                mission_state: agent.mission_state(),
+                vehicle: agent.vehicle().clone(),
+                stats: agent.stats.clone(),
+                outbox_len: agent.outbox_len(),
+                mqtt_connected,
+                mavlink_link_up: agent.autopilot().link_up(),
+                failsafe: agent
+                    .envelope()
+                    .and_then(|e| e.failsafe())
+                    .map(|(a, r)| format!("{a}: {r}")),
+                flight_log: flight_log.as_ref().map(|l| l.path().to_path_buf()),
+                outbox_sent_total: agent.outbox_sent_total(),
+            });
+        }
+    };
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    // A clean disconnect suppresses the last will, so say goodbye explicitly.
+    let (topic, payload) = agent.presence(false, "agent stopped");
+    let _ = client.try_publish(topic, QoS::AtLeastOnce, true, payload);
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let _ = client.disconnect().await;
+    mqtt_task.abort();
+    if let Some(l) = flight_log.take() {
+        l.finish()?;
+    }
+    result
 }

@@ -1,0 +1,838 @@
+//! The agent: every onboard core wired together, still sans-IO.
+//!
+//! Inputs: MAVLink messages, MQTT messages and connection changes, clue reports and inspect
+//! requests (hooks for perception and the Local Planner, issues 6 and 7), and time. Outputs,
+//! drained by the shell in this order after every input: [`Agent::poll_journal`] (append and
+//! fsync before anything is published), [`Agent::poll_mavlink`], [`Agent::poll_mqtt`],
+//! [`Agent::poll_log`]; then sleep until [`Agent::poll_timeout`].
+//!
+//! Every flight request from the mission passes through the [`SafetyEnvelope`]; only an
+//! [`ApprovedCommand`] reaches [`AutopilotLink::execute`].
+
+use crate::autopilot::{AutopilotEvent, AutopilotLink, message_name};
+use crate::config::OnboardConfig;
+use crate::gcs_link::{Dedup, JournalOp, LinkLossMonitor, LinkLossStage, Outbox, OutboxRecord};
+use crate::mission::{FlightRequest, Mission, MissionOutput, MissionState};
+use crate::safety::{ApprovedCommand, FailsafeAction, Refusal, SafetyEnvelope};
+use crate::vehicle_state::{TelemetryUpdate, VehicleState};
+use cairn_proto::topics::{self, Channel};
+use cairn_proto::{
+    Alert, ClueReport, Envelope, LatLon, Message, MessageId, MissionCommand, MissionTime, NodeId,
+    Presence, Severity, Telemetry,
+};
+use mavlink::dialects::ardupilotmega::MavMessage;
+use serde::Serialize;
+use serde_json::json;
+use std::collections::VecDeque;
+use std::time::Duration;
+
+/// One MQTT publication.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MqttPublish {
+    pub topic: String,
+    pub payload: Vec<u8>,
+    /// 0 (telemetry) or 1 (reliable channels).
+    pub qos: u8,
+    pub retain: bool,
+}
+
+/// One flight-log entry: a topic (MCAP channel) and a JSON body, on the mission clock.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LogRecord {
+    pub time: MissionTime,
+    pub topic: &'static str,
+    pub data: serde_json::Value,
+}
+
+/// Counters, for the log summary and tests.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct AgentStats {
+    pub mavlink_in: u64,
+    pub mavlink_rejected: u64,
+    pub mqtt_in: u64,
+    pub mqtt_rejected: u64,
+    pub mqtt_duplicates: u64,
+    pub commands_approved: u64,
+    pub commands_refused: u64,
+    pub failsafes: u64,
+}
+
+/// Mission ticks run at least this often.
+const TICK: Duration = Duration::from_millis(100);
+
+pub struct Agent {
+    cfg: OnboardConfig,
+    link: AutopilotLink,
+    state: VehicleState,
+    envelope: Option<SafetyEnvelope>,
+    mission: Mission,
+    outbox: Outbox,
+    dedup: Dedup,
+    gcs_loss: LinkLossMonitor,
+    /// Upper 64 bits of every message id this run makes (unique per process start).
+    id_nonce: u64,
+    id_counter: u64,
+    seq: u64,
+    mqtt_up: bool,
+    fc_link_lost: bool,
+    next_telemetry: MissionTime,
+    next_tick: MissionTime,
+    next_state_log: MissionTime,
+    journal: VecDeque<JournalOp>,
+    mqtt: VecDeque<MqttPublish>,
+    log: VecDeque<LogRecord>,
+    pub stats: AgentStats,
+}
+
+impl Agent {
+    /// `id_nonce` must differ between process starts (the shell draws it at random), so
+    /// message ids never repeat across restarts.
+    pub fn new(cfg: OnboardConfig, id_nonce: u64) -> Self {
+        let link = AutopilotLink::new(cfg.autopilot.clone());
+        let mission = Mission::new(cfg.flight.clone(), cfg.drone.clone());
+        let outbox = Outbox::new(Duration::from_secs_f64(cfg.gcs.resend_after_s));
+        let gcs_loss = LinkLossMonitor::new(cfg.gcs.link_loss.clone());
+        Self {
+            cfg,
+            link,
+            state: VehicleState::default(),
+            envelope: None,
+            mission,
+            outbox,
+            dedup: Dedup::new(4096),
+            gcs_loss,
+            id_nonce,
+            id_counter: 0,
+            seq: 0,
+            mqtt_up: false,
+            fc_link_lost: false,
+            next_telemetry: MissionTime::ZERO,
+            next_tick: MissionTime::ZERO,
+            next_state_log: MissionTime::ZERO,
+            journal: VecDeque::new(),
+            mqtt: VecDeque::new(),
+            log: VecDeque::new(),
+            stats: AgentStats::default(),
+        }
+    }
+
+    pub fn config(&self) -> &OnboardConfig {
+        &self.cfg
+    }
+    pub fn vehicle(&self) -> &VehicleState {
+        &self.state
+    }
+    pub fn mission_state(&self) -> MissionState {
+        self.mission.state()
+    }
+    pub fn envelope(&self) -> Option<&SafetyEnvelope> {
+        self.envelope.as_ref()
+    }
+    /// Unacknowledged reliable records, oldest first.
+    pub fn pending_records(&self) -> Vec<OutboxRecord> {
+        self.outbox.records()
+    }
+    pub fn outbox_len(&self) -> usize {
+        self.outbox.len()
+    }
+    pub fn autopilot(&self) -> &AutopilotLink {
+        &self.link
+    }
+
+    /// MQTT topics the agent subscribes to: its own GCS → drone channels and the briefing.
+    pub fn subscriptions(&self) -> Vec<String> {
+        let (m, d) = (&self.cfg.mission, &self.cfg.drone);
+        let mut v: Vec<String> = [
+            Channel::Tasks,
+            Channel::Commands,
+            Channel::Decisions,
+            Channel::Acks,
+        ]
+        .into_iter()
+        .map(|c| topics::drone_topic(m, d, c))
+        .collect();
+        v.push(topics::gcs_topic(m, Channel::Briefing));
+        v
+    }
+
+    fn next_id(&mut self) -> MessageId {
+        self.id_counter += 1;
+        MessageId::from_u128((u128::from(self.id_nonce) << 64) | u128::from(self.id_counter))
+    }
+
+    fn envelope_for(&mut self, message: Message, now: MissionTime) -> Envelope {
+        let id = self.next_id();
+        self.seq += 1;
+        Envelope::new(
+            id,
+            NodeId::Drone(self.cfg.drone.clone()),
+            self.seq,
+            now,
+            message,
+        )
+    }
+
+    fn topic(&self, c: Channel) -> String {
+        topics::drone_topic(&self.cfg.mission, &self.cfg.drone, c)
+    }
+
+    fn log(&mut self, now: MissionTime, topic: &'static str, data: serde_json::Value) {
+        self.log.push_back(LogRecord {
+            time: now,
+            topic,
+            data,
+        });
+    }
+
+    /// Stores a reliable message (journal first) and queues it for publishing.
+    fn send_reliable(&mut self, channel: Channel, message: Message, now: MissionTime) -> MessageId {
+        let env = self.envelope_for(message, now);
+        let payload = String::from_utf8_lossy(&cairn_proto::encode(&env)).into_owned();
+        let record = OutboxRecord {
+            id: env.id,
+            topic: self.topic(channel),
+            payload,
+        };
+        self.log(
+            now,
+            "/mqtt/out",
+            json!({ "topic": record.topic, "id": env.id, "message": env.message }),
+        );
+        self.journal.push_back(JournalOp::Put {
+            record: record.clone(),
+        });
+        self.outbox.push(record);
+        env.id
+    }
+
+    fn send_direct(&mut self, channel: Channel, message: Message, retain: bool, now: MissionTime) {
+        let env = self.envelope_for(message, now);
+        let qos = if channel.is_reliable() { 1 } else { 0 };
+        if channel != Channel::Telemetry {
+            self.log(
+                now,
+                "/mqtt/out",
+                json!({ "topic": self.topic(channel), "id": env.id, "message": env.message }),
+            );
+        }
+        self.mqtt.push_back(MqttPublish {
+            topic: self.topic(channel),
+            payload: cairn_proto::encode(&env),
+            qos,
+            retain,
+        });
+    }
+
+    fn alert(&mut self, severity: Severity, source: &str, text: String, now: MissionTime) {
+        let task = self.mission.current_task().cloned();
+        self.send_reliable(
+            Channel::Alerts,
+            Message::Alert(Alert {
+                severity,
+                source: source.into(),
+                text,
+                clue: None,
+                task,
+            }),
+            now,
+        );
+    }
+
+    /// The retained presence message and the MQTT last will (offline).
+    pub fn presence(&self, online: bool, reason: &str) -> (String, Vec<u8>) {
+        let msg = Message::Presence(Presence {
+            drone: self.cfg.drone.clone(),
+            online,
+            reason: reason.into(),
+        });
+        // The will is fixed at connect time; its id only has to be unique.
+        let id = MessageId::from_u128(
+            (u128::from(self.id_nonce) << 64) | u128::from(u64::MAX - u64::from(online)),
+        );
+        let env = Envelope::new(
+            id,
+            NodeId::Drone(self.cfg.drone.clone()),
+            0,
+            MissionTime::ZERO,
+            msg,
+        );
+        (self.topic(Channel::Presence), cairn_proto::encode(&env))
+    }
+
+    /// Records replayed from the journal after a restart: they are re-sent until acked.
+    pub fn restore_outbox(&mut self, records: Vec<OutboxRecord>, now: MissionTime) {
+        let n = records.len();
+        for r in records {
+            self.outbox.push(r);
+        }
+        self.log(
+            now,
+            "/gcs/link",
+            json!({ "event": "outbox_restored", "records": n }),
+        );
+    }
+
+    // ---- hooks for perception and the Local Planner (issues 6, 7) ----
+
+    /// Publishes a clue report with store-and-forward; returns its message id.
+    pub fn report_clue(&mut self, clue: ClueReport, now: MissionTime) -> MessageId {
+        self.log(
+            now,
+            "/clues",
+            json!({ "clue": clue.clue, "label": clue.label, "c_cv": clue.c_cv }),
+        );
+        self.send_reliable(Channel::Clues, Message::ClueReport(clue), now)
+    }
+
+    /// Asks the mission to inspect `point` (fly over, hover, resume).
+    pub fn request_inspect(&mut self, point: LatLon, now: MissionTime) -> Result<(), String> {
+        let r = self.mission.inspect(point, now);
+        self.log(
+            now,
+            "/mission/inspect",
+            json!({ "lat": point.lat, "lon": point.lon, "result": format!("{r:?}") }),
+        );
+        self.drain_mission(now);
+        r
+    }
+
+    // ---- MAVLink ----
+
+    pub fn handle_mavlink(
+        &mut self,
+        system_id: u32,
+        component_id: u8,
+        msg: &MavMessage,
+        now: MissionTime,
+    ) {
+        self.stats.mavlink_in += 1;
+        self.log(now, "/mavlink/in", json!({ "sys": system_id, "comp": component_id, "msg": message_name(msg), "debug": format!("{msg:?}") }));
+        self.link.handle_message(system_id, component_id, msg, now);
+        self.drain_link(now);
+    }
+
+    /// A frame the shell could not decode (CRC, unknown id, truncated).
+    pub fn mavlink_decode_error(&mut self, reason: String, now: MissionTime) {
+        self.stats.mavlink_rejected += 1;
+        self.log(
+            now,
+            "/rejected",
+            json!({ "link": "mavlink", "reason": reason }),
+        );
+    }
+
+    fn drain_link(&mut self, now: MissionTime) {
+        let mut position_update = false;
+        while let Some(ev) = self.link.poll_event() {
+            match &ev {
+                AutopilotEvent::Telemetry(u) => {
+                    self.state.apply(u, now);
+                    match u {
+                        TelemetryUpdate::Home(h) if self.envelope.is_none() => {
+                            self.envelope = Some(SafetyEnvelope::new(self.cfg.safety.clone(), *h));
+                            self.log(
+                                now,
+                                "/envelope/decision",
+                                json!({ "event": "envelope_armed", "home": h }),
+                            );
+                        }
+                        TelemetryUpdate::Position { .. } => position_update = true,
+                        _ => {}
+                    }
+                }
+                AutopilotEvent::LinkUp { flavour, system_id } => {
+                    self.log(now, "/link", json!({ "link": "mavlink", "event": "up", "flavour": flavour, "system_id": system_id }));
+                    if self.fc_link_lost {
+                        self.fc_link_lost = false;
+                        let action = self.cfg.autopilot.on_link_regained;
+                        self.alert(
+                            Severity::Warning,
+                            "autopilot_link",
+                            format!("flight-controller link regained: {action}"),
+                            now,
+                        );
+                        self.command_failsafe(action, now);
+                    }
+                }
+                AutopilotEvent::LinkLost { silent_s } => {
+                    self.fc_link_lost = true;
+                    let why =
+                        format!("flight-controller link lost ({silent_s:.1} s without HEARTBEAT)");
+                    self.log(
+                        now,
+                        "/link",
+                        json!({ "link": "mavlink", "event": "lost", "silent_s": silent_s }),
+                    );
+                    if self.state.airborne() {
+                        self.mission
+                            .failsafe(self.cfg.autopilot.on_link_regained, &why);
+                        self.stats.failsafes += 1;
+                    }
+                    self.alert(Severity::Critical, "autopilot_link", why, now);
+                }
+                AutopilotEvent::Rejected { message, reason } => {
+                    self.stats.mavlink_rejected += 1;
+                    tracing::debug!(message, reason, "rejected MAVLink message");
+                    self.log(
+                        now,
+                        "/rejected",
+                        json!({ "link": "mavlink", "message": message, "reason": reason }),
+                    );
+                }
+                AutopilotEvent::CommandDone {
+                    command,
+                    ok,
+                    detail,
+                } => {
+                    if !ok {
+                        tracing::warn!(command, detail, "command failed");
+                    }
+                    self.log(
+                        now,
+                        "/mavlink/command",
+                        json!({ "command": command, "ok": ok, "detail": detail }),
+                    );
+                }
+                AutopilotEvent::MissionUpload { ok, detail } => {
+                    self.log(
+                        now,
+                        "/mavlink/command",
+                        json!({ "command": "mission_upload", "ok": ok, "detail": detail }),
+                    );
+                }
+                AutopilotEvent::StatusText { severity, text } => {
+                    self.log(
+                        now,
+                        "/mavlink/statustext",
+                        json!({ "severity": severity, "text": text }),
+                    );
+                }
+            }
+        }
+        if position_update {
+            self.check_envelope(now);
+            self.tick_mission(now);
+        }
+    }
+
+    /// The continuous envelope check; a new failsafe overrides the mission at once.
+    fn check_envelope(&mut self, now: MissionTime) {
+        let Some(env) = self.envelope.as_mut() else {
+            return;
+        };
+        let status = env.check(&self.state, now);
+        if let Some((action, reason)) = status.newly_triggered {
+            self.stats.failsafes += 1;
+            tracing::warn!(%action, reason, "failsafe");
+            self.log(
+                now,
+                "/envelope/failsafe",
+                json!({ "action": action, "reason": reason, "breaches": status.breaches }),
+            );
+            self.mission.failsafe(action, &reason);
+            if let Some(cmd) = self
+                .envelope
+                .as_ref()
+                .and_then(|e| e.failsafe_command(&self.state, now))
+            {
+                self.execute(cmd, now);
+            }
+            self.alert(
+                Severity::Critical,
+                "safety_envelope",
+                format!("failsafe {action}: {reason}"),
+                now,
+            );
+            self.drain_mission(now);
+        }
+    }
+
+    /// Link-loss policies command a safe action directly (the envelope always approves these).
+    fn command_failsafe(&mut self, action: FailsafeAction, now: MissionTime) {
+        let Some(env) = self.envelope.as_ref() else {
+            return;
+        };
+        let cmd = match action {
+            FailsafeAction::Hold => match self.state.position {
+                Some(p) => env.approve_hold(p, now),
+                None => env.approve_land(now),
+            },
+            FailsafeAction::Rtl => env.approve_rtl(now),
+            FailsafeAction::Land => env.approve_land(now),
+        };
+        self.execute(cmd, now);
+    }
+
+    fn execute(&mut self, cmd: ApprovedCommand, now: MissionTime) {
+        self.stats.commands_approved += 1;
+        let r = self.link.execute(&cmd, now);
+        self.log(now, "/envelope/decision", json!({ "approved": cmd.action(), "reason": cmd.reason(), "sent": r.is_ok(), "error": r.err() }));
+    }
+
+    fn refuse(&mut self, what: &FlightRequest, refusal: &Refusal, now: MissionTime) {
+        self.stats.commands_refused += 1;
+        tracing::info!(?what, %refusal, "envelope refused");
+        self.log(
+            now,
+            "/envelope/decision",
+            json!({ "refused": what, "reason": refusal.to_string(), "refusal": refusal }),
+        );
+    }
+
+    fn tick_mission(&mut self, now: MissionTime) {
+        self.mission.tick(&self.state, self.envelope.as_ref(), now);
+        self.drain_mission(now);
+    }
+
+    fn drain_mission(&mut self, now: MissionTime) {
+        while let Some(out) = self.mission.poll_output() {
+            match out {
+                MissionOutput::Transition { from, to, cause } => {
+                    tracing::info!(
+                        from = from.as_str(),
+                        to = to.as_str(),
+                        cause,
+                        "mission transition"
+                    );
+                    self.log(
+                        now,
+                        "/mission/transition",
+                        json!({ "from": from, "to": to, "cause": cause }),
+                    );
+                }
+                MissionOutput::TaskStatus(s) => {
+                    self.send_reliable(Channel::TaskStatus, Message::TaskStatus(s), now);
+                }
+                MissionOutput::Request(req) => self.approve_and_send(req, now),
+            }
+        }
+    }
+
+    fn approve_and_send(&mut self, req: FlightRequest, now: MissionTime) {
+        let Some(env) = self.envelope.as_ref() else {
+            self.refuse(
+                &req,
+                &Refusal::NotReady {
+                    what: "no home position: envelope not armed".into(),
+                },
+                now,
+            );
+            return;
+        };
+        let result = match &req {
+            FlightRequest::Arm => env.approve_arm(&self.state, now),
+            FlightRequest::Takeoff { alt_rel_m } => env.approve_takeoff(*alt_rel_m, now),
+            FlightRequest::Goto { target, speed_m_s } => env
+                .approve_goto(&self.state, target, *speed_m_s, now)
+                .map(|(c, _)| c),
+            FlightRequest::Hold => match self.state.position {
+                Some(p) => Ok(env.approve_hold(p, now)),
+                None => Err(Refusal::NotReady {
+                    what: "no position to hold at".into(),
+                }),
+            },
+            FlightRequest::Land => Ok(env.approve_land(now)),
+        };
+        match result {
+            Ok(cmd) => self.execute(cmd, now),
+            Err(refusal) => {
+                self.refuse(&req, &refusal, now);
+                // Flying home on a refused straight line: let the autopilot's RTL do it.
+                if self.mission.state() == MissionState::ReturningHome
+                    && !matches!(refusal, Refusal::FailsafeActive { .. })
+                {
+                    if let Some(cmd) = self.envelope.as_ref().map(|e| e.approve_rtl(now)) {
+                        self.execute(cmd, now);
+                    }
+                }
+            }
+        }
+    }
+
+    // ---- MQTT ----
+
+    pub fn handle_mqtt_connected(&mut self, up: bool, now: MissionTime) {
+        if up == self.mqtt_up {
+            return;
+        }
+        self.mqtt_up = up;
+        self.outbox.set_connected(up);
+        self.log(now, "/link", json!({ "link": "mqtt", "event": if up { "up" } else { "down" }, "outbox": self.outbox.len() }));
+        if up {
+            self.gcs_loss.link_up();
+            let (topic, payload) = self.presence(true, "agent connected");
+            self.mqtt.push_back(MqttPublish {
+                topic,
+                payload,
+                qos: 1,
+                retain: true,
+            });
+        } else {
+            self.gcs_loss.link_down(now);
+        }
+    }
+
+    fn reject_mqtt(&mut self, topic: &str, reason: String, now: MissionTime) {
+        self.stats.mqtt_rejected += 1;
+        tracing::warn!(topic, reason, "rejected MQTT message");
+        self.log(
+            now,
+            "/rejected",
+            json!({ "link": "mqtt", "topic": topic, "reason": reason }),
+        );
+    }
+
+    pub fn handle_mqtt(&mut self, topic: &str, payload: &[u8], now: MissionTime) {
+        self.stats.mqtt_in += 1;
+        let t = match topics::parse(topic) {
+            Ok(t) => t,
+            Err(e) => return self.reject_mqtt(topic, e.to_string(), now),
+        };
+        if t.mission != self.cfg.mission {
+            return self.reject_mqtt(
+                topic,
+                format!("mission {} is not ours ({})", t.mission, self.cfg.mission),
+                now,
+            );
+        }
+        let env = match cairn_proto::decode(payload) {
+            Ok(e) => e,
+            Err(e) => return self.reject_mqtt(topic, format!("undecodable payload: {e}"), now),
+        };
+        if env.sender != NodeId::Gcs {
+            return self.reject_mqtt(topic, format!("sender {} is not the GCS", env.sender), now);
+        }
+        let expected = match &env.message {
+            Message::TaskAssignment(_) => Channel::Tasks,
+            Message::MissionCommand(_) => Channel::Commands,
+            Message::OperatorDecision(_) => Channel::Decisions,
+            Message::Ack(_) => Channel::Acks,
+            Message::MissionBriefing(_) => Channel::Briefing,
+            other => {
+                return self.reject_mqtt(
+                    topic,
+                    format!("a drone does not accept `{}` messages", other.kind()),
+                    now,
+                );
+            }
+        };
+        if t.channel != expected {
+            return self.reject_mqtt(
+                topic,
+                format!(
+                    "`{}` message on the `{}` channel",
+                    env.message.kind(),
+                    t.channel
+                ),
+                now,
+            );
+        }
+        if !self.dedup.first_time(env.id) {
+            self.stats.mqtt_duplicates += 1;
+            self.log(
+                now,
+                "/mqtt/in",
+                json!({ "topic": topic, "id": env.id, "duplicate": true }),
+            );
+            return;
+        }
+        self.log(
+            now,
+            "/mqtt/in",
+            json!({ "topic": topic, "id": env.id, "message": env.message }),
+        );
+        match env.message {
+            Message::TaskAssignment(task) => {
+                self.mission
+                    .assign(task, self.envelope.as_ref(), &self.state, now);
+                self.drain_mission(now);
+            }
+            Message::MissionCommand(cmd) => self.handle_command(cmd, now),
+            Message::Ack(ack) => {
+                let dropped = self.outbox.ack(&ack.messages);
+                if !dropped.is_empty() {
+                    self.journal.push_back(JournalOp::Ack { ids: dropped });
+                }
+            }
+            Message::OperatorDecision(d) => {
+                // No onboard approvals yet (the Local Planner will ask for some): record it.
+                self.log(
+                    now,
+                    "/mission/decision",
+                    json!({ "approval": d.approval, "verdict": d.verdict }),
+                );
+            }
+            Message::MissionBriefing(b) => {
+                self.log(
+                    now,
+                    "/mission/briefing",
+                    json!({ "mission": b.mission, "home": b.home }),
+                );
+            }
+            _ => {}
+        }
+    }
+
+    fn handle_command(&mut self, cmd: MissionCommand, now: MissionTime) {
+        if cmd == MissionCommand::Resume && self.mission.state() == MissionState::Failsafe {
+            let cleared = match self.envelope.as_mut() {
+                Some(env) => env.clear_failsafe(&self.state, now),
+                None => Ok(()),
+            };
+            match cleared {
+                Ok(()) => {
+                    self.log(
+                        now,
+                        "/envelope/failsafe",
+                        json!({ "event": "cleared", "by": "operator resume" }),
+                    );
+                    self.mission
+                        .failsafe_cleared(self.envelope.as_ref(), &self.state, now);
+                }
+                Err(why) => {
+                    self.log(
+                        now,
+                        "/envelope/failsafe",
+                        json!({ "event": "clear_refused", "reason": why }),
+                    );
+                    self.alert(
+                        Severity::Warning,
+                        "safety_envelope",
+                        format!("resume refused: {why}"),
+                        now,
+                    );
+                }
+            }
+        } else {
+            self.mission.command(cmd, now);
+        }
+        self.drain_mission(now);
+    }
+
+    // ---- time ----
+
+    pub fn poll_timeout(&self) -> MissionTime {
+        let mut t = self
+            .link
+            .poll_timeout()
+            .min(self.next_tick)
+            .min(self.next_telemetry);
+        if let Some(o) = self.outbox.poll_timeout() {
+            t = t.min(o);
+        }
+        if let Some(g) = self.gcs_loss.poll_timeout() {
+            t = t.min(g);
+        }
+        t
+    }
+
+    pub fn handle_timeout(&mut self, now: MissionTime) {
+        self.link.handle_timeout(now);
+        self.drain_link(now);
+        if now >= self.next_tick {
+            self.next_tick = now + TICK;
+            self.tick_mission(now);
+        }
+        if let Some(stage) = self.gcs_loss.tick(now) {
+            let down = self
+                .gcs_loss
+                .down_since()
+                .map_or(0.0, |s| now.since(s).as_secs_f64());
+            self.log(
+                now,
+                "/gcs/link_loss",
+                json!({ "stage": stage, "down_s": down }),
+            );
+            let action = match stage {
+                LinkLossStage::Continue => None,
+                LinkLossStage::Hold => Some(FailsafeAction::Hold),
+                LinkLossStage::Final { action } => Some(action),
+            };
+            if let Some(action) = action
+                && self.state.airborne()
+            {
+                self.stats.failsafes += 1;
+                self.mission
+                    .failsafe(action, &format!("GCS link lost for {down:.0} s"));
+                self.drain_mission(now);
+                self.command_failsafe(action, now);
+            }
+        }
+        if now >= self.next_telemetry {
+            self.next_telemetry =
+                now + Duration::from_secs_f64(1.0 / self.cfg.gcs.telemetry_rate_hz);
+            if self.mqtt_up
+                && let Some(t) = self.telemetry()
+            {
+                self.send_direct(Channel::Telemetry, Message::Telemetry(t), false, now);
+            }
+        }
+        if now >= self.next_state_log {
+            self.next_state_log = now + Duration::from_secs(1);
+            let v = json!({ "vehicle": self.state, "mission_state": self.mission.state(), "outbox": self.outbox.len() });
+            self.log(now, "/vehicle_state", v);
+        }
+    }
+
+    fn telemetry(&self) -> Option<Telemetry> {
+        let position = self.state.position?;
+        Some(Telemetry {
+            position,
+            velocity_ned_m_s: self.state.velocity_ned_m_s,
+            heading_deg: self.state.heading_deg.rem_euclid(360.0),
+            battery_pct: self.state.battery_pct.unwrap_or(0.0).clamp(0.0, 100.0),
+            battery_voltage_v: self.state.battery_voltage_v.unwrap_or(0.0).max(0.0),
+            armed: self.state.armed,
+            flight_mode: self
+                .state
+                .mode
+                .map(|m| m.name())
+                .unwrap_or_else(|| "UNKNOWN".into()),
+            mission_state: self.mission.state().as_str().into(),
+            current_task: self.mission.current_task().cloned(),
+            gps_fix: self.state.gps_fix,
+            failsafe_active: self.mission.state() == MissionState::Failsafe,
+        })
+    }
+
+    // ---- outputs ----
+
+    pub fn poll_journal(&mut self) -> Option<JournalOp> {
+        self.journal.pop_front()
+    }
+
+    pub fn poll_mavlink(&mut self, now: MissionTime) -> Option<MavMessage> {
+        let m = self.link.poll_transmit()?;
+        if !matches!(m, MavMessage::HEARTBEAT(_)) {
+            self.log(
+                now,
+                "/mavlink/out",
+                json!({ "msg": message_name(&m), "debug": format!("{m:?}") }),
+            );
+        }
+        Some(m)
+    }
+
+    /// Call only after [`Self::poll_journal`] is drained and synced.
+    pub fn poll_mqtt(&mut self, now: MissionTime) -> Option<MqttPublish> {
+        if let Some(p) = self.mqtt.pop_front() {
+            return Some(p);
+        }
+        let r = self.outbox.poll_transmit(now)?;
+        Some(MqttPublish {
+            topic: r.topic,
+            payload: r.payload.into_bytes(),
+            qos: 1,
+            retain: false,
+        })
+    }
+
+    pub fn poll_log(&mut self) -> Option<LogRecord> {
+        self.log.pop_front()
+    }
+
+    /// Publications sent from the outbox, re-sends included.
+    pub fn outbox_sent_total(&self) -> u64 {
+        self.outbox.sent_total
+    }
+}
