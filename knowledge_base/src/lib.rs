@@ -58,5 +58,5 @@ pub use profile::{
 };
 pub use prompts::{PromptVars, Prompts, Template};
 pub use retrieval::embed::{EmbedError, Embedder};
-pub use retrieval::{Hit, RetrievalMode, Retriever, RetrieverConfig};
+pub use retrieval::{Hit, Query, RetrievalMode, Retriever, RetrieverConfig};
 pub use stage::Stage;

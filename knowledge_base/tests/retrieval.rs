@@ -268,3 +268,17 @@ fn rust_sentence_vectors_equal_python_onnxruntime() {
         assert!(max < 1e-4, "{s:?}: max abs difference {max}");
     }
 }
+
+#[test]
+fn a_prepared_query_gives_the_same_hits_in_every_stage() {
+    for r in [Some(bm25()), hybrid()].into_iter().flatten() {
+        let q = r.prepare("red hat floating in the lake");
+        for stage in Stage::ALL {
+            assert_eq!(
+                r.search_prepared(&q, stage, &[], 5),
+                r.search("red hat floating in the lake", stage, &[], 5),
+                "{stage}"
+            );
+        }
+    }
+}

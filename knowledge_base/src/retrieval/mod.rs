@@ -130,6 +130,15 @@ pub struct Hit {
     pub dense_rank: Option<usize>,
 }
 
+/// A query scored against every entry, reusable across stages and tag filters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Query {
+    /// BM25 score per entry.
+    bm25: Vec<f64>,
+    /// Cosine similarity per entry, in hybrid mode.
+    dense: Option<Vec<f64>>,
+}
+
 /// Hybrid retriever over a knowledge base's guidance entries. Owns copies of what it needs,
 /// so it outlives the [`KnowledgeBase`] borrow.
 pub struct Retriever {
@@ -225,8 +234,35 @@ impl Retriever {
 
     /// The `k` best entries for `query` among those that serve `stage` and carry a tag under
     /// one of `tag_prefixes` (all tags when empty), best first. Ties break by entry id, so
-    /// results are deterministic.
+    /// results are deterministic. To search several stages with one query, [`Retriever::prepare`]
+    /// it once and call [`Retriever::search_prepared`]: the query is embedded only once.
     pub fn search(&self, query: &str, stage: Stage, tag_prefixes: &[&str], k: usize) -> Vec<Hit> {
+        self.search_prepared(&self.prepare(query), stage, tag_prefixes, k)
+    }
+
+    /// Scores `query` against every entry once (BM25 and, in hybrid mode, its embedding).
+    pub fn prepare(&self, query: &str) -> Query {
+        let bm25 = self.bm25.scores(query);
+        let dense = self.dense.as_ref().and_then(|(embedder, vectors)| {
+            match embedder.embed(query) {
+                Ok(q) => Some(vectors.iter().map(|v| f64::from(cosine(&q, v))).collect()),
+                Err(e) => {
+                    tracing::warn!(error = %e, "query embedding failed; BM25 alone for this query");
+                    None
+                }
+            }
+        });
+        Query { bm25, dense }
+    }
+
+    /// [`Retriever::search`] for a query scored by [`Retriever::prepare`].
+    pub fn search_prepared(
+        &self,
+        query: &Query,
+        stage: Stage,
+        tag_prefixes: &[&str],
+        k: usize,
+    ) -> Vec<Hit> {
         let eligible: Vec<usize> = (0..self.entries.len())
             .filter(|&i| {
                 let e = &self.entries[i];
@@ -234,23 +270,14 @@ impl Retriever {
                     && (tag_prefixes.is_empty() || tag_prefixes.iter().any(|p| e.has_tag_prefix(p)))
             })
             .collect();
-        if eligible.is_empty() || k == 0 {
+        if eligible.is_empty() || k == 0 || query.bm25.len() != self.entries.len() {
             return Vec::new();
         }
-
-        let scores = self.bm25.scores(query);
-        let bm25_ranking = self.rank(&eligible, |i| scores[i], true);
-
-        let dense_ranking = match &self.dense {
-            Some((embedder, vectors)) => match embedder.embed(query) {
-                Ok(q) => Some(self.rank(&eligible, |i| f64::from(cosine(&q, &vectors[i])), false)),
-                Err(e) => {
-                    tracing::warn!(error = %e, "query embedding failed; BM25 alone for this query");
-                    None
-                }
-            },
-            None => None,
-        };
+        let bm25_ranking = self.rank(&eligible, |i| query.bm25[i], true);
+        let dense_ranking = query
+            .dense
+            .as_ref()
+            .map(|d| self.rank(&eligible, |i| d[i], false));
 
         let mut hits: Vec<Hit> = eligible
             .iter()
