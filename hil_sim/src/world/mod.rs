@@ -1,0 +1,17 @@
+//! The simulated world (issue 6): maps, scenarios with hidden ground truth, spatial queries,
+//! the camera model and the seeded scenario generator. Sans-IO except the two file loaders
+//! ([`MapData::load`], [`ScenarioFile::load`]), which only read text and hand it to the parsers.
+//!
+//! - [`map`]: the map format (a GeoJSON FeatureCollection whose features carry a `kind`),
+//!   parsed and validated into [`MapData`].
+//! - [`scenario`]: a scenario TOML = map reference + briefing + hidden truth ([`ScenarioFile`]).
+//! - [`model`]: [`World`], the map indexed for fast queries (elevation, canopy, water, nearest
+//!   trail) plus the objects placed in it.
+//! - [`camera`]: [`CameraModel`], which objects a drone's camera sees and with what confidence.
+//! - [`generator`]: [`generator::generate`], seeded random missions after the paper's method.
+
+pub mod map;
+pub mod scenario;
+
+pub use map::{Cover, ElevationGrid, MapData, MapError, MapFeature, StructureCategory};
+pub use scenario::{ClueTruth, GroundTruth, ScenarioError, ScenarioFile, TrajectoryPoint};
