@@ -14,6 +14,26 @@
 //!
 //! Every load error names the file, the entry and the field ([`KbError`]).
 //!
+//! # Retrieval
+//!
+//! [`Retriever`] ranks guidance entries by BM25 and by cosine similarity of all-MiniLM-L6-v2
+//! sentence vectors (int8 ONNX, run by ONNX Runtime through `ort`), fused by reciprocal rank
+//! fusion, among the entries that serve the stage and match the tag prefixes. The model folder
+//! is `$CAIRN_MODELS/minilm` and the runtime `$ORT_DYLIB_PATH` (both set by
+//! `.ci/setup.d/kb.sh`); without them it warns and ranks by BM25 alone ([`RetrievalMode`]).
+//! [`Retriever::prepare`] embeds a query once for several stages.
+//!
+//! # Prompts
+//!
+//! `prompts/<stage>.txt` per [`Stage`] plus `prompts/repair.txt`; placeholders are
+//! `{{name}}` (list them with [`Template::placeholders`]). Stage prompts use
+//! `mission_context`, `profile`, `subject_description`, `clue_label`, `clue_location`,
+//! `clue_position`, `clue_description`, `clue_attributes`, `c_cv`, `belief`, `relevance`,
+//! `relevance_rationale`, `tactics`, `plan`, `advocates`, `cost_benefit`, `guidance` and
+//! `output_schema`; `repair` uses `validation_error`, `previous_answer`, `output_schema`.
+//! Pass text from the world (clue descriptions, sign text, model answers) with
+//! [`PromptVars::untrusted`] so it is quoted as data.
+//!
 //! # API used by the GCS (kept stable)
 //!
 //! ```no_run
