@@ -62,7 +62,7 @@ pub(crate) fn parse_entries<T: DeserializeOwned>(
                     } else {
                         field
                     },
-                    message: e.into_inner().to_string().trim_end().to_owned(),
+                    message: e.into_inner().to_string().trim_end().replace('\n', " "),
                 }
             })?;
         out.push(Located {
