@@ -164,7 +164,9 @@ pub struct MissionContext {
 impl MissionContext {
     /// The polygon tasks must stay inside, if any.
     pub fn area(&self) -> Option<&GeoPolygon> {
-        self.mission_area.as_ref().or(self.briefing.geofence.as_ref())
+        self.mission_area
+            .as_ref()
+            .or(self.briefing.geofence.as_ref())
     }
 
     /// Checks the parts the GCS relies on; the error names the field.
@@ -173,28 +175,46 @@ impl MissionContext {
             a.check().map_err(|e| format!("mission_area: {e}"))?;
         }
         for (i, z) in self.zones.iter().enumerate() {
-            z.polygon.check().map_err(|e| format!("zones[{i}] ({}).polygon: {e}", z.name))?;
+            z.polygon
+                .check()
+                .map_err(|e| format!("zones[{i}] ({}).polygon: {e}", z.name))?;
         }
         for (i, f) in self.map.features.iter().enumerate() {
             if let Some(p) = &f.polygon {
-                p.check().map_err(|e| format!("map.features[{i}] ({}).polygon: {e}", f.name))?;
+                p.check()
+                    .map_err(|e| format!("map.features[{i}] ({}).polygon: {e}", f.name))?;
             }
             if f.polygon.is_none() && f.line.is_empty() {
-                return Err(format!("map.features[{i}] ({}): needs a polygon or a line", f.name));
+                return Err(format!(
+                    "map.features[{i}] ({}): needs a polygon or a line",
+                    f.name
+                ));
             }
             if let Some(j) = f.line.iter().position(|p| !p.is_valid()) {
-                return Err(format!("map.features[{i}] ({}).line[{j}]: not a valid WGS84 position", f.name));
+                return Err(format!(
+                    "map.features[{i}] ({}).line[{j}]: not a valid WGS84 position",
+                    f.name
+                ));
             }
         }
         let o = &self.operations;
         if !(o.vlos_range_m.is_finite() && o.vlos_range_m > 0.0) {
-            return Err(format!("operations.vlos_range_m: {} must be > 0", o.vlos_range_m));
+            return Err(format!(
+                "operations.vlos_range_m: {} must be > 0",
+                o.vlos_range_m
+            ));
         }
         if !(o.max_altitude_agl_m.is_finite() && o.max_altitude_agl_m > 0.0) {
-            return Err(format!("operations.max_altitude_agl_m: {} must be > 0", o.max_altitude_agl_m));
+            return Err(format!(
+                "operations.max_altitude_agl_m: {} must be > 0",
+                o.max_altitude_agl_m
+            ));
         }
         if !(o.max_wind_m_s.is_finite() && o.max_wind_m_s > 0.0) {
-            return Err(format!("operations.max_wind_m_s: {} must be > 0", o.max_wind_m_s));
+            return Err(format!(
+                "operations.max_wind_m_s: {} must be > 0",
+                o.max_wind_m_s
+            ));
         }
         if !self.briefing.lkp.is_valid() {
             return Err("briefing.lkp: not a valid WGS84 position".into());

@@ -19,12 +19,13 @@ use serde::{Deserialize, Serialize};
 #[serde(deny_unknown_fields, default)]
 pub struct GuardrailConfig {
     /// Normalised Shannon entropy (0..1) below which one strategy dominates. Table 2a
-    /// (0.65 / 0.12 / 0.10 / 0.08 / 0.05) has 0.69, Table 2b 0.99; default 0.85.
+    /// (0.65 / 0.12 / 0.10 / 0.08 / 0.05) has 0.69, Table 2b 0.99; default 0.9.
     pub low_entropy_threshold: f64,
     /// With high entropy, strategies within this probability of the top one may be adopted
     /// autonomously (with a notification). Default 0.05.
     pub adapt_delta: f64,
-    /// What a find is worth, in search minutes: the scale of a task's expected value.
+    /// What a find is worth, in search minutes: the scale of a task's expected value
+    /// (default 120: a confirmed clue saves about two hours of search; our judgement).
     pub value_of_find_minutes: f64,
     /// Largest cost / expected-value ratio executed without the human. Default 1.
     pub max_cost_ratio: f64,
@@ -37,9 +38,9 @@ pub struct GuardrailConfig {
 impl Default for GuardrailConfig {
     fn default() -> Self {
         GuardrailConfig {
-            low_entropy_threshold: 0.85,
+            low_entropy_threshold: 0.9,
             adapt_delta: 0.05,
-            value_of_find_minutes: 60.0,
+            value_of_find_minutes: 120.0,
             max_cost_ratio: 1.0,
             max_autonomous_minutes: 20.0,
             battery_reserve_pct: 25.0,
@@ -49,13 +50,45 @@ impl Default for GuardrailConfig {
 
 impl GuardrailConfig {
     pub fn validate(&self) -> Result<(), String> {
-        let check = |field: &str, v: f64, ok: bool| if ok { Ok(()) } else { Err(format!("guardrails config: field `{field}`: {v} is out of range")) };
-        check("low_entropy_threshold", self.low_entropy_threshold, (0.0..=1.0).contains(&self.low_entropy_threshold))?;
-        check("adapt_delta", self.adapt_delta, (0.0..=1.0).contains(&self.adapt_delta))?;
-        check("value_of_find_minutes", self.value_of_find_minutes, self.value_of_find_minutes.is_finite() && self.value_of_find_minutes > 0.0)?;
-        check("max_cost_ratio", self.max_cost_ratio, self.max_cost_ratio.is_finite() && self.max_cost_ratio > 0.0)?;
-        check("max_autonomous_minutes", self.max_autonomous_minutes, self.max_autonomous_minutes.is_finite() && self.max_autonomous_minutes >= 0.0)?;
-        check("battery_reserve_pct", self.battery_reserve_pct, (0.0..100.0).contains(&self.battery_reserve_pct))
+        let check = |field: &str, v: f64, ok: bool| {
+            if ok {
+                Ok(())
+            } else {
+                Err(format!(
+                    "guardrails config: field `{field}`: {v} is out of range"
+                ))
+            }
+        };
+        check(
+            "low_entropy_threshold",
+            self.low_entropy_threshold,
+            (0.0..=1.0).contains(&self.low_entropy_threshold),
+        )?;
+        check(
+            "adapt_delta",
+            self.adapt_delta,
+            (0.0..=1.0).contains(&self.adapt_delta),
+        )?;
+        check(
+            "value_of_find_minutes",
+            self.value_of_find_minutes,
+            self.value_of_find_minutes.is_finite() && self.value_of_find_minutes > 0.0,
+        )?;
+        check(
+            "max_cost_ratio",
+            self.max_cost_ratio,
+            self.max_cost_ratio.is_finite() && self.max_cost_ratio > 0.0,
+        )?;
+        check(
+            "max_autonomous_minutes",
+            self.max_autonomous_minutes,
+            self.max_autonomous_minutes.is_finite() && self.max_autonomous_minutes >= 0.0,
+        )?;
+        check(
+            "battery_reserve_pct",
+            self.battery_reserve_pct,
+            (0.0..100.0).contains(&self.battery_reserve_pct),
+        )
     }
 }
 
@@ -82,7 +115,12 @@ pub struct EntropyCheck {
 }
 
 /// Table 2: may the swarm move from `active` to `proposed` under `belief` on its own?
-pub fn entropy_guardrail(belief: &StrategyDistribution, active: Strategy, proposed: Strategy, cfg: &GuardrailConfig) -> EntropyCheck {
+pub fn entropy_guardrail(
+    belief: &StrategyDistribution,
+    active: Strategy,
+    proposed: Strategy,
+    cfg: &GuardrailConfig,
+) -> EntropyCheck {
     let entropy = belief.normalized_entropy();
     let dominant = belief.argmax();
     let low = entropy < cfg.low_entropy_threshold;
@@ -90,15 +128,32 @@ pub fn entropy_guardrail(belief: &StrategyDistribution, active: Strategy, propos
     let autonomous_strategies: Vec<Strategy> = if low {
         vec![dominant]
     } else {
-        Strategy::ALL.into_iter().filter(|s| top - belief.get(*s) <= cfg.adapt_delta + 1e-12).collect()
+        Strategy::ALL
+            .into_iter()
+            .filter(|s| top - belief.get(*s) <= cfg.adapt_delta + 1e-12)
+            .collect()
     };
-    let (autonomy, rationale) = if proposed == active && (low && proposed == dominant || !low && autonomous_strategies.contains(&proposed)) {
-        (Autonomy::Autonomous, format!("acting within the current strategy {proposed}, which the belief supports"))
+    // Acting within the strategy being executed is not a switch (Table 2 governs switches).
+    // Under low entropy a non-dominant active strategy can only have been chosen by the
+    // operator, so work within it stays autonomous.
+    let (autonomy, rationale) = if proposed == active {
+        let why = if proposed == dominant {
+            "the dominant strategy".to_owned()
+        } else {
+            format!("chosen over the dominant {dominant} ({top:.2})")
+        };
+        (
+            Autonomy::Autonomous,
+            format!("acting within the current strategy {proposed} ({why}); no strategy switch"),
+        )
     } else if low {
         if proposed == dominant {
-            (Autonomy::Notify, format!("entropy {entropy:.2} is low and {proposed} dominates ({top:.2}): switching into the dominant strategy is autonomous"))
-        } else if proposed == active {
-            (Autonomy::HumanRequired, format!("entropy {entropy:.2} is low and {dominant} dominates ({top:.2}); staying in the less dominant {proposed} needs the human"))
+            (
+                Autonomy::Notify,
+                format!(
+                    "entropy {entropy:.2} is low and {proposed} dominates ({top:.2}): switching into the dominant strategy is autonomous"
+                ),
+            )
         } else {
             (
                 Autonomy::HumanRequired,
@@ -127,7 +182,14 @@ pub fn entropy_guardrail(belief: &StrategyDistribution, active: Strategy, propos
             ),
         )
     };
-    EntropyCheck { entropy, low_entropy: low, dominant, autonomous_strategies, autonomy, rationale }
+    EntropyCheck {
+        entropy,
+        low_entropy: low,
+        dominant,
+        autonomous_strategies,
+        autonomy,
+        rationale,
+    }
 }
 
 /// What a plan costs (stage 5's tasks, estimated by the pipeline from their geometry).
@@ -158,7 +220,12 @@ pub struct CostBenefit {
 }
 
 /// Cost-benefit guardrail (Sec. 4.1.2).
-pub fn cost_benefit(alpha: f64, belief_in_strategy: f64, cost: &TaskCost, cfg: &GuardrailConfig) -> CostBenefit {
+pub fn cost_benefit(
+    alpha: f64,
+    belief_in_strategy: f64,
+    cost: &TaskCost,
+    cfg: &GuardrailConfig,
+) -> CostBenefit {
     let ev = cfg.value_of_find_minutes * alpha * belief_in_strategy;
     let c = cost.flight_minutes + cost.abandoned_minutes;
     let ratio = if ev > 0.0 { c / ev } else { f64::INFINITY };
@@ -170,13 +237,29 @@ pub fn cost_benefit(alpha: f64, belief_in_strategy: f64, cost: &TaskCost, cfg: &
             cost.battery_pct, cost.battery_available_pct, cfg.battery_reserve_pct
         )
     } else if autonomous {
-        format!("cost {c:.1} min against expected value {ev:.1} min (ratio {ratio:.2} ≤ {:.2}): worth doing now", cfg.max_cost_ratio)
+        format!(
+            "cost {c:.1} min against expected value {ev:.1} min (ratio {ratio:.2} ≤ {:.2}): worth doing now",
+            cfg.max_cost_ratio
+        )
     } else if c > cfg.max_autonomous_minutes {
-        format!("cost {c:.1} min exceeds the {:.0} min autonomous limit: queue for the human and the Global Planner", cfg.max_autonomous_minutes)
+        format!(
+            "cost {c:.1} min exceeds the {:.0} min autonomous limit: queue for the human and the Global Planner",
+            cfg.max_autonomous_minutes
+        )
     } else {
-        format!("cost {c:.1} min against expected value {ev:.1} min (ratio {ratio:.2} > {:.2}): queue for the human and the Global Planner", cfg.max_cost_ratio)
+        format!(
+            "cost {c:.1} min against expected value {ev:.1} min (ratio {ratio:.2} > {:.2}): queue for the human and the Global Planner",
+            cfg.max_cost_ratio
+        )
     };
-    CostBenefit { expected_value_minutes: ev, cost_minutes: c, ratio, battery_ok, autonomous, rationale }
+    CostBenefit {
+        expected_value_minutes: ev,
+        cost_minutes: c,
+        ratio,
+        battery_ok,
+        autonomous,
+        rationale,
+    }
 }
 
 /// Stage 7's output (the paper's do nothing / adapt / ask the swarm / defer to the human).
@@ -241,6 +324,8 @@ pub struct AutonomyInput<'a> {
     pub updates_belief: bool,
     pub cost: TaskCost,
     pub votes: VoteSummary,
+    /// The operator must be told whatever the swarm does (e.g. a possible sighting).
+    pub must_notify: bool,
     pub cited: Vec<String>,
 }
 
@@ -248,7 +333,11 @@ pub struct AutonomyInput<'a> {
 /// AskHuman; entropy needs the human → AskHuman; cost over threshold → Queue; otherwise Act
 /// (ActAndNotify when the strategy changes or entropy is high).
 pub fn decide(input: &AutonomyInput<'_>, cfg: &GuardrailConfig) -> Decision {
-    let after = if input.updates_belief { crate::belief::eq2(input.belief, input.proposed, input.alpha) } else { *input.belief };
+    let after = if input.updates_belief {
+        crate::belief::eq2(input.belief, input.proposed, input.alpha)
+    } else {
+        *input.belief
+    };
     let mut numbers = DecisionNumbers {
         relevance: input.relevance,
         alpha: input.alpha,
@@ -262,8 +351,16 @@ pub fn decide(input: &AutonomyInput<'_>, cfg: &GuardrailConfig) -> Decision {
     let mut rationale = Vec::new();
     let mut concerns = Vec::new();
     if input.relevance == Level::Low {
-        rationale.push("relevance is low: the clue is not acted on and the belief is not updated".into());
-        return Decision { kind: DecisionKind::Ignore, rationale, cited: input.cited.clone(), concerns, numbers };
+        rationale.push(
+            "relevance is low: the clue is not acted on and the belief is not updated".into(),
+        );
+        return Decision {
+            kind: DecisionKind::Ignore,
+            rationale,
+            cited: input.cited.clone(),
+            concerns,
+            numbers,
+        };
     }
     let ent = entropy_guardrail(&after, input.active, input.proposed, cfg);
     rationale.push(ent.rationale.clone());
@@ -271,7 +368,10 @@ pub fn decide(input: &AutonomyInput<'_>, cfg: &GuardrailConfig) -> Decision {
     rationale.push(cb.rationale.clone());
     let kind = if !input.votes.consensus {
         concerns.extend(input.votes.concerns.iter().cloned());
-        rationale.push("the advocates did not reach consensus: escalated to the human with each concern".into());
+        rationale.push(
+            "the advocates did not reach consensus: escalated to the human with each concern"
+                .into(),
+        );
         DecisionKind::AskHuman
     } else if ent.autonomy == Autonomy::HumanRequired {
         concerns.push(ent.rationale.clone());
@@ -282,7 +382,7 @@ pub fn decide(input: &AutonomyInput<'_>, cfg: &GuardrailConfig) -> Decision {
     } else if !cb.autonomous {
         concerns.push(cb.rationale.clone());
         DecisionKind::Queue
-    } else if ent.autonomy == Autonomy::Notify {
+    } else if ent.autonomy == Autonomy::Notify || input.must_notify {
         DecisionKind::ActAndNotify
     } else {
         DecisionKind::Act
@@ -293,7 +393,13 @@ pub fn decide(input: &AutonomyInput<'_>, cfg: &GuardrailConfig) -> Decision {
     }
     numbers.entropy = Some(ent);
     numbers.cost_benefit = Some(cb);
-    Decision { kind, rationale, cited: input.cited.clone(), concerns, numbers }
+    Decision {
+        kind,
+        rationale,
+        cited: input.cited.clone(),
+        concerns,
+        numbers,
+    }
 }
 
 #[cfg(test)]
@@ -318,14 +424,40 @@ mod tests {
         assert_eq!(c.dominant, Strategy::Region);
         assert_eq!(c.autonomy, Autonomy::Autonomous);
         // The backpack example: switching to Trail Search needs human confirmation.
-        assert_eq!(entropy_guardrail(&b, Strategy::Region, Strategy::Trail, &cfg).autonomy, Autonomy::HumanRequired);
+        assert_eq!(
+            entropy_guardrail(&b, Strategy::Region, Strategy::Trail, &cfg).autonomy,
+            Autonomy::HumanRequired
+        );
         // Every switch away from the dominant strategy, or between the others, needs the human.
-        for to in [Strategy::Trail, Strategy::Shelter, Strategy::Waterways, Strategy::Contour] {
-            assert_eq!(entropy_guardrail(&b, Strategy::Region, to, &cfg).autonomy, Autonomy::HumanRequired, "{to}");
-            assert_eq!(entropy_guardrail(&b, Strategy::Trail, to, &cfg).autonomy, Autonomy::HumanRequired, "{to}");
+        for to in [
+            Strategy::Trail,
+            Strategy::Shelter,
+            Strategy::Waterways,
+            Strategy::Contour,
+        ] {
+            assert_eq!(
+                entropy_guardrail(&b, Strategy::Region, to, &cfg).autonomy,
+                Autonomy::HumanRequired,
+                "{to}"
+            );
+            if to != Strategy::Trail {
+                assert_eq!(
+                    entropy_guardrail(&b, Strategy::Trail, to, &cfg).autonomy,
+                    Autonomy::HumanRequired,
+                    "{to}"
+                );
+            }
         }
+        // Work within a non-dominant strategy the operator chose is not a switch.
+        assert_eq!(
+            entropy_guardrail(&b, Strategy::Trail, Strategy::Trail, &cfg).autonomy,
+            Autonomy::Autonomous
+        );
         // Switching into the dominant strategy from a less dominant one is allowed.
-        assert_eq!(entropy_guardrail(&b, Strategy::Trail, Strategy::Region, &cfg).autonomy, Autonomy::Notify);
+        assert_eq!(
+            entropy_guardrail(&b, Strategy::Trail, Strategy::Region, &cfg).autonomy,
+            Autonomy::Notify
+        );
     }
 
     #[test]
@@ -334,28 +466,64 @@ mod tests {
         let b = table_2b();
         let c = entropy_guardrail(&b, Strategy::Region, Strategy::Region, &cfg);
         assert!(!c.low_entropy, "entropy {}", c.entropy);
-        assert_eq!(c.autonomous_strategies, [Strategy::Trail, Strategy::Shelter, Strategy::Waterways, Strategy::Region]);
+        assert_eq!(
+            c.autonomous_strategies,
+            [
+                Strategy::Trail,
+                Strategy::Shelter,
+                Strategy::Waterways,
+                Strategy::Region
+            ]
+        );
         for to in [Strategy::Trail, Strategy::Shelter, Strategy::Waterways] {
-            assert_eq!(entropy_guardrail(&b, Strategy::Region, to, &cfg).autonomy, Autonomy::Notify, "{to}");
+            assert_eq!(
+                entropy_guardrail(&b, Strategy::Region, to, &cfg).autonomy,
+                Autonomy::Notify,
+                "{to}"
+            );
         }
-        assert_eq!(entropy_guardrail(&b, Strategy::Region, Strategy::Contour, &cfg).autonomy, Autonomy::HumanRequired);
+        assert_eq!(
+            entropy_guardrail(&b, Strategy::Region, Strategy::Contour, &cfg).autonomy,
+            Autonomy::HumanRequired
+        );
         // A tighter delta narrows the set: shelter (0.21) is 0.02 below the top.
-        let tight = GuardrailConfig { adapt_delta: 0.015, ..cfg };
-        assert_eq!(entropy_guardrail(&b, Strategy::Region, Strategy::Shelter, &tight).autonomy, Autonomy::HumanRequired);
-        assert_eq!(entropy_guardrail(&b, Strategy::Region, Strategy::Trail, &tight).autonomy, Autonomy::Notify);
+        let tight = GuardrailConfig {
+            adapt_delta: 0.015,
+            ..cfg
+        };
+        assert_eq!(
+            entropy_guardrail(&b, Strategy::Region, Strategy::Shelter, &tight).autonomy,
+            Autonomy::HumanRequired
+        );
+        assert_eq!(
+            entropy_guardrail(&b, Strategy::Region, Strategy::Trail, &tight).autonomy,
+            Autonomy::Notify
+        );
     }
 
     #[test]
     fn cost_benefit_cheap_inspection_is_autonomous_and_a_long_one_is_queued() {
         let cfg = GuardrailConfig::default();
         // Red cloth in a tree: α = 0.4 (all Medium), region belief 0.55, 10 min inspection.
-        let cheap = TaskCost { flight_minutes: 10.0, abandoned_minutes: 0.0, battery_pct: 25.0, battery_available_pct: 80.0 };
+        let cheap = TaskCost {
+            flight_minutes: 10.0,
+            abandoned_minutes: 0.0,
+            battery_pct: 25.0,
+            battery_available_pct: 80.0,
+        };
         let cb = cost_benefit(0.4, 0.55, &cheap, &cfg);
         assert!(cb.autonomous, "{cb:?}");
-        assert!((cb.expected_value_minutes - 60.0 * 0.4 * 0.55).abs() < 1e-12);
-        let long = TaskCost { flight_minutes: 18.0, abandoned_minutes: 12.0, ..cheap };
+        assert!((cb.expected_value_minutes - 120.0 * 0.4 * 0.55).abs() < 1e-12);
+        let long = TaskCost {
+            flight_minutes: 18.0,
+            abandoned_minutes: 12.0,
+            ..cheap
+        };
         assert!(!cost_benefit(0.4, 0.55, &long, &cfg).autonomous);
-        let flat = TaskCost { battery_available_pct: 45.0, ..cheap };
+        let flat = TaskCost {
+            battery_available_pct: 45.0,
+            ..cheap
+        };
         let cb = cost_benefit(0.4, 0.55, &flat, &cfg);
         assert!(!cb.battery_ok && !cb.autonomous);
         // A weak clue does not justify even a cheap detour.
@@ -366,7 +534,12 @@ mod tests {
     fn decide_applies_the_precedence() {
         let cfg = GuardrailConfig::default();
         let b = table_2a();
-        let cheap = TaskCost { flight_minutes: 5.0, abandoned_minutes: 0.0, battery_pct: 10.0, battery_available_pct: 90.0 };
+        let cheap = TaskCost {
+            flight_minutes: 5.0,
+            abandoned_minutes: 0.0,
+            battery_pct: 10.0,
+            battery_available_pct: 90.0,
+        };
         let base = AutonomyInput {
             relevance: Level::High,
             alpha: 0.8,
@@ -375,19 +548,52 @@ mod tests {
             belief: &b,
             updates_belief: true,
             cost: cheap,
-            votes: VoteSummary { consensus: true, concerns: vec![] },
+            votes: VoteSummary {
+                consensus: true,
+                concerns: vec![],
+            },
+            must_notify: false,
             cited: vec!["tactics/x".into()],
         };
         assert_eq!(decide(&base, &cfg).kind, DecisionKind::Act);
-        let low = AutonomyInput { relevance: Level::Low, ..base.clone() };
+        assert_eq!(
+            decide(
+                &AutonomyInput {
+                    must_notify: true,
+                    ..base.clone()
+                },
+                &cfg
+            )
+            .kind,
+            DecisionKind::ActAndNotify
+        );
+        let low = AutonomyInput {
+            relevance: Level::Low,
+            ..base.clone()
+        };
         assert_eq!(decide(&low, &cfg).kind, DecisionKind::Ignore);
-        let split = AutonomyInput { votes: VoteSummary { consensus: false, concerns: vec!["regulatory: airspace".into()] }, ..base.clone() };
+        let split = AutonomyInput {
+            votes: VoteSummary {
+                consensus: false,
+                concerns: vec!["regulatory: airspace".into()],
+            },
+            ..base.clone()
+        };
         let d = decide(&split, &cfg);
         assert_eq!(d.kind, DecisionKind::AskHuman);
         assert_eq!(d.concerns, ["regulatory: airspace"]);
-        let switch = AutonomyInput { proposed: Strategy::Trail, ..base.clone() };
+        let switch = AutonomyInput {
+            proposed: Strategy::Trail,
+            ..base.clone()
+        };
         assert_eq!(decide(&switch, &cfg).kind, DecisionKind::AskHuman);
-        let costly = AutonomyInput { cost: TaskCost { flight_minutes: 40.0, ..cheap }, ..base.clone() };
+        let costly = AutonomyInput {
+            cost: TaskCost {
+                flight_minutes: 40.0,
+                ..cheap
+            },
+            ..base.clone()
+        };
         assert_eq!(decide(&costly, &cfg).kind, DecisionKind::Queue);
         let d = decide(&base, &cfg);
         assert_eq!(d.cited, ["tactics/x"]);
@@ -396,7 +602,10 @@ mod tests {
 
     #[test]
     fn config_validation_names_the_field() {
-        let bad = GuardrailConfig { adapt_delta: 2.0, ..GuardrailConfig::default() };
+        let bad = GuardrailConfig {
+            adapt_delta: 2.0,
+            ..GuardrailConfig::default()
+        };
         assert!(bad.validate().unwrap_err().contains("`adapt_delta`"));
         GuardrailConfig::default().validate().unwrap();
     }

@@ -1,9 +1,23 @@
 //! `cairn-gcs`: the ground control station's reasoning (paper Sec. 2-4).
 //!
-//! - [`context`]: the mission as the GCS knows it: briefing, map facts, zones, waivers.
-//! - [`belief`]: the Bayesian strategy model (Eq. 1) and the runtime belief (Eq. 2, 3).
-//! - [`guardrails`]: stage 7, belief entropy and cost-benefit, giving a [`guardrails::Decision`].
+//! | module | paper | holds |
+//! |---|---|---|
+//! | [`context`] | Sec. 2.1 | the mission as the GCS knows it: briefing, map facts, zones, waivers |
+//! | [`belief`] | Sec. 2, Eq. 1-3 | the Bayesian strategy model and the runtime [`belief::Belief`] |
+//! | [`pipeline`] | Sec. 3, stages 2-7 | the typed clue pipeline: retrieval, prompts, repair, regeneration, fallback |
+//! | [`reasoner`] | Sec. 3 | backends behind one trait: deterministic, OpenAI-compatible HTTP |
+//! | [`advocates`] | Sec. 4.1.3, stage 6 | safety (MIL-STD-882E), ethics, regulatory (Part 107) |
+//! | [`guardrails`] | Sec. 4.1, stage 7 | belief entropy (Table 2), cost-benefit, the [`guardrails::Decision`] |
+//! | [`scenario`] | Sec. 4.1 | clue reports for the knowledge base's scenarios (tests, examples, replays) |
+//!
+//! Every core here is a value without IO: the belief takes updates with their time, the
+//! pipeline takes a mission, a clue and a belief and returns an assessment. Only model
+//! backends do IO. Later issues add the Global Planner and the server shell beside these.
 
+pub mod advocates;
 pub mod belief;
 pub mod context;
 pub mod guardrails;
+pub mod pipeline;
+pub mod reasoner;
+pub mod scenario;

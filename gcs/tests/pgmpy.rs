@@ -2,6 +2,8 @@
 //! VariableElimination must give the same posteriors as ours to 1e-9 over a grid of
 //! evidence combinations. Needs `CAIRN_PYTHON` with pgmpy (.ci/setup.d/gcs.sh).
 
+#![allow(clippy::unwrap_used)] // test fixtures
+
 use std::collections::BTreeMap;
 use std::process::Command;
 
@@ -14,7 +16,9 @@ fn python() -> Option<String> {
             if std::env::var("CAIRN_REQUIRE_EXTERNAL").as_deref() == Ok("1") {
                 panic!("CAIRN_REQUIRE_EXTERNAL=1 but CAIRN_PYTHON is not set (run `. .ci/setup`)");
             }
-            eprintln!("skipped: CAIRN_PYTHON is not set, so pgmpy is unavailable (run `. .ci/setup`)");
+            eprintln!(
+                "skipped: CAIRN_PYTHON is not set, so pgmpy is unavailable (run `. .ci/setup`)"
+            );
             None
         }
     }
@@ -32,7 +36,11 @@ fn grid(model: &BeliefModel) -> Vec<Query> {
     let mut out = Vec::new();
     // Full briefings: every category × daylight × weather × trails, with fixed map facts
     // that vary with the index so every state of them appears.
-    let (terrain, water, veg) = (states("terrain"), states("water_nearby"), states("vegetation"));
+    let (terrain, water, veg) = (
+        states("terrain"),
+        states("water_nearby"),
+        states("vegetation"),
+    );
     let mut i = 0;
     for c in states("category") {
         for d in states("daylight") {
@@ -49,25 +57,48 @@ fn grid(model: &BeliefModel) -> Vec<Query> {
                     if i % 4 == 0 {
                         e.insert("temperature".into(), states("temperature")[i % 3].clone());
                     }
-                    out.push(Query { node: "strategy".into(), evidence: e });
+                    out.push(Query {
+                        node: "strategy".into(),
+                        evidence: e,
+                    });
                     i += 1;
                 }
             }
         }
     }
     // Sparse evidence, including none, and queries of other nodes (explaining away).
-    out.push(Query { node: "strategy".into(), evidence: BTreeMap::new() });
+    out.push(Query {
+        node: "strategy".into(),
+        evidence: BTreeMap::new(),
+    });
     for n in ["mental_state", "structures", "age", "mobility"] {
         for s in states(n) {
             let e: Evidence = [(n.to_owned(), s)].into_iter().collect();
-            out.push(Query { node: "strategy".into(), evidence: e.clone() });
-            out.push(Query { node: "category".into(), evidence: e });
+            out.push(Query {
+                node: "strategy".into(),
+                evidence: e.clone(),
+            });
+            out.push(Query {
+                node: "category".into(),
+                evidence: e,
+            });
         }
     }
     for s in states("strategy") {
-        let e: Evidence = [("strategy".to_owned(), s), ("daylight".to_owned(), "night".to_owned())].into_iter().collect();
-        out.push(Query { node: "route".into(), evidence: e.clone() });
-        out.push(Query { node: "weather".into(), evidence: e });
+        let e: Evidence = [
+            ("strategy".to_owned(), s),
+            ("daylight".to_owned(), "night".to_owned()),
+        ]
+        .into_iter()
+        .collect();
+        out.push(Query {
+            node: "route".into(),
+            evidence: e.clone(),
+        });
+        out.push(Query {
+            node: "weather".into(),
+            evidence: e,
+        });
     }
     out
 }
@@ -83,8 +114,17 @@ fn pgmpy_variable_elimination_agrees_to_1e_9() {
     std::fs::write(&net_path, model.network().to_json()).unwrap();
     std::fs::write(&q_path, serde_json::to_string(&queries).unwrap()).unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/pgmpy_check.py");
-    let out = Command::new(&py).arg(script).arg(&net_path).arg(&q_path).output().unwrap();
-    assert!(out.status.success(), "pgmpy script failed: {}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(&py)
+        .arg(script)
+        .arg(&net_path)
+        .arg(&q_path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "pgmpy script failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let theirs: Vec<Vec<f64>> = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(theirs.len(), queries.len());
     let mut worst = 0.0f64;
@@ -93,8 +133,16 @@ fn pgmpy_variable_elimination_agrees_to_1e_9() {
         assert_eq!(ours.len(), p.len());
         for (a, b) in ours.iter().zip(p) {
             worst = worst.max((a - b).abs());
-            assert!((a - b).abs() < 1e-9, "P({} | {:?}): ours {ours:?}, pgmpy {p:?}", q.node, q.evidence);
+            assert!(
+                (a - b).abs() < 1e-9,
+                "P({} | {:?}): ours {ours:?}, pgmpy {p:?}",
+                q.node,
+                q.evidence
+            );
         }
     }
-    eprintln!("pgmpy agrees on {} queries; largest difference {worst:e}", queries.len());
+    eprintln!(
+        "pgmpy agrees on {} queries; largest difference {worst:e}",
+        queries.len()
+    );
 }

@@ -31,10 +31,22 @@ pub const ROW_SUM_TOLERANCE: f64 = 1e-9;
 
 /// The network files compiled into the crate, so binaries work from any directory.
 pub const EMBEDDED_FILES: [(&str, &str); 4] = [
-    ("network/profile.toml", include_str!("../network/profile.toml")),
-    ("network/environment.toml", include_str!("../network/environment.toml")),
-    ("network/behaviour.toml", include_str!("../network/behaviour.toml")),
-    ("network/strategy.toml", include_str!("../network/strategy.toml")),
+    (
+        "network/profile.toml",
+        include_str!("../network/profile.toml"),
+    ),
+    (
+        "network/environment.toml",
+        include_str!("../network/environment.toml"),
+    ),
+    (
+        "network/behaviour.toml",
+        include_str!("../network/behaviour.toml"),
+    ),
+    (
+        "network/strategy.toml",
+        include_str!("../network/strategy.toml"),
+    ),
 ];
 
 /// Why the network could not be loaded. Each variant names the file and, where it applies,
@@ -50,9 +62,18 @@ pub enum NetworkError {
     #[error("{file}: {message}")]
     Syntax { file: String, message: String },
     #[error("{file}: node `{node}`: {message}")]
-    Node { file: String, node: String, message: String },
+    Node {
+        file: String,
+        node: String,
+        message: String,
+    },
     #[error("{file}: node `{node}`: cpt row {row}: {message}")]
-    Row { file: String, node: String, row: usize, message: String },
+    Row {
+        file: String,
+        node: String,
+        row: usize,
+        message: String,
+    },
     #[error("network: {message}")]
     Graph { message: String },
 }
@@ -133,13 +154,20 @@ pub struct Network {
 impl Network {
     /// The network shipped in `knowledge_base/network/`.
     pub fn embedded() -> Result<Network, NetworkError> {
-        Self::from_sources(EMBEDDED_FILES.iter().map(|(p, t)| ((*p).to_owned(), (*t).to_owned())))
+        Self::from_sources(
+            EMBEDDED_FILES
+                .iter()
+                .map(|(p, t)| ((*p).to_owned(), (*t).to_owned())),
+        )
     }
 
     /// Loads every `*.toml` in `dir` (sorted by name).
     pub fn load_dir(dir: impl AsRef<Path>) -> Result<Network, NetworkError> {
         let dir = dir.as_ref();
-        let io = |path: &Path, source| NetworkError::Io { path: path.display().to_string(), source };
+        let io = |path: &Path, source| NetworkError::Io {
+            path: path.display().to_string(),
+            source,
+        };
         let mut names = Vec::new();
         for e in std::fs::read_dir(dir).map_err(|e| io(dir, e))? {
             let e = e.map_err(|e| io(dir, e))?;
@@ -159,11 +187,15 @@ impl Network {
     }
 
     /// Parses and validates `(file name, TOML text)` pairs.
-    pub fn from_sources(files: impl IntoIterator<Item = (String, String)>) -> Result<Network, NetworkError> {
+    pub fn from_sources(
+        files: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Network, NetworkError> {
         let mut defs: Vec<(String, NodeDef)> = Vec::new();
         for (file, text) in files {
-            let parsed: NetworkFile =
-                toml::from_str(&text).map_err(|e| NetworkError::Syntax { file: file.clone(), message: e.to_string() })?;
+            let parsed: NetworkFile = toml::from_str(&text).map_err(|e| NetworkError::Syntax {
+                file: file.clone(),
+                message: e.to_string(),
+            })?;
             defs.extend(parsed.node.into_iter().map(|n| (file.clone(), n)));
         }
         Self::from_defs(defs)
@@ -171,19 +203,31 @@ impl Network {
 
     fn from_defs(defs: Vec<(String, NodeDef)>) -> Result<Network, NetworkError> {
         if defs.is_empty() {
-            return Err(NetworkError::Graph { message: "no nodes".into() });
+            return Err(NetworkError::Graph {
+                message: "no nodes".into(),
+            });
         }
         let mut by_name: HashMap<&str, usize> = HashMap::new();
         for (i, (file, d)) in defs.iter().enumerate() {
-            let node_err = |message: String| NetworkError::Node { file: file.clone(), node: d.name.clone(), message };
+            let node_err = |message: String| NetworkError::Node {
+                file: file.clone(),
+                node: d.name.clone(),
+                message,
+            };
             if d.name.is_empty() {
                 return Err(node_err("empty name".into()));
             }
             if let Some(first) = by_name.insert(d.name.as_str(), i) {
-                return Err(node_err(format!("duplicate node name (first defined in {})", defs[first].0)));
+                return Err(node_err(format!(
+                    "duplicate node name (first defined in {})",
+                    defs[first].0
+                )));
             }
             if d.states.len() < 2 {
-                return Err(node_err(format!("needs at least 2 states, has {}", d.states.len())));
+                return Err(node_err(format!(
+                    "needs at least 2 states, has {}",
+                    d.states.len()
+                )));
             }
             let mut seen = std::collections::HashSet::new();
             for s in &d.states {
@@ -197,8 +241,14 @@ impl Network {
         for (file, d) in &defs {
             let mut ps = Vec::new();
             for p in &d.parents {
-                let node_err = |message: String| NetworkError::Node { file: file.clone(), node: d.name.clone(), message };
-                let &pi = by_name.get(p.as_str()).ok_or_else(|| node_err(format!("unknown parent `{p}`")))?;
+                let node_err = |message: String| NetworkError::Node {
+                    file: file.clone(),
+                    node: d.name.clone(),
+                    message,
+                };
+                let &pi = by_name
+                    .get(p.as_str())
+                    .ok_or_else(|| node_err(format!("unknown parent `{p}`")))?;
                 if p == &d.name {
                     return Err(node_err("is its own parent".into()));
                 }
@@ -216,8 +266,13 @@ impl Network {
         let mut done = vec![false; n];
         while order.len() < n {
             let Some(next) = (0..n).find(|&i| !done[i] && indeg[i] == 0) else {
-                let cyc: Vec<&str> = (0..n).filter(|&i| !done[i]).map(|i| defs[i].1.name.as_str()).collect();
-                return Err(NetworkError::Graph { message: format!("cycle among nodes {}", cyc.join(", ")) });
+                let cyc: Vec<&str> = (0..n)
+                    .filter(|&i| !done[i])
+                    .map(|i| defs[i].1.name.as_str())
+                    .collect();
+                return Err(NetworkError::Graph {
+                    message: format!("cycle among nodes {}", cyc.join(", ")),
+                });
             };
             done[next] = true;
             order.push(next);
@@ -248,7 +303,10 @@ impl Network {
             });
             sorted_defs.push(d.clone());
         }
-        Ok(Network { nodes, defs: sorted_defs })
+        Ok(Network {
+            nodes,
+            defs: sorted_defs,
+        })
     }
 
     /// Nodes in topological order.
@@ -283,24 +341,41 @@ fn build_table(file: &str, d: &NodeDef, parents: &[&NodeDef]) -> Result<Vec<f64>
     let mut table = vec![f64::NAN; rows * k];
     let mut filled = vec![false; rows];
     for (r, row) in d.cpt.iter().enumerate() {
-        let err = |message: String| NetworkError::Row { file: file.to_owned(), node: d.name.clone(), row: r, message };
+        let err = |message: String| NetworkError::Row {
+            file: file.to_owned(),
+            node: d.name.clone(),
+            row: r,
+            message,
+        };
         if row.given.len() != parents.len() {
-            return Err(err(format!("`given` has {} states, node has {} parents", row.given.len(), parents.len())));
+            return Err(err(format!(
+                "`given` has {} states, node has {} parents",
+                row.given.len(),
+                parents.len()
+            )));
         }
         let mut flat = 0;
         for (g, p) in row.given.iter().zip(parents) {
-            let si = p
-                .states
-                .iter()
-                .position(|s| s == g)
-                .ok_or_else(|| err(format!("`{g}` is not a state of parent `{}` ({})", p.name, p.states.join(", "))))?;
+            let si = p.states.iter().position(|s| s == g).ok_or_else(|| {
+                err(format!(
+                    "`{g}` is not a state of parent `{}` ({})",
+                    p.name,
+                    p.states.join(", ")
+                ))
+            })?;
             flat = flat * p.states.len() + si;
         }
         if filled[flat] {
-            return Err(err(format!("parent combination [{}] given twice", row.given.join(", "))));
+            return Err(err(format!(
+                "parent combination [{}] given twice",
+                row.given.join(", ")
+            )));
         }
         if row.p.len() != k {
-            return Err(err(format!("`p` has {} values, node has {k} states", row.p.len())));
+            return Err(err(format!(
+                "`p` has {} values, node has {k} states",
+                row.p.len()
+            )));
         }
         for (s, v) in d.states.iter().zip(&row.p) {
             if !(v.is_finite() && (0.0..=1.0).contains(v)) {
@@ -325,7 +400,11 @@ fn build_table(file: &str, d: &NodeDef, parents: &[&NodeDef]) -> Result<Vec<f64>
         return Err(NetworkError::Node {
             file: file.to_owned(),
             node: d.name.clone(),
-            message: format!("no cpt row for parent combination [{}] ({} of {rows} rows given)", names.join(", "), d.cpt.len()),
+            message: format!(
+                "no cpt row for parent combination [{}] ({} of {rows} rows given)",
+                names.join(", "),
+                d.cpt.len()
+            ),
         });
     }
     Ok(table)
@@ -340,11 +419,24 @@ mod tests {
         let net = Network::embedded().unwrap();
         assert!(net.nodes().len() >= 18);
         for node in net.nodes() {
-            let rows: usize = node.parents.iter().map(|&p| net.nodes()[p].cardinality()).product();
-            assert_eq!(node.table().len(), rows * node.cardinality(), "{}", node.name);
+            let rows: usize = node
+                .parents
+                .iter()
+                .map(|&p| net.nodes()[p].cardinality())
+                .product();
+            assert_eq!(
+                node.table().len(),
+                rows * node.cardinality(),
+                "{}",
+                node.name
+            );
             for r in 0..rows {
                 let sum: f64 = node.row(r).iter().sum();
-                assert!((sum - 1.0).abs() <= ROW_SUM_TOLERANCE, "{} row {r} sums to {sum}", node.name);
+                assert!(
+                    (sum - 1.0).abs() <= ROW_SUM_TOLERANCE,
+                    "{} row {r} sums to {sum}",
+                    node.name
+                );
             }
             // Topological order: parents come first.
             let me = net.index_of(&node.name).unwrap();
@@ -356,13 +448,28 @@ mod tests {
     fn the_issue_s_nodes_are_present() {
         let net = Network::embedded().unwrap();
         for name in [
-            "terrain", "vegetation", "water_nearby", "trails", "structures", "weather", "temperature", "daylight",
-            "category", "age", "experience", "mobility", "mental_state", "strategy",
+            "terrain",
+            "vegetation",
+            "water_nearby",
+            "trails",
+            "structures",
+            "weather",
+            "temperature",
+            "daylight",
+            "category",
+            "age",
+            "experience",
+            "mobility",
+            "mental_state",
+            "strategy",
         ] {
             assert!(net.node(name).is_some(), "missing node {name}");
         }
         let s = net.node("strategy").unwrap();
-        assert_eq!(s.states, ["trail", "shelter", "waterways", "contour", "region"]);
+        assert_eq!(
+            s.states,
+            ["trail", "shelter", "waterways", "contour", "region"]
+        );
     }
 
     fn one(text: &str) -> Result<Network, NetworkError> {
@@ -378,22 +485,45 @@ mod tests {
              [[node.cpt]]\ngiven = [\"x\"]\np = [0.5, 0.5]\n[[node.cpt]]\ngiven = [\"y\"]\np = [0.5, 0.6]\n"
         );
         let msg = one(&text).unwrap_err().to_string();
-        assert!(msg.contains("network/t.toml") && msg.contains("`b`") && msg.contains("row 1") && msg.contains("sum"), "{msg}");
+        assert!(
+            msg.contains("network/t.toml")
+                && msg.contains("`b`")
+                && msg.contains("row 1")
+                && msg.contains("sum"),
+            "{msg}"
+        );
     }
 
     #[test]
     fn missing_and_duplicate_rows_and_unknown_states_are_refused() {
-        let head = format!("{ROOT}[[node]]\nname = \"b\"\ndescription = \"\"\nstates = [\"u\", \"v\"]\nparents = [\"a\"]\nsource = \"\"\n");
+        let head = format!(
+            "{ROOT}[[node]]\nname = \"b\"\ndescription = \"\"\nstates = [\"u\", \"v\"]\nparents = [\"a\"]\nsource = \"\"\n"
+        );
         let missing = format!("{head}[[node.cpt]]\ngiven = [\"x\"]\np = [0.5, 0.5]\n");
-        assert!(one(&missing).unwrap_err().to_string().contains("no cpt row for parent combination [y]"));
+        assert!(
+            one(&missing)
+                .unwrap_err()
+                .to_string()
+                .contains("no cpt row for parent combination [y]")
+        );
         let dup = format!("{missing}[[node.cpt]]\ngiven = [\"x\"]\np = [0.5, 0.5]\n");
         assert!(one(&dup).unwrap_err().to_string().contains("given twice"));
         let unknown = format!("{missing}[[node.cpt]]\ngiven = [\"z\"]\np = [0.5, 0.5]\n");
-        assert!(one(&unknown).unwrap_err().to_string().contains("`z` is not a state of parent `a`"));
+        assert!(
+            one(&unknown)
+                .unwrap_err()
+                .to_string()
+                .contains("`z` is not a state of parent `a`")
+        );
         let wrong_len = format!("{missing}[[node.cpt]]\ngiven = [\"y\"]\np = [1.0]\n");
         assert!(one(&wrong_len).unwrap_err().to_string().contains("row 1"));
         let negative = format!("{missing}[[node.cpt]]\ngiven = [\"y\"]\np = [1.5, -0.5]\n");
-        assert!(one(&negative).unwrap_err().to_string().contains("not in [0, 1]"));
+        assert!(
+            one(&negative)
+                .unwrap_err()
+                .to_string()
+                .contains("not in [0, 1]")
+        );
     }
 
     #[test]
@@ -404,7 +534,12 @@ mod tests {
                    [[node.cpt]]\ngiven = [\"x\"]\np = [0.5, 0.5]\n[[node.cpt]]\ngiven = [\"y\"]\np = [0.5, 0.5]\n";
         assert!(one(cyc).unwrap_err().to_string().contains("cycle"));
         let unknown = ROOT.replace("source = \"\"", "parents = [\"ghost\"]\nsource = \"\"");
-        assert!(one(&unknown).unwrap_err().to_string().contains("unknown parent `ghost`"));
+        assert!(
+            one(&unknown)
+                .unwrap_err()
+                .to_string()
+                .contains("unknown parent `ghost`")
+        );
     }
 
     #[test]

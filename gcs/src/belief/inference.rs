@@ -24,7 +24,10 @@ impl Factor {
     }
 
     fn stride_of(&self, var: usize, strides: &[usize]) -> usize {
-        self.vars.iter().position(|&v| v == var).map_or(0, |i| strides[i])
+        self.vars
+            .iter()
+            .position(|&v| v == var)
+            .map_or(0, |i| strides[i])
     }
 
     /// Pointwise product over the union of the variables.
@@ -121,7 +124,11 @@ pub enum InferenceError {
 /// P(query | observations) by variable elimination. Barren nodes (unobserved, with no
 /// observed or queried descendant) are pruned first; the elimination order is greedy
 /// min-weight.
-pub fn posterior(net: &Network, query: usize, obs: &Observations) -> Result<Vec<f64>, InferenceError> {
+pub fn posterior(
+    net: &Network,
+    query: usize,
+    obs: &Observations,
+) -> Result<Vec<f64>, InferenceError> {
     let nodes = net.nodes();
     let n = nodes.len();
     if query >= n {
@@ -136,7 +143,9 @@ pub fn posterior(net: &Network, query: usize, obs: &Observations) -> Result<Vec<
     }
     // Relevant nodes: the query, the observed ones, and their ancestors.
     let mut relevant = vec![false; n];
-    let mut stack: Vec<usize> = std::iter::once(query).chain(obs.iter().map(|o| o.0)).collect();
+    let mut stack: Vec<usize> = std::iter::once(query)
+        .chain(obs.iter().map(|o| o.0))
+        .collect();
     while let Some(v) = stack.pop() {
         if !relevant[v] {
             relevant[v] = true;
@@ -152,14 +161,25 @@ pub fn posterior(net: &Network, query: usize, obs: &Observations) -> Result<Vec<
         let mut vars = node.parents.clone();
         vars.push(i);
         let card = vars.iter().map(|&v| nodes[v].cardinality()).collect();
-        let mut f = Factor { vars, card, values: node.table().to_vec() };
-        for (v, s) in f.vars.clone().into_iter().filter_map(|v| observed[v].map(|s| (v, s))) {
+        let mut f = Factor {
+            vars,
+            card,
+            values: node.table().to_vec(),
+        };
+        for (v, s) in f
+            .vars
+            .clone()
+            .into_iter()
+            .filter_map(|v| observed[v].map(|s| (v, s)))
+        {
             f = f.reduce(v, s);
         }
         factors.push(f);
     }
     // Eliminate hidden variables, cheapest first.
-    let mut hidden: Vec<usize> = (0..n).filter(|&v| relevant[v] && v != query && observed[v].is_none()).collect();
+    let mut hidden: Vec<usize> = (0..n)
+        .filter(|&v| relevant[v] && v != query && observed[v].is_none())
+        .collect();
     while !hidden.is_empty() {
         let (pick, _) = hidden
             .iter()
@@ -178,10 +198,13 @@ pub fn posterior(net: &Network, query: usize, obs: &Observations) -> Result<Vec<
             .min_by_key(|&(_, w)| w)
             .unwrap_or((0, 0));
         let v = hidden.swap_remove(pick);
-        let (with, without): (Vec<Factor>, Vec<Factor>) = factors.into_iter().partition(|f| f.vars.contains(&v));
+        let (with, without): (Vec<Factor>, Vec<Factor>) =
+            factors.into_iter().partition(|f| f.vars.contains(&v));
         factors = without;
         if let Some(first) = with.first() {
-            let prod = with[1..].iter().fold(first.clone(), |acc, f| acc.product(f));
+            let prod = with[1..]
+                .iter()
+                .fold(first.clone(), |acc, f| acc.product(f));
             factors.push(prod.marginalize(v));
         }
     }
@@ -228,22 +251,33 @@ pub fn posterior_by_enumeration(net: &Network, query: usize, obs: &Observations)
     let n = nodes.len();
     let mut assignment = vec![0usize; n];
     let mut result = vec![0.0; nodes[query].cardinality()];
-    fn rec(net: &Network, i: usize, a: &mut Vec<usize>, p: f64, q: usize, obs: &Observations, out: &mut [f64]) {
+    fn rec(
+        net: &Network,
+        i: usize,
+        a: &mut Vec<usize>,
+        p: f64,
+        q: usize,
+        obs: &Observations,
+        out: &mut [f64],
+    ) {
         let nodes = net.nodes();
         if i == nodes.len() {
             out[a[q]] += p;
             return;
         }
         let node = &nodes[i];
-        let row = node.parents.iter().fold(0, |acc, &pa| acc * nodes[pa].cardinality() + a[pa]);
+        let row = node
+            .parents
+            .iter()
+            .fold(0, |acc, &pa| acc * nodes[pa].cardinality() + a[pa]);
         let probs = node.row(row);
         let fixed = obs.iter().find(|o| o.0 == i).map(|o| o.1);
-        for s in 0..node.cardinality() {
+        for (s, &ps) in probs.iter().enumerate() {
             if fixed.is_some_and(|f| f != s) {
                 continue;
             }
             a[i] = s;
-            rec(net, i + 1, a, p * probs[s], q, obs, out);
+            rec(net, i + 1, a, p * ps, q, obs, out);
         }
     }
     rec(net, 0, &mut assignment, 1.0, query, obs, &mut result);

@@ -12,7 +12,10 @@ pub mod inference;
 use std::collections::BTreeMap;
 
 use cairn_kb::network::Network;
-use cairn_proto::{BeliefSnapshot, ClueId, Daylight, Level, MissionTime, Strategy, StrategyDistribution, WeatherCondition};
+use cairn_proto::{
+    BeliefSnapshot, ClueId, Daylight, Level, MissionTime, Strategy, StrategyDistribution,
+    WeatherCondition,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::context::MissionContext;
@@ -34,7 +37,10 @@ pub enum BeliefError {
     #[error("coverage {0} is not in [0, 1]")]
     InvalidCoverage(f64),
     #[error("belief config: field `{field}`: {message}")]
-    Config { field: &'static str, message: String },
+    Config {
+        field: &'static str,
+        message: String,
+    },
 }
 
 /// Settings of the belief model (TOML section `[belief]`).
@@ -74,7 +80,10 @@ impl Default for BeliefConfig {
             max_beta: 0.95,
             cold_below_c: 5.0,
             hot_above_c: 25.0,
-            category_aliases: aliases.iter().map(|(a, b)| ((*a).to_owned(), (*b).to_owned())).collect(),
+            category_aliases: aliases
+                .iter()
+                .map(|(a, b)| ((*a).to_owned(), (*b).to_owned()))
+                .collect(),
         }
     }
 }
@@ -85,21 +94,36 @@ impl BeliefConfig {
             if (0.0..=1.0).contains(&v) {
                 Ok(())
             } else {
-                Err(BeliefError::Config { field, message: format!("{v} is not in [0, 1]") })
+                Err(BeliefError::Config {
+                    field,
+                    message: format!("{v} is not in [0, 1]"),
+                })
             }
         };
         unit("lambda", self.lambda)?;
         unit("mu", self.mu)?;
         if !(0.0..1.0).contains(&self.coverage_threshold) {
-            return Err(BeliefError::Config { field: "coverage_threshold", message: format!("{} is not in [0, 1)", self.coverage_threshold) });
+            return Err(BeliefError::Config {
+                field: "coverage_threshold",
+                message: format!("{} is not in [0, 1)", self.coverage_threshold),
+            });
         }
         if !(self.max_beta > 0.0 && self.max_beta < 1.0) {
-            return Err(BeliefError::Config { field: "max_beta", message: format!("{} is not in (0, 1)", self.max_beta) });
+            return Err(BeliefError::Config {
+                field: "max_beta",
+                message: format!("{} is not in (0, 1)", self.max_beta),
+            });
         }
-        if !(self.cold_below_c.is_finite() && self.hot_above_c.is_finite() && self.cold_below_c < self.hot_above_c) {
+        if !(self.cold_below_c.is_finite()
+            && self.hot_above_c.is_finite()
+            && self.cold_below_c < self.hot_above_c)
+        {
             return Err(BeliefError::Config {
                 field: "cold_below_c",
-                message: format!("{} must be finite and below hot_above_c ({})", self.cold_below_c, self.hot_above_c),
+                message: format!(
+                    "{} must be finite and below hot_above_c ({})",
+                    self.cold_below_c, self.hot_above_c
+                ),
             });
         }
         Ok(())
@@ -142,18 +166,31 @@ impl BeliefModel {
 
     pub fn new(network: Network, config: BeliefConfig) -> Result<BeliefModel, BeliefError> {
         config.validate()?;
-        let strategy_node = network.index_of("strategy").ok_or_else(|| BeliefError::UnknownNode("strategy".into()))?;
+        let strategy_node = network
+            .index_of("strategy")
+            .ok_or_else(|| BeliefError::UnknownNode("strategy".into()))?;
         let node = &network.nodes()[strategy_node];
         if node.cardinality() != 5 {
-            return Err(BeliefError::Network(format!("node `strategy` must have the 5 strategies as states, has {}", node.cardinality())));
+            return Err(BeliefError::Network(format!(
+                "node `strategy` must have the 5 strategies as states, has {}",
+                node.cardinality()
+            )));
         }
         let mut strategy_states = [0; 5];
         for s in Strategy::ALL {
-            strategy_states[s.index()] = node
-                .state_index(s.as_str())
-                .ok_or_else(|| BeliefError::UnknownState { node: "strategy".into(), state: s.as_str().into() })?;
+            strategy_states[s.index()] =
+                node.state_index(s.as_str())
+                    .ok_or_else(|| BeliefError::UnknownState {
+                        node: "strategy".into(),
+                        state: s.as_str().into(),
+                    })?;
         }
-        Ok(BeliefModel { network, config, strategy_node, strategy_states })
+        Ok(BeliefModel {
+            network,
+            config,
+            strategy_node,
+            strategy_states,
+        })
     }
 
     pub fn network(&self) -> &Network {
@@ -170,11 +207,19 @@ impl BeliefModel {
         let b = &ctx.briefing;
         let mut e = Evidence::new();
         let profile = b.subject.profile.as_str();
-        let category = self.config.category_aliases.get(profile).map(String::as_str).unwrap_or(profile);
+        let category = self
+            .config
+            .category_aliases
+            .get(profile)
+            .map(String::as_str)
+            .unwrap_or(profile);
         if self.has_state("category", category) {
             e.insert("category".into(), category.into());
         } else {
-            tracing::warn!(profile, "profile is not a network category: category left unobserved");
+            tracing::warn!(
+                profile,
+                "profile is not a network category: category left unobserved"
+            );
         }
         if let Some(age) = b.subject.age_years {
             let class = match age {
@@ -185,7 +230,11 @@ impl BeliefModel {
             e.insert("age".into(), class.into());
         }
         let f = &ctx.subject_facts;
-        for (node, v) in [("experience", &f.experience), ("mobility", &f.mobility), ("mental_state", &f.mental_state)] {
+        for (node, v) in [
+            ("experience", &f.experience),
+            ("mobility", &f.mobility),
+            ("mental_state", &f.mental_state),
+        ] {
             if let Some(v) = v {
                 e.insert(node.into(), v.clone());
             }
@@ -223,16 +272,24 @@ impl BeliefModel {
     }
 
     fn has_state(&self, node: &str, state: &str) -> bool {
-        self.network.node(node).is_some_and(|n| n.state_index(state).is_some())
+        self.network
+            .node(node)
+            .is_some_and(|n| n.state_index(state).is_some())
     }
 
     fn observations(&self, e: &Evidence) -> Result<Vec<(usize, usize)>, BeliefError> {
         e.iter()
             .map(|(node, state)| {
-                let i = self.network.index_of(node).ok_or_else(|| BeliefError::UnknownNode(node.clone()))?;
-                let s = self.network.nodes()[i]
-                    .state_index(state)
-                    .ok_or_else(|| BeliefError::UnknownState { node: node.clone(), state: state.clone() })?;
+                let i = self
+                    .network
+                    .index_of(node)
+                    .ok_or_else(|| BeliefError::UnknownNode(node.clone()))?;
+                let s = self.network.nodes()[i].state_index(state).ok_or_else(|| {
+                    BeliefError::UnknownState {
+                        node: node.clone(),
+                        state: state.clone(),
+                    }
+                })?;
                 Ok((i, s))
             })
             .collect()
@@ -242,19 +299,27 @@ impl BeliefModel {
     pub fn posterior(&self, e: &Evidence) -> Result<StrategyDistribution, BeliefError> {
         let obs = self.observations(e)?;
         let p = inference::posterior(&self.network, self.strategy_node, &obs)?;
-        Ok(StrategyDistribution::from_array(self.strategy_states.map(|i| p[i])))
+        Ok(StrategyDistribution::from_array(
+            self.strategy_states.map(|i| p[i]),
+        ))
     }
 
     /// The posterior of any node (for traces and the pgmpy cross-check).
     pub fn node_posterior(&self, node: &str, e: &Evidence) -> Result<Vec<f64>, BeliefError> {
-        let q = self.network.index_of(node).ok_or_else(|| BeliefError::UnknownNode(node.into()))?;
+        let q = self
+            .network
+            .index_of(node)
+            .ok_or_else(|| BeliefError::UnknownNode(node.into()))?;
         let obs = self.observations(e)?;
         Ok(inference::posterior(&self.network, q, &obs)?)
     }
 }
 
 fn word<T: Serialize>(v: &T) -> String {
-    serde_json::to_value(v).ok().and_then(|j| j.as_str().map(str::to_owned)).unwrap_or_default()
+    serde_json::to_value(v)
+        .ok()
+        .and_then(|j| j.as_str().map(str::to_owned))
+        .unwrap_or_default()
 }
 
 /// The network's `weather` state for a briefing condition.
@@ -299,7 +364,10 @@ pub enum UpdateCause {
     /// Eq. 2 with γ = −β: `coverage` of the strategy's area searched without a find.
     Coverage { coverage: f64, beta: f64 },
     /// Eq. 2 with an operator's γ.
-    Operator { operator: String, note: Option<String> },
+    Operator {
+        operator: String,
+        note: Option<String>,
+    },
     /// Eq. 1 again, on the operator's request.
     Reset { operator: String },
     /// New environment evidence through the network (e.g. sunset).
@@ -362,7 +430,11 @@ pub struct Belief {
 
 impl Belief {
     /// The belief at mission start: Eq. 1 from E0.
-    pub fn initial(model: &BeliefModel, evidence: Evidence, now: MissionTime) -> Result<Belief, BeliefError> {
+    pub fn initial(
+        model: &BeliefModel,
+        evidence: Evidence,
+        now: MissionTime,
+    ) -> Result<Belief, BeliefError> {
         let prior = model.posterior(&evidence)?;
         let c = model.config();
         let mut b = Belief {
@@ -379,13 +451,24 @@ impl Belief {
             history: Vec::new(),
         };
         let uniform = StrategyDistribution::uniform();
-        b.push(now, UpdateCause::Initial { evidence }, None, None, uniform, prior);
+        b.push(
+            now,
+            UpdateCause::Initial { evidence },
+            None,
+            None,
+            uniform,
+            prior,
+        );
         Ok(b)
     }
 
     /// A belief starting from a given distribution (e.g. the paper's Table 2), with no
     /// network evidence; resets need a model and evidence.
-    pub fn from_distribution(p: StrategyDistribution, config: &BeliefConfig, now: MissionTime) -> Result<Belief, BeliefError> {
+    pub fn from_distribution(
+        p: StrategyDistribution,
+        config: &BeliefConfig,
+        now: MissionTime,
+    ) -> Result<Belief, BeliefError> {
         config.validate()?;
         p.check_probabilities().map_err(BeliefError::Network)?;
         let mut b = Belief {
@@ -401,7 +484,16 @@ impl Belief {
             revision: 0,
             history: Vec::new(),
         };
-        b.push(now, UpdateCause::Initial { evidence: Evidence::new() }, None, None, StrategyDistribution::uniform(), p);
+        b.push(
+            now,
+            UpdateCause::Initial {
+                evidence: Evidence::new(),
+            },
+            None,
+            None,
+            StrategyDistribution::uniform(),
+            p,
+        );
         Ok(b)
     }
 
@@ -442,7 +534,13 @@ impl Belief {
 
     /// Eq. 3 with this belief's λ and μ.
     pub fn alpha(&self, e: &ClueEvidence) -> f64 {
-        alpha(e.relevance.value(), e.c_cv.value(), e.c_interp.value(), self.lambda, self.mu)
+        alpha(
+            e.relevance.value(),
+            e.c_cv.value(),
+            e.c_interp.value(),
+            self.lambda,
+            self.mu,
+        )
     }
 
     /// The distribution a clue update would give, without applying it (stage 7 looks ahead).
@@ -451,31 +549,68 @@ impl Belief {
     }
 
     pub fn snapshot(&self) -> BeliefSnapshot {
-        let cause = self.history.last().map(|u| describe(&u.cause, u.gamma)).unwrap_or_default();
-        BeliefSnapshot { probabilities: self.current, entropy: self.entropy(), cause, revision: self.revision }
+        let cause = self
+            .history
+            .last()
+            .map(|u| describe(&u.cause, u.gamma))
+            .unwrap_or_default();
+        BeliefSnapshot {
+            probabilities: self.current,
+            entropy: self.entropy(),
+            cause,
+            revision: self.revision,
+        }
     }
 
     /// Stage 9: positive clue evidence, Eq. 2 with γ = α (Eq. 3). Returns γ.
-    pub fn apply_clue(&mut self, target: Strategy, evidence: ClueEvidence, now: MissionTime) -> Result<f64, BeliefError> {
+    pub fn apply_clue(
+        &mut self,
+        target: Strategy,
+        evidence: ClueEvidence,
+        now: MissionTime,
+    ) -> Result<f64, BeliefError> {
         let a = self.alpha(&evidence);
         self.apply_eq2(target, a, UpdateCause::Clue { evidence, alpha: a }, now)?;
         Ok(a)
     }
 
     /// Operator boost (γ > 0) or reduction (−1 < γ < 0) of one strategy, Eq. 2.
-    pub fn operator_adjust(&mut self, target: Strategy, gamma: f64, operator: &str, note: Option<String>, now: MissionTime) -> Result<(), BeliefError> {
-        self.apply_eq2(target, gamma, UpdateCause::Operator { operator: operator.into(), note }, now)
+    pub fn operator_adjust(
+        &mut self,
+        target: Strategy,
+        gamma: f64,
+        operator: &str,
+        note: Option<String>,
+        now: MissionTime,
+    ) -> Result<(), BeliefError> {
+        self.apply_eq2(
+            target,
+            gamma,
+            UpdateCause::Operator {
+                operator: operator.into(),
+                note,
+            },
+            now,
+        )
     }
 
     /// Negative evidence from coverage (Sec. 2.2): deferred below the threshold, then Eq. 2
     /// with γ = −β. When coverage grows after an update, only the increment is applied so
     /// the total factor on the strategy is `1 − β_latest`.
-    pub fn record_coverage(&mut self, target: Strategy, coverage: f64, now: MissionTime) -> Result<CoverageOutcome, BeliefError> {
+    pub fn record_coverage(
+        &mut self,
+        target: Strategy,
+        coverage: f64,
+        now: MissionTime,
+    ) -> Result<CoverageOutcome, BeliefError> {
         if !(0.0..=1.0).contains(&coverage) {
             return Err(BeliefError::InvalidCoverage(coverage));
         }
         if coverage < self.coverage_threshold {
-            return Ok(CoverageOutcome::Deferred { coverage, threshold: self.coverage_threshold });
+            return Ok(CoverageOutcome::Deferred {
+                coverage,
+                threshold: self.coverage_threshold,
+            });
         }
         let beta = coverage.min(self.max_beta);
         let old = self.coverage_applied[target.index()];
@@ -492,13 +627,22 @@ impl Belief {
     /// Environment change during the mission (sunset, rain, a temperature drop): the network
     /// is re-queried with the new evidence and the updates since the last reset are carried
     /// over, i.e. `P_t ∝ P0(s | E') · Π (1 + γ_k·δ_ik)`.
-    pub fn update_environment(&mut self, model: &BeliefModel, changes: &[(String, String)], now: MissionTime) -> Result<(), BeliefError> {
+    pub fn update_environment(
+        &mut self,
+        model: &BeliefModel,
+        changes: &[(String, String)],
+        now: MissionTime,
+    ) -> Result<(), BeliefError> {
         let mut e = self.evidence.clone();
         let mut recorded = Vec::new();
         for (node, state) in changes {
             let from = e.insert(node.clone(), state.clone());
             if from.as_deref() != Some(state.as_str()) {
-                recorded.push(EnvironmentChange { node: node.clone(), from, to: state.clone() });
+                recorded.push(EnvironmentChange {
+                    node: node.clone(),
+                    from,
+                    to: state.clone(),
+                });
             }
         }
         let prior = model.posterior(&e)?;
@@ -513,24 +657,51 @@ impl Belief {
         self.evidence = e;
         self.prior = prior;
         self.current = after;
-        self.push(now, UpdateCause::Environment { changes: recorded }, None, None, before, after);
+        self.push(
+            now,
+            UpdateCause::Environment { changes: recorded },
+            None,
+            None,
+            before,
+            after,
+        );
         Ok(())
     }
 
     /// Full reset by the operator: Eq. 1 again from the current evidence; past clue,
     /// coverage and operator updates are dropped (they stay in the history).
-    pub fn reset(&mut self, model: &BeliefModel, operator: &str, now: MissionTime) -> Result<(), BeliefError> {
+    pub fn reset(
+        &mut self,
+        model: &BeliefModel,
+        operator: &str,
+        now: MissionTime,
+    ) -> Result<(), BeliefError> {
         let prior = model.posterior(&self.evidence)?;
         let before = self.current;
         self.prior = prior;
         self.factors = [1.0; 5];
         self.coverage_applied = [0.0; 5];
         self.current = prior;
-        self.push(now, UpdateCause::Reset { operator: operator.into() }, None, None, before, prior);
+        self.push(
+            now,
+            UpdateCause::Reset {
+                operator: operator.into(),
+            },
+            None,
+            None,
+            before,
+            prior,
+        );
         Ok(())
     }
 
-    fn apply_eq2(&mut self, target: Strategy, gamma: f64, cause: UpdateCause, now: MissionTime) -> Result<(), BeliefError> {
+    fn apply_eq2(
+        &mut self,
+        target: Strategy,
+        gamma: f64,
+        cause: UpdateCause,
+        now: MissionTime,
+    ) -> Result<(), BeliefError> {
         if !(gamma.is_finite() && gamma > -1.0) {
             return Err(BeliefError::InvalidGamma(gamma));
         }
@@ -538,7 +709,11 @@ impl Belief {
         let after = eq2(&before, target, gamma);
         let k = target.index();
         self.factors[k] *= 1.0 + gamma;
-        let max = self.factors.iter().copied().fold(f64::MIN_POSITIVE, f64::max);
+        let max = self
+            .factors
+            .iter()
+            .copied()
+            .fold(f64::MIN_POSITIVE, f64::max);
         for f in &mut self.factors {
             *f /= max;
         }
@@ -585,7 +760,10 @@ fn describe(cause: &UpdateCause, gamma: Option<f64>) -> String {
         UpdateCause::Operator { operator, .. } => format!("operator {operator}{g}"),
         UpdateCause::Reset { operator } => format!("reset by {operator} (Eq. 1)"),
         UpdateCause::Environment { changes } => {
-            let c: Vec<String> = changes.iter().map(|c| format!("{} → {}", c.node, c.to)).collect();
+            let c: Vec<String> = changes
+                .iter()
+                .map(|c| format!("{} → {}", c.node, c.to))
+                .collect();
             format!("environment: {}", c.join(", "))
         }
     }
