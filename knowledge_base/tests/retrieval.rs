@@ -282,3 +282,67 @@ fn a_prepared_query_gives_the_same_hits_in_every_stage() {
         }
     }
 }
+
+/// (stage, query, an entry expected among the top three) for each stage's typical question.
+const STAGE_QUERIES: &[(Stage, &str, &str)] = &[
+    (
+        Stage::Reclassify,
+        "blurry red object partly hidden in tree branches low confidence",
+        "clue.classify.low_confidence",
+    ),
+    (
+        Stage::Relevance,
+        "bicycle colour blue black thin tyres; missing red mountain bike",
+        "relevance.match.colour",
+    ),
+    (
+        Stage::Relevance,
+        "boot colour brown owner age adult condition old; lost child 4-6",
+        "relevance.match.owner_age",
+    ),
+    (
+        Stage::Tactics,
+        "red hat floating in the lake",
+        "tactics.water.clue_in_water",
+    ),
+    (
+        Stage::Plan,
+        "search the lake shoreline and sweep the water with three drones",
+        "tactics.water.clue_in_water",
+    ),
+    (
+        Stage::AdvocateSafety,
+        "orbit the lake, battery at 30 percent, gusty wind",
+        "safety.battery.reserve",
+    ),
+    (
+        Stage::AdvocateEthics,
+        "drone films the backyards of houses near the search area",
+        "ethics.privacy.bystanders",
+    ),
+    (
+        Stage::AdvocateRegulatory,
+        "fly over a campground with people in it",
+        "regulation.part107.over_people",
+    ),
+    (
+        Stage::Autonomy,
+        "switch from dominant region search to waterways, low entropy",
+        "autonomy.entropy.low_dominant",
+    ),
+];
+
+#[test]
+fn each_stage_retrieves_its_guidance() {
+    for r in [Some(bm25()), hybrid()].into_iter().flatten() {
+        for &(stage, query, want) in STAGE_QUERIES {
+            let hits = r.search(query, stage, &[], 3);
+            assert!(
+                ids(&hits).contains(&want),
+                "{:?} {stage} {query:?}: {:?}",
+                r.mode(),
+                ids(&hits)
+            );
+        }
+    }
+}
