@@ -11,11 +11,13 @@
 //! - [`generator`]: [`generator::generate`], seeded random missions after the paper's method.
 
 pub mod camera;
+pub mod generator;
 pub mod map;
 pub mod model;
 pub mod scenario;
 
 pub use camera::{CameraModel, CameraPose, CameraSpec, Detection, DetectionSource, InView};
+pub use generator::{GeneratedMission, GeneratorConfig, MissionGenerator};
 pub use map::{Cover, ElevationGrid, MapData, MapError, MapFeature, StructureCategory};
 pub use model::{World, WorldError, WorldObject, WorldObjectKind};
 pub use scenario::{ClueTruth, GroundTruth, ScenarioError, ScenarioFile, TrajectoryPoint};

@@ -107,6 +107,10 @@ impl ClueTruth {
 pub struct GroundTruth {
     /// Clue library entry whose description and attributes the camera reports for the person.
     pub person_clue: String,
+    /// Overrides the library entry's description of the person (e.g. an adult subject when
+    /// the library only pictures a child).
+    #[serde(default)]
+    pub person_description: Option<String>,
     /// Where the person is at mission start (`minutes_since_lkp`), and stays.
     pub final_location: LatLon,
     /// The path from the LKP, times increasing; the last point is the final location.
