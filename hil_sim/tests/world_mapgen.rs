@@ -853,12 +853,659 @@ fn rocky_lake() -> Generated {
     }
 }
 
+fn quarry_ponds() -> Generated {
+    // A sand and gravel quarry in the flat glacial outwash of northern Indiana (about 41.729 N,
+    // 86.266 W, 225 m), like the DroneResponse quarry demonstrations (paper Sec. 5.2).
+    let frame = Frame::new(41.7290, -86.2660);
+    let (pc, prx, pry, prot) = ((100.0, -100.0), 720.0, 460.0, 12.0f64);
+    let pit = move |p: P| -> f64 {
+        let (sr, cr) = prot.to_radians().sin_cos();
+        let (x, y) = (p.0 - pc.0, p.1 - pc.1);
+        let (u, v) = (x * cr + y * sr, -x * sr + y * cr);
+        let rho = ((u / prx).powi(2) + (v / pry).powi(2)).sqrt();
+        let f = ((1.08 - rho) / 0.28).clamp(0.0, 1.0);
+        // Benches: three terraces with steep faces between them.
+        let bench = (f * 3.0).floor() / 3.0 + ((f * 3.0).fract().powi(4)) / 3.0;
+        bench.min(1.0)
+    };
+    let ponds = vec![
+        blob((-250.0, -150.0), 165.0, 90.0, 20.0, 0.15, 48, 51),
+        blob((260.0, -40.0), 120.0, 70.0, -15.0, 0.15, 40, 52),
+        blob((430.0, -310.0), 70.0, 50.0, 40.0, 0.2, 32, 53),
+        blob((-920.0, 520.0), 85.0, 60.0, 0.0, 0.2, 32, 54),
+    ];
+    let creek = meander(
+        &spline(
+            &[
+                (-1500.0, 900.0),
+                (-900.0, 1000.0),
+                (-300.0, 880.0),
+                (400.0, 1050.0),
+                (1000.0, 980.0),
+                (1500.0, 1120.0),
+            ],
+            10.0,
+        ),
+        12.0,
+        55,
+    );
+    let ditch = meander(
+        &spline(
+            &[
+                (-420.0, -230.0),
+                (-700.0, -500.0),
+                (-1000.0, -700.0),
+                (-1500.0, -880.0),
+            ],
+            10.0,
+        ),
+        5.0,
+        56,
+    );
+    let terrain = |p: P| -> f64 {
+        let mut z = 225.0 + 0.004 * p.0 - 0.002 * p.1 + hummocks(p, 1.5, 57);
+        z -= 14.0 * pit(p);
+        let d = dist_to_line(&creek, p);
+        z -= 3.0 * (-(d * d) / (2.0 * 60.0f64.powi(2))).exp();
+        z
+    };
+    let mut grid = Grid::sample(1500.0, 61, &terrain);
+    flatten_lakes(&mut grid, &ponds, &terrain);
+    let mut m = MapBuilder {
+        frame,
+        features: Vec::new(),
+    };
+    let cover = |c: &str, canopy: f64| json!({"cover": c, "canopy": canopy});
+    m.poly(
+        "landcover",
+        Some("Old fields"),
+        &[
+            (-1500.0, -1500.0),
+            (1500.0, -1500.0),
+            (1500.0, 1500.0),
+            (-1500.0, 1500.0),
+        ],
+        cover("open", 0.05),
+    );
+    m.poly(
+        "landcover",
+        Some("North woods along the creek"),
+        &blob((0.0, 1050.0), 1500.0, 380.0, 0.0, 0.15, 60, 61),
+        cover("forest", 0.7),
+    );
+    m.poly(
+        "landcover",
+        Some("West woodlot"),
+        &blob((-1150.0, -400.0), 330.0, 650.0, 10.0, 0.2, 40, 62),
+        cover("forest", 0.6),
+    );
+    m.poly(
+        "landcover",
+        Some("Pit-edge scrub"),
+        &blob(pc, prx * 1.2, pry * 1.25, prot, 0.05, 60, 63),
+        cover("shrub", 0.25),
+    );
+    m.poly(
+        "landcover",
+        Some("Quarry floor"),
+        &blob(pc, prx * 0.95, pry * 0.95, prot, 0.05, 60, 64),
+        cover("sand", 0.0),
+    );
+    m.poly(
+        "landcover",
+        Some("Gravel stockpiles"),
+        &blob((620.0, -520.0), 140.0, 90.0, 30.0, 0.2, 24, 65),
+        cover("rock", 0.0),
+    );
+    m.poly(
+        "landcover",
+        Some("Reclaimed grassland"),
+        &blob((900.0, 300.0), 380.0, 240.0, -20.0, 0.2, 36, 66),
+        cover("open", 0.0),
+    );
+    for (i, (pond, name)) in ponds
+        .iter()
+        .zip(["Big pond", "East pond", "Settling pond", "Field pond"])
+        .enumerate()
+    {
+        let _ = i;
+        m.poly("lake", Some(name), pond, json!({}));
+    }
+    m.line("waterway", "Juday Creek", &creek, json!({}));
+    m.line("waterway", "Pit drainage ditch", &ditch, json!({}));
+    let sand = json!({"surface": "sand"});
+    let mut rim = offset_ring(&blob(pc, prx * 1.05, pry * 1.08, prot, 0.04, 90, 67), 0.0);
+    rim.push(rim[0]);
+    m.line(
+        "trail",
+        "Pit rim haul road",
+        &meander(&rim, 4.0, 68),
+        sand.clone(),
+    );
+    let trails: [(&str, &[P], u64); 5] = [
+        (
+            "Ramp to the quarry floor",
+            &[
+                (760.0, -420.0),
+                (560.0, -300.0),
+                (380.0, -180.0),
+                (120.0, -120.0),
+                (-60.0, -260.0),
+                (-420.0, -300.0),
+                (-600.0, -150.0),
+            ],
+            69,
+        ),
+        (
+            "Pond causeway",
+            &[
+                (-40.0, 250.0),
+                (40.0, 60.0),
+                (90.0, -80.0),
+                (160.0, -260.0),
+                (200.0, -480.0),
+            ],
+            70,
+        ),
+        (
+            "Creek footpath",
+            &[
+                (-1450.0, 780.0),
+                (-900.0, 880.0),
+                (-300.0, 760.0),
+                (400.0, 930.0),
+                (1000.0, 860.0),
+                (1450.0, 990.0),
+            ],
+            71,
+        ),
+        (
+            "Woodlot loop",
+            &[
+                (-880.0, 300.0),
+                (-1250.0, 80.0),
+                (-1350.0, -500.0),
+                (-1150.0, -950.0),
+                (-900.0, -500.0),
+                (-880.0, 300.0),
+            ],
+            72,
+        ),
+        (
+            "Field track",
+            &[
+                (-600.0, 420.0),
+                (-300.0, 560.0),
+                (200.0, 480.0),
+                (700.0, 520.0),
+                (1200.0, 300.0),
+                (1450.0, -100.0),
+            ],
+            73,
+        ),
+    ];
+    for (name, ctrl, seed) in trails {
+        m.line(
+            "trail",
+            name,
+            &meander(&spline(ctrl, 10.0), 4.0, seed),
+            sand.clone(),
+        );
+    }
+    let road = meander(
+        &spline(
+            &[
+                (1500.0, -640.0),
+                (1250.0, -600.0),
+                (1000.0, -560.0),
+                (820.0, -520.0),
+            ],
+            12.0,
+        ),
+        3.0,
+        74,
+    );
+    m.line(
+        "road",
+        "Quarry access road",
+        &road,
+        json!({"surface": "gravel"}),
+    );
+    m.poly(
+        "structure",
+        Some("Quarry office"),
+        &blob((860.0, -600.0), 18.0, 10.0, 10.0, 0.0, 4, 0),
+        json!({"category": "office"}),
+    );
+    m.poly(
+        "structure",
+        Some("Office parking"),
+        &blob((930.0, -640.0), 45.0, 25.0, 10.0, 0.0, 4, 0),
+        json!({"category": "parking"}),
+    );
+    m.point(
+        "structure",
+        "Scale house",
+        (1020.0, -575.0),
+        json!({"category": "building"}),
+    );
+    m.point(
+        "structure",
+        "Crusher plant",
+        (560.0, -460.0),
+        json!({"category": "building"}),
+    );
+    m.point(
+        "shelter",
+        "Equipment shed",
+        (700.0, -380.0),
+        json!({"category": "shed"}),
+    );
+    m.point(
+        "shelter",
+        "Old pump house",
+        (-90.0, -260.0),
+        json!({"category": "shed"}),
+    );
+    m.point(
+        "shelter",
+        "Hunting blind",
+        (-1180.0, -620.0),
+        json!({"category": "lean_to"}),
+    );
+    m.point(
+        "structure",
+        "Creek trailhead",
+        (-1450.0, 780.0),
+        json!({"category": "trailhead"}),
+    );
+    m.grid_and_contours(&grid, 2.0);
+    let geojson = m.write(
+        "Quarry with ponds and sandy trails",
+        &format!("{SYNTH} a sand and gravel quarry near South Bend, Indiana (paper Sec. 5.2, DroneResponse quarry demonstrations)"),
+        "temperate",
+        "flat",
+    );
+    Generated {
+        geojson,
+        mission: None,
+    }
+}
+
+fn wooded_hills() -> Generated {
+    // A wooded hiking area in the unglaciated hills of southern Indiana (about 39.185 N,
+    // 86.229 W, 200-320 m): ridges, hollows, two small lakes, shelters and a fire tower.
+    let frame = Frame::new(39.1850, -86.2290);
+    let main = meander(
+        &spline(
+            &[
+                (-2000.0, 300.0),
+                (-1300.0, 150.0),
+                (-600.0, 320.0),
+                (0.0, 0.0),
+                (700.0, -250.0),
+                (1300.0, -150.0),
+                (2000.0, -450.0),
+            ],
+            12.0,
+        ),
+        15.0,
+        81,
+    );
+    let tribs: Vec<Vec<P>> = vec![
+        meander(
+            &spline(
+                &[
+                    (-900.0, 1900.0),
+                    (-800.0, 1300.0),
+                    (-650.0, 800.0),
+                    (-600.0, 330.0),
+                ],
+                12.0,
+            ),
+            8.0,
+            82,
+        ),
+        meander(
+            &spline(
+                &[
+                    (600.0, 1950.0),
+                    (700.0, 1400.0),
+                    (760.0, 900.0),
+                    (650.0, 400.0),
+                    (700.0, -240.0),
+                ],
+                12.0,
+            ),
+            8.0,
+            83,
+        ),
+        meander(
+            &spline(
+                &[
+                    (-1100.0, -1950.0),
+                    (-800.0, -1400.0),
+                    (-700.0, -900.0),
+                    (-400.0, -400.0),
+                    (0.0, 0.0),
+                ],
+                12.0,
+            ),
+            8.0,
+            84,
+        ),
+        meander(
+            &spline(
+                &[
+                    (1400.0, -1950.0),
+                    (1300.0, -1200.0),
+                    (1250.0, -600.0),
+                    (1300.0, -160.0),
+                ],
+                12.0,
+            ),
+            8.0,
+            85,
+        ),
+    ];
+    let lakes = vec![
+        blob((-720.0, -900.0), 230.0, 105.0, 60.0, 0.15, 48, 86),
+        blob((760.0, 880.0), 150.0, 80.0, 80.0, 0.15, 40, 87),
+    ];
+    let terrain = |p: P| -> f64 {
+        let d = dist_to_line(&main, p);
+        let mut z =
+            205.0 - 0.006 * p.0 + 85.0 * (1.0 - (-(d * d) / (2.0 * 650.0f64.powi(2))).exp());
+        for t in &tribs {
+            let dt = dist_to_line(t, p);
+            z -= 28.0 * (-(dt * dt) / (2.0 * 160.0f64.powi(2))).exp();
+        }
+        z + hummocks(p, 5.0, 88)
+    };
+    let mut grid = Grid::sample(2000.0, 81, &terrain);
+    flatten_lakes(&mut grid, &lakes, &terrain);
+    let mut m = MapBuilder {
+        frame,
+        features: Vec::new(),
+    };
+    let cover = |c: &str, canopy: f64| json!({"cover": c, "canopy": canopy});
+    m.poly(
+        "landcover",
+        Some("Oak-hickory forest"),
+        &[
+            (-2000.0, -2000.0),
+            (2000.0, -2000.0),
+            (2000.0, 2000.0),
+            (-2000.0, 2000.0),
+        ],
+        cover("forest", 0.85),
+    );
+    m.poly(
+        "landcover",
+        Some("Pine plantation"),
+        &blob((1300.0, 1300.0), 450.0, 300.0, 20.0, 0.2, 40, 91),
+        cover("forest", 0.7),
+    );
+    m.poly(
+        "landcover",
+        Some("Bottomland meadow"),
+        &blob((-1300.0, 180.0), 420.0, 140.0, -10.0, 0.2, 40, 92),
+        cover("open", 0.0),
+    );
+    m.poly(
+        "landcover",
+        Some("Lodge lawn"),
+        &blob((200.0, -1250.0), 200.0, 140.0, 0.0, 0.1, 32, 93),
+        cover("open", 0.05),
+    );
+    m.poly(
+        "landcover",
+        Some("Windthrow regrowth"),
+        &blob((-300.0, 1300.0), 380.0, 260.0, 40.0, 0.25, 40, 94),
+        cover("shrub", 0.3),
+    );
+    m.poly(
+        "landcover",
+        Some("Sandstone outcrop"),
+        &blob((1600.0, -900.0), 120.0, 80.0, 30.0, 0.3, 24, 95),
+        cover("rock", 0.2),
+    );
+    m.poly("lake", Some("Ogle Lake"), &lakes[0], json!({}));
+    m.poly("lake", Some("Strahl Lake"), &lakes[1], json!({}));
+    m.line("waterway", "Salt Creek", &main, json!({}));
+    for (t, name) in tribs.iter().zip([
+        "Hesitation Hollow run",
+        "Strahl Hollow run",
+        "Ogle Hollow run",
+        "Taggart Hollow run",
+    ]) {
+        m.line("waterway", name, t, json!({}));
+    }
+    let dirt = json!({"surface": "dirt"});
+    let trails: [(&str, &[P], u64); 7] = [
+        (
+            "Ridge Trail 8",
+            &[
+                (200.0, -1250.0),
+                (-300.0, -1500.0),
+                (-1000.0, -1600.0),
+                (-1600.0, -1200.0),
+                (-1700.0, -500.0),
+                (-1500.0, 900.0),
+                (-1200.0, 1500.0),
+                (-300.0, 1700.0),
+                (300.0, 1500.0),
+                (1100.0, 1700.0),
+                (1700.0, 1000.0),
+                (1800.0, -300.0),
+                (1700.0, -1400.0),
+                (900.0, -1600.0),
+                (200.0, -1250.0),
+            ],
+            101,
+        ),
+        (
+            "Ogle Lake Trail",
+            &[
+                (200.0, -1250.0),
+                (-200.0, -1100.0),
+                (-500.0, -1050.0),
+                (-900.0, -1050.0),
+                (-1000.0, -800.0),
+                (-600.0, -700.0),
+                (-200.0, -900.0),
+                (200.0, -1250.0),
+            ],
+            102,
+        ),
+        (
+            "Strahl Lake Loop",
+            &[
+                (300.0, 1500.0),
+                (500.0, 1100.0),
+                (600.0, 800.0),
+                (900.0, 700.0),
+                (1000.0, 1000.0),
+                (800.0, 1200.0),
+                (300.0, 1500.0),
+            ],
+            103,
+        ),
+        (
+            "Hollow Trail 3",
+            &[
+                (-1500.0, 900.0),
+                (-1100.0, 700.0),
+                (-700.0, 500.0),
+                (-300.0, 200.0),
+                (100.0, -50.0),
+                (700.0, -150.0),
+                (1300.0, -50.0),
+                (1800.0, -300.0),
+            ],
+            104,
+        ),
+        (
+            "Fire tower spur",
+            &[(-300.0, 1700.0), (-500.0, 1350.0), (-750.0, 1100.0)],
+            105,
+        ),
+        (
+            "Nature center connector",
+            &[
+                (200.0, -1250.0),
+                (150.0, -800.0),
+                (0.0, -400.0),
+                (100.0, -50.0),
+            ],
+            106,
+        ),
+        (
+            "Taggart bridle path",
+            &[
+                (1700.0, -1400.0),
+                (1400.0, -1000.0),
+                (1250.0, -600.0),
+                (1300.0, -160.0),
+                (1500.0, 300.0),
+                (1700.0, 1000.0),
+            ],
+            107,
+        ),
+    ];
+    for (name, ctrl, seed) in trails {
+        m.line(
+            "trail",
+            name,
+            &meander(&spline(ctrl, 10.0), 5.0, seed),
+            dirt.clone(),
+        );
+    }
+    let road = meander(
+        &spline(
+            &[
+                (2000.0, -1500.0),
+                (1400.0, -1750.0),
+                (700.0, -1500.0),
+                (250.0, -1350.0),
+                (-200.0, -600.0),
+                (-400.0, 600.0),
+                (-350.0, 1300.0),
+                (-300.0, 2000.0),
+            ],
+            15.0,
+        ),
+        10.0,
+        108,
+    );
+    m.line(
+        "road",
+        "State park road",
+        &road,
+        json!({"surface": "paved"}),
+    );
+    let fire_road = meander(
+        &spline(
+            &[
+                (-350.0, 1300.0),
+                (200.0, 1450.0),
+                (800.0, 1600.0),
+                (1400.0, 1500.0),
+            ],
+            15.0,
+        ),
+        8.0,
+        109,
+    );
+    m.line(
+        "road",
+        "Fire road",
+        &fire_road,
+        json!({"surface": "gravel"}),
+    );
+    m.poly(
+        "structure",
+        Some("Lodge"),
+        &blob((220.0, -1300.0), 35.0, 18.0, 15.0, 0.0, 4, 0),
+        json!({"category": "building"}),
+    );
+    m.poly(
+        "structure",
+        Some("Lodge parking"),
+        &blob((330.0, -1380.0), 60.0, 30.0, 15.0, 0.0, 4, 0),
+        json!({"category": "parking"}),
+    );
+    m.point(
+        "structure",
+        "Nature center",
+        (120.0, -800.0),
+        json!({"category": "building"}),
+    );
+    m.point(
+        "structure",
+        "Fire tower",
+        (-760.0, 1110.0),
+        json!({"category": "tower"}),
+    );
+    m.point(
+        "structure",
+        "North trailhead",
+        (-320.0, 1690.0),
+        json!({"category": "trailhead"}),
+    );
+    m.point(
+        "shelter",
+        "Ogle Lake picnic shelter",
+        (-950.0, -1080.0),
+        json!({"category": "picnic_shelter"}),
+    );
+    m.point(
+        "shelter",
+        "Hesitation Point shelter",
+        (-1650.0, -420.0),
+        json!({"category": "picnic_shelter"}),
+    );
+    m.point(
+        "shelter",
+        "Strahl Lake shelter",
+        (980.0, 1020.0),
+        json!({"category": "picnic_shelter"}),
+    );
+    m.point(
+        "shelter",
+        "Ridge restroom",
+        (-1200.0, 1480.0),
+        json!({"category": "restroom"}),
+    );
+    m.point(
+        "shelter",
+        "Backpackers' lean-to",
+        (1760.0, 200.0),
+        json!({"category": "lean_to"}),
+    );
+    m.grid_and_contours(&grid, 10.0);
+    let geojson = m.write(
+        "Wooded hiking area (southern Indiana hills)",
+        &format!("{SYNTH} a state-park hiking area in the hills of Brown County, Indiana (paper Sec. 5: wooded search areas)"),
+        "temperate",
+        "flat",
+    );
+    Generated {
+        geojson,
+        mission: None,
+    }
+}
+
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
 fn all() -> Vec<(&'static str, Generated)> {
-    vec![("rocky_lake", rocky_lake())]
+    vec![
+        ("rocky_lake", rocky_lake()),
+        ("quarry_ponds", quarry_ponds()),
+        ("wooded_hills", wooded_hills()),
+    ]
 }
 
 fn outputs() -> Vec<(PathBuf, String)> {
