@@ -540,10 +540,9 @@ impl Agent {
                 // Flying home on a refused straight line: let the autopilot's RTL do it.
                 if self.mission.state() == MissionState::ReturningHome
                     && !matches!(refusal, Refusal::FailsafeActive { .. })
+                    && let Some(cmd) = self.envelope.as_ref().map(|e| e.approve_rtl(now))
                 {
-                    if let Some(cmd) = self.envelope.as_ref().map(|e| e.approve_rtl(now)) {
-                        self.execute(cmd, now);
-                    }
+                    self.execute(cmd, now);
                 }
             }
         }

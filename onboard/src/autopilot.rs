@@ -1001,14 +1001,15 @@ mod tests {
         SafetyEnvelope::new(SafetyConfig::default(), HOME)
     }
     fn flying_state() -> VehicleState {
-        let mut s = VehicleState::default();
-        s.position = Some(GeoPoint::new(
-            HOME.lat,
-            HOME.lon,
-            HOME.alt_amsl_m + 20.0,
-            20.0,
-        ));
-        s
+        VehicleState {
+            position: Some(GeoPoint::new(
+                HOME.lat,
+                HOME.lon,
+                HOME.alt_amsl_m + 20.0,
+                20.0,
+            )),
+            ..VehicleState::default()
+        }
     }
 
     #[test]
@@ -1091,8 +1092,10 @@ mod tests {
 
     #[test]
     fn px4_streams_setpoints_before_switching_to_offboard() {
-        let mut cfg = AutopilotConfig::default();
-        cfg.setpoint_rate_hz = 5.0;
+        let cfg = AutopilotConfig {
+            setpoint_rate_hz: 5.0,
+            ..AutopilotConfig::default()
+        };
         let mut l = AutopilotLink::new(cfg);
         l.handle_message(
             1,

@@ -1403,8 +1403,10 @@ mod tests {
     #[test]
     fn inspect_hovers_then_resumes_the_task() {
         let env = env();
-        let mut cfg = FlightConfig::default();
-        cfg.inspect_hold_s = 3.0;
+        let cfg = FlightConfig {
+            inspect_hold_s: 3.0,
+            ..FlightConfig::default()
+        };
         let mut m = Mission::new(cfg, drone());
         let mut toy = Toy::new();
         let mut log = Vec::new();

@@ -110,9 +110,14 @@ pub struct SafetyConfig {
     pub battery_drain_pct_per_min: f64,
     /// Extra percentage on top of the energy to return home.
     pub return_margin_pct: f64,
-    /// Horizontal speed of the flight home, m/s (for the return-energy estimate).
+    /// The return-energy estimate flies the autopilot's RTL profile: climb to
+    /// `return_climb_alt_m` (PX4 RTL_RETURN_ALT 60 m; ArduPilot RTL_ALT 15 m) at
+    /// `climb_speed_m_s`, fly home at `return_speed_m_s`, hover `return_loiter_s`, descend
+    /// at `descent_speed_m_s` (PX4 MPC_LAND_SPEED 0.7 m/s).
+    pub return_climb_alt_m: f64,
+    pub climb_speed_m_s: f64,
     pub return_speed_m_s: f64,
-    /// Descent speed for the landing, m/s (for the return-energy estimate).
+    pub return_loiter_s: f64,
     pub descent_speed_m_s: f64,
     /// Failsafe action per breach kind.
     pub actions: BreachActions,
@@ -135,8 +140,11 @@ impl Default for SafetyConfig {
             battery_critical_pct: 12.0,
             battery_drain_pct_per_min: 2.0,
             return_margin_pct: 3.0,
-            return_speed_m_s: 8.0,
-            descent_speed_m_s: 1.5,
+            return_climb_alt_m: 60.0,
+            climb_speed_m_s: 2.5,
+            return_speed_m_s: 5.0,
+            return_loiter_s: 5.0,
+            descent_speed_m_s: 0.7,
             actions: BreachActions::default(),
         }
     }
@@ -208,6 +216,19 @@ impl SafetyConfig {
         }
         pos("battery_drain_pct_per_min", self.battery_drain_pct_per_min)?;
         pos("return_speed_m_s", self.return_speed_m_s)?;
+        pos("climb_speed_m_s", self.climb_speed_m_s)?;
+        if !(self.return_climb_alt_m.is_finite() && self.return_climb_alt_m >= 0.0) {
+            return err(
+                "return_climb_alt_m",
+                format!("{} must be >= 0", self.return_climb_alt_m),
+            );
+        }
+        if !(self.return_loiter_s.is_finite() && self.return_loiter_s >= 0.0) {
+            return err(
+                "return_loiter_s",
+                format!("{} must be >= 0", self.return_loiter_s),
+            );
+        }
         pos("descent_speed_m_s", self.descent_speed_m_s)?;
         for (name, list) in [
             ("inclusion", &self.inclusion),
@@ -905,13 +926,17 @@ impl SafetyEnvelope {
     /// Battery percentage needed to fly home from `p` and land, plus margin and reserve.
     pub fn battery_needed_pct(&self, p: &GeoPoint) -> f64 {
         let c = self.xy(&p.latlon());
-        let secs = c.x.hypot(c.y) / self.config.return_speed_m_s
-            + p.alt_rel_m.max(0.0) / self.config.descent_speed_m_s;
+        let cfg = &self.config;
+        let alt = p.alt_rel_m.max(0.0);
+        let secs = (cfg.return_climb_alt_m - alt).max(0.0) / cfg.climb_speed_m_s
+            + c.x.hypot(c.y) / cfg.return_speed_m_s
+            + cfg.return_loiter_s
+            + alt.max(cfg.return_climb_alt_m) / cfg.descent_speed_m_s;
         let drain = self
             .observed_drain_pct_per_min
             .unwrap_or(0.0)
-            .max(self.config.battery_drain_pct_per_min);
-        self.config.battery_reserve_pct + self.config.return_margin_pct + secs / 60.0 * drain
+            .max(cfg.battery_drain_pct_per_min);
+        cfg.battery_reserve_pct + cfg.return_margin_pct + secs / 60.0 * drain
     }
 
     fn update_drain(&mut self, pct: f64, now: MissionTime) {
@@ -921,7 +946,7 @@ impl SafetyEnvelope {
                 let dt = now.since(t0).as_secs_f64();
                 if pct > p0 + 1.0 {
                     self.drain_anchor = Some((now, pct)); // battery swapped or estimate reset
-                } else if dt >= 10.0 {
+                } else if dt >= 30.0 {
                     let rate = (p0 - pct).max(0.0) / dt * 60.0;
                     self.observed_drain_pct_per_min = Some(match self.observed_drain_pct_per_min {
                         Some(r) => 0.7 * r + 0.3 * rate,
@@ -1385,10 +1410,10 @@ mod tests {
             .breaches
             .is_empty()
         );
-        // 450 m out and 60 m up: 56 s + 40 s at 2 %/min = 3.2 % more; 30 % is not enough.
+        // 450 m out at 60 m: 90 s home + 5 s loiter + 86 s descent at 2 %/min = 6 % more.
         let far = at(0.0, 450.0, 60.0);
         let needed = env.battery_needed_pct(&far);
-        assert!(needed > 31.0 && needed < 32.0, "{needed}");
+        assert!(needed > 33.5 && needed < 34.5, "{needed}");
         let s = env.check(&flying(far, (0.0, 0.0), 30.0), MissionTime::ZERO);
         assert!(
             matches!(s.breaches.as_slice(), [Breach::BatteryReserve { .. }]),
@@ -1402,11 +1427,11 @@ mod tests {
         let mut env = envelope();
         let p = at(0.0, 450.0, 60.0);
         let before = env.battery_needed_pct(&p);
-        for (i, pct) in [90.0, 88.0, 86.0].iter().enumerate() {
+        for (i, pct) in [90.0, 84.0, 78.0].iter().enumerate() {
             let s = flying(p, (0.0, 0.0), *pct);
-            env.check(&s, MissionTime::from_millis(i as u64 * 10_000));
+            env.check(&s, MissionTime::from_millis(i as u64 * 30_000));
         }
-        // 2 % per 10 s = 12 %/min, far above the 2 %/min prior.
+        // 6 % per 30 s = 12 %/min, far above the 2 %/min prior.
         assert!(env.battery_needed_pct(&p) > before + 10.0);
     }
 

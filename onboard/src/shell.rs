@@ -199,7 +199,7 @@ pub struct AgentStatus {
 }
 
 enum Control {
-    Clue(ClueReport, oneshot::Sender<MessageId>),
+    Clue(Box<ClueReport>, oneshot::Sender<MessageId>),
     Inspect(LatLon, oneshot::Sender<Result<(), String>>),
     Shutdown,
 }
@@ -215,7 +215,7 @@ pub struct AgentHandle {
 impl AgentHandle {
     pub async fn report_clue(&self, clue: ClueReport) -> Option<MessageId> {
         let (tx, rx) = oneshot::channel();
-        self.tx.send(Control::Clue(clue, tx)).ok()?;
+        self.tx.send(Control::Clue(Box::new(clue), tx)).ok()?;
         rx.await.ok()
     }
     pub async fn inspect(&self, point: LatLon) -> Result<(), String> {
@@ -436,7 +436,7 @@ async fn run_loop(
             },
             c = ctl_rx.recv() => match c {
                 Some(Control::Clue(clue, reply)) => {
-                    let id = agent.report_clue(clue, clock.now());
+                    let id = agent.report_clue(*clue, clock.now());
                     let _ = reply.send(id);
                 }
                 Some(Control::Inspect(p, reply)) => {
