@@ -346,3 +346,18 @@ fn each_stage_retrieves_its_guidance() {
         }
     }
 }
+
+#[test]
+fn retrievers_in_one_process_share_the_loaded_model() {
+    let Some(first) = hybrid() else { return };
+    let second = Retriever::new(kb(), RetrieverConfig::default());
+    assert!(std::ptr::eq(
+        first.embedder().unwrap(),
+        second.embedder().unwrap()
+    ));
+    let q = "red hat floating in the lake";
+    assert_eq!(
+        first.search(q, Stage::Tactics, &[], 5),
+        second.search(q, Stage::Tactics, &[], 5)
+    );
+}

@@ -3,8 +3,9 @@
 //! the model's own `tokenizer.json`. Sentence vector = mean of the token vectors under the
 //! attention mask, L2-normalised — what sentence-transformers does for this model.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Mutex, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
@@ -55,11 +56,18 @@ fn environment(dylib: &Path) -> Result<&'static ort::environment::Environment, E
         .map_err(|e| EmbedError::Ort(e.clone()))
 }
 
+/// Embedders already loaded in this process, by (model folder, max tokens, threads).
+type SharedKey = (PathBuf, usize, usize);
+static SHARED: OnceLock<Mutex<HashMap<SharedKey, Arc<Embedder>>>> = OnceLock::new();
+
 /// A loaded sentence-embedding model.
 pub struct Embedder {
     tokenizer: Tokenizer,
     session: Mutex<Session>,
     max_tokens: usize,
+    /// Vectors of texts embedded through [`Embedder::embed_cached`] (knowledge-base entries),
+    /// so that every retriever built in a process shares one index computation.
+    cache: Mutex<HashMap<String, Arc<Vec<f32>>>>,
 }
 
 impl std::fmt::Debug for Embedder {
@@ -113,7 +121,42 @@ impl Embedder {
             tokenizer,
             session: Mutex::new(session),
             max_tokens,
+            cache: Mutex::new(HashMap::new()),
         })
+    }
+
+    /// [`Embedder::load`], once per process for each model folder and setting; later calls
+    /// return the same model (loading it takes a few hundred milliseconds).
+    pub fn shared(
+        model_dir: &Path,
+        dylib: &Path,
+        max_tokens: usize,
+        threads: usize,
+    ) -> Result<Arc<Embedder>, EmbedError> {
+        let key = (model_dir.to_path_buf(), max_tokens, threads);
+        let map = SHARED.get_or_init(|| Mutex::new(HashMap::new()));
+        let mut map = map
+            .lock()
+            .map_err(|_| EmbedError::Ort("embedder registry lock poisoned".into()))?;
+        if let Some(e) = map.get(&key) {
+            return Ok(Arc::clone(e));
+        }
+        let e = Arc::new(Embedder::load(model_dir, dylib, max_tokens, threads)?);
+        map.insert(key, Arc::clone(&e));
+        Ok(e)
+    }
+
+    /// [`Embedder::embed`], remembered for the life of the embedder (for a fixed set of texts
+    /// such as knowledge-base entries, not for queries).
+    pub fn embed_cached(&self, text: &str) -> Result<Arc<Vec<f32>>, EmbedError> {
+        if let Some(v) = self.cache.lock().ok().and_then(|c| c.get(text).cloned()) {
+            return Ok(v);
+        }
+        let v = Arc::new(self.embed(text)?);
+        if let Ok(mut c) = self.cache.lock() {
+            c.insert(text.to_owned(), Arc::clone(&v));
+        }
+        Ok(v)
     }
 
     /// Token ids for `text` (with `[CLS]` and `[SEP]`), as fed to the model.

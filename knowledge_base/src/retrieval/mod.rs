@@ -7,6 +7,7 @@ pub mod bm25;
 pub mod embed;
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
@@ -130,6 +131,9 @@ pub struct Hit {
     pub dense_rank: Option<usize>,
 }
 
+/// The embedding model and one vector per entry (in entry order).
+type DenseIndex = (Arc<Embedder>, Vec<Arc<Vec<f32>>>);
+
 /// A query scored against every entry, reusable across stages and tag filters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Query {
@@ -145,7 +149,7 @@ pub struct Retriever {
     config: RetrieverConfig,
     entries: Vec<GuidanceEntry>,
     bm25: Bm25Index,
-    dense: Option<(Embedder, Vec<Vec<f32>>)>,
+    dense: Option<DenseIndex>,
     mode: RetrievalMode,
 }
 
@@ -202,21 +206,18 @@ impl Retriever {
         }
     }
 
-    fn load_dense(
-        config: &RetrieverConfig,
-        docs: &[String],
-    ) -> Result<(Embedder, Vec<Vec<f32>>), String> {
+    fn load_dense(config: &RetrieverConfig, docs: &[String]) -> Result<DenseIndex, String> {
         let dir = config
             .resolved_model_dir()
             .ok_or("no model folder: set CAIRN_MODELS or `model_dir` (see .ci/setup.d/kb.sh)")?;
         let dylib = config
             .resolved_dylib()
             .ok_or_else(|| embed::EmbedError::NoRuntime.to_string())?;
-        let embedder = Embedder::load(&dir, &dylib, config.max_tokens, config.threads)
+        let embedder = Embedder::shared(&dir, &dylib, config.max_tokens, config.threads)
             .map_err(|e| e.to_string())?;
         let vectors = docs
             .iter()
-            .map(|d| embedder.embed(d))
+            .map(|d| embedder.embed_cached(d))
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| e.to_string())?;
         Ok((embedder, vectors))
@@ -229,7 +230,7 @@ impl Retriever {
 
     /// The embedding model, when loaded.
     pub fn embedder(&self) -> Option<&Embedder> {
-        self.dense.as_ref().map(|(e, _)| e)
+        self.dense.as_ref().map(|(e, _)| e.as_ref())
     }
 
     /// The `k` best entries for `query` among those that serve `stage` and carry a tag under
