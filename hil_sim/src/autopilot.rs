@@ -224,6 +224,8 @@ pub struct Autopilot {
     streams: Vec<Stream>,
     boot: MissionTime,
     now: MissionTime,
+    /// Time of the last physics step.
+    phys_t: MissionTime,
     step_ms: u64,
     unix_epoch_us: u64,
     gcs_last: Option<MissionTime>,
@@ -284,6 +286,7 @@ impl Autopilot {
             streams: Vec::new(),
             boot: now,
             now,
+            phys_t: now,
             step_ms: cfg.physics_step_ms(),
             unix_epoch_us: 0,
             gcs_last: None,
@@ -1875,11 +1878,11 @@ impl Autopilot {
 
     /// Advances to `now`: physics in fixed steps, autopilot logic, failsafes, telemetry.
     pub fn tick(&mut self, now: MissionTime) {
-        let mut t = self.now.max(self.boot);
-        // First telemetry at boot.
-        while t.as_millis() + self.step_ms <= now.as_millis() {
-            t = MissionTime::from_millis(t.as_millis() + self.step_ms);
-            self.now = t;
+        // Physics runs on its own fixed grid (`phys_t`); `now` may run ahead of it between
+        // steps (messages arrive at any time), but never skips a step.
+        while self.phys_t.as_millis() + self.step_ms <= now.as_millis() {
+            self.phys_t = MissionTime::from_millis(self.phys_t.as_millis() + self.step_ms);
+            self.now = self.now.max(self.phys_t);
             self.step_once();
         }
         if now > self.now {

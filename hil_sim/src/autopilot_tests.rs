@@ -807,3 +807,39 @@ fn timesync_is_answered() {
         )
     );
 }
+
+#[test]
+fn fine_grained_ticks_and_interleaved_messages_keep_physics_on_time() {
+    // The socket runner ticks about every millisecond and delivers messages between physics
+    // steps; neither may stretch simulated time.
+    let climb = |tick_ms: u64| {
+        let mut sw = swarm(Flavour::Px4);
+        sw.step(Duration::from_secs(1));
+        set_param(&mut sw, "MIS_TAKEOFF_ALT", 50.0);
+        cmd(
+            &mut sw,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        cmd(&mut sw, MavCmd::MAV_CMD_NAV_TAKEOFF, [f32::NAN; 7]);
+        let mut hb = 0;
+        for k in 0..(10_000 / tick_ms) {
+            sw.step(Duration::from_millis(tick_ms));
+            if k % 7 == 0 {
+                gcs_heartbeat(&mut sw);
+            }
+            hb += sw
+                .vehicle_mut(0)
+                .unwrap()
+                .drain_outgoing()
+                .filter(|m| matches!(m, MavMessage::HEARTBEAT(_)))
+                .count();
+        }
+        (sw.truth(0).unwrap().enu.u, hb)
+    };
+    let (coarse, hb_coarse) = climb(100);
+    let (fine, hb_fine) = climb(1);
+    assert!(coarse > 14.0, "1.5 m/s for 10 s: {coarse}");
+    assert!((coarse - fine).abs() < 0.05, "coarse {coarse} fine {fine}");
+    assert_eq!(hb_coarse, hb_fine);
+}

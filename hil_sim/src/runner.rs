@@ -207,10 +207,10 @@ fn run_loop(shared: Arc<Shared>, mut links: Vec<VehicleLinks>, speedup: f64) {
             MissionTime::from_millis((start.elapsed().as_secs_f64() * speedup * 1000.0) as u64);
         {
             let mut swarm = lock(&shared.swarm);
+            swarm.advance_to(virt);
             for (i, vl) in links.iter_mut().enumerate() {
                 receive(i, vl, &mut swarm, &mut buf, virt);
             }
-            swarm.advance_to(virt);
             for (i, vl) in links.iter_mut().enumerate() {
                 let Some(v) = swarm.vehicle_mut(i) else {
                     continue;
