@@ -256,7 +256,8 @@ impl Retriever {
         Query { bm25, dense }
     }
 
-    /// [`Retriever::search`] for a query scored by [`Retriever::prepare`].
+    /// [`Retriever::search`] for a query scored by [`Retriever::prepare`] of this retriever (a
+    /// query prepared by a retriever over other entries finds nothing).
     pub fn search_prepared(
         &self,
         query: &Query,
@@ -271,7 +272,14 @@ impl Retriever {
                     && (tag_prefixes.is_empty() || tag_prefixes.iter().any(|p| e.has_tag_prefix(p)))
             })
             .collect();
-        if eligible.is_empty() || k == 0 || query.bm25.len() != self.entries.len() {
+        if eligible.is_empty()
+            || k == 0
+            || query.bm25.len() != self.entries.len()
+            || query
+                .dense
+                .as_ref()
+                .is_some_and(|d| d.len() != self.entries.len())
+        {
             return Vec::new();
         }
         let bm25_ranking = self.rank(&eligible, |i| query.bm25[i], true);
