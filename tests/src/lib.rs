@@ -373,7 +373,9 @@ pub struct GcsClient {
 
 impl GcsClient {
     /// Connects (and keeps reconnecting) to the broker; acks every reliable drone message.
-    pub fn connect(port: u16, client_id: &str) -> GcsClient {
+    /// With `withhold_first_ack`, the first arrival of each clue report is not acknowledged,
+    /// so the agent must re-send it (the receiver then sees a duplicate to de-duplicate).
+    pub fn connect(port: u16, client_id: &str, withhold_first_ack: bool) -> GcsClient {
         let mut opts = rumqttc::MqttOptions::new(client_id, "127.0.0.1", port);
         opts.set_keep_alive(Duration::from_secs(5));
         opts.set_clean_session(true);
@@ -384,6 +386,7 @@ impl GcsClient {
         let c2 = client.clone();
         tokio::spawn(async move {
             let mut ack_id: u128 = 1 << 100;
+            let mut seen: std::collections::HashSet<MessageId> = std::collections::HashSet::new();
             loop {
                 match el.poll().await {
                     Ok(rumqttc::Event::Incoming(rumqttc::Packet::ConnAck(_))) => {
@@ -405,10 +408,15 @@ impl GcsClient {
                     Ok(rumqttc::Event::Incoming(rumqttc::Packet::Publish(p))) => {
                         let _ = raw_tx.send((p.topic.clone(), p.payload.to_vec()));
                         if let Ok(env) = cairn_proto::decode(&p.payload) {
+                            let first = seen.insert(env.id);
+                            let withhold = withhold_first_ack
+                                && first
+                                && matches!(env.message, Message::ClueReport(_));
                             if topics::parse(&p.topic)
                                 .map(|t| t.channel.is_reliable())
                                 .unwrap_or(false)
                                 && !matches!(env.message, Message::Presence(_))
+                                && !withhold
                             {
                                 ack_id += 1;
                                 let ack = gcs_envelope(
