@@ -148,6 +148,8 @@ pub struct VehicleTruth {
     pub gps_fix: bool,
     pub mission_count: u16,
     pub mission_current: u16,
+    /// The last mission item has been completed.
+    pub mission_finished: bool,
     pub failsafe: Option<Failsafe>,
     pub home: GeoPoint,
     pub time: MissionTime,
@@ -540,6 +542,7 @@ impl Autopilot {
             gps_fix: self.has_fix(),
             mission_count: self.mission.len() as u16,
             mission_current: self.mission_current,
+            mission_finished: self.item_state == ItemState::Finished && !self.mission.is_empty(),
             failsafe: self.failsafe,
             home: self.home,
             time: self.now,
@@ -720,6 +723,11 @@ impl Autopilot {
             _ => Maneuver::Hold(p),
         };
         if mode == FlightMode::Mission {
+            if self.item_state == ItemState::Finished {
+                self.mission_current = if self.flavour == Flavour::ArduPilot { 1 } else { 0 };
+                self.item_state = ItemState::Pending;
+                self.reset_jumps();
+            }
             self.start_mission_item();
         }
         if was != mode {
@@ -1682,7 +1690,12 @@ impl Autopilot {
                     if it.param2 > 0.0 && it.param2.is_finite() {
                         self.cruise_override = Some(f64::from(it.param2));
                     }
-                    self.advance_item(false);
+                    // PX4 reports DO items as reached too; ArduPilot only NAV items.
+                    self.advance_item(self.flavour == Flavour::Px4);
+                    if self.item_state == ItemState::Finished {
+                        self.mission_finished();
+                        return;
+                    }
                     continue;
                 }
                 MavCmd::MAV_CMD_DO_JUMP => {
@@ -1699,6 +1712,10 @@ impl Autopilot {
                         self.send_mission_current();
                     } else {
                         self.advance_item(false);
+                        if self.item_state == ItemState::Finished {
+                            self.mission_finished();
+                            return;
+                        }
                     }
                     continue;
                 }
@@ -1739,6 +1756,10 @@ impl Autopilot {
                 }
                 _ => {
                     self.advance_item(false);
+                    if self.item_state == ItemState::Finished {
+                        self.mission_finished();
+                        return;
+                    }
                     continue;
                 }
             }
@@ -1775,7 +1796,8 @@ impl Autopilot {
             self.item_state = ItemState::Pending;
             self.send_mission_current();
         } else {
-            self.mission_current = self.mission.len() as u16;
+            // MISSION_CURRENT stays on the last item once finished (PX4 and ArduPilot do;
+            // MAVSDK's progress relies on it).
             self.item_state = ItemState::Finished;
         }
     }

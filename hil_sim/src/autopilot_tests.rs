@@ -315,7 +315,7 @@ fn ardupilot_guided_takeoff_mission_rtl_land() {
     );
     let mut reached = Vec::new();
     let (_, out) = run_until(&mut sw, 300.0, |t| {
-        t.mission_current as usize >= items.len()
+        t.mission_finished
     });
     for m in &out {
         if let MavMessage::MISSION_ITEM_REACHED(r) = m {
