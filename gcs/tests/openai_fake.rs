@@ -158,7 +158,7 @@ fn run(p: &Pipeline, c_cv: f64, description: Option<&str>) -> Assessment {
     .unwrap()
 }
 
-fn stage<'a>(a: &'a Assessment, s: Stage) -> &'a cairn_gcs::pipeline::StageTrace {
+fn stage(a: &Assessment, s: Stage) -> &cairn_gcs::pipeline::StageTrace {
     a.stages
         .iter()
         .find(|t| t.stage == s && t.source != OutputSource::Rules)

@@ -1,0 +1,389 @@
+//! `cairn-gcs`: command-line shell around the GCS reasoning core.
+//!
+//! - `cairn-gcs belief --briefing FILE` prints the initial belief (Eq. 1).
+//! - `cairn-gcs assess --briefing FILE --clue FILE [--belief FILE] [--reasoner ...]` runs
+//!   stages 2-7 on one clue and prints the trace and the decision.
+//! - `cairn-gcs clue --briefing FILE --library-clue ID --location TYPE --c-cv X` prints a
+//!   stage-1 clue report for a knowledge-base clue placed on the mission map.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use cairn_gcs::belief::{Belief, BeliefConfig, BeliefModel};
+use cairn_gcs::context::MissionContext;
+use cairn_gcs::pipeline::{
+    AssessInput, Assessment, DroneState, OutputSource, Pipeline, PipelineConfig,
+};
+use cairn_gcs::reasoner::Reasoner;
+use cairn_gcs::reasoner::openai::{OpenAiConfig, OpenAiReasoner};
+use cairn_kb::{KnowledgeBase, LocationType};
+use cairn_proto::{ClueReport, MissionTime, Strategy};
+use clap::{Parser, Subcommand};
+use serde::{Deserialize, Serialize};
+
+#[derive(Parser)]
+#[command(
+    name = "cairn-gcs",
+    version,
+    about = "CAIRN ground control station reasoning"
+)]
+struct Cli {
+    /// TOML config with `[belief]`, `[pipeline]` and `[openai]` sections (all optional).
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    /// Knowledge-base folder; default: the one compiled into the binary.
+    #[arg(long, global = true)]
+    kb: Option<PathBuf>,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Print the initial belief P0(s | E0) (Eq. 1) for a mission.
+    Belief {
+        #[arg(long)]
+        briefing: PathBuf,
+        /// Human-readable output instead of JSON.
+        #[arg(long)]
+        pretty: bool,
+    },
+    /// Run the clue pipeline (stages 2-7) on one clue report.
+    Assess {
+        #[arg(long)]
+        briefing: PathBuf,
+        #[arg(long)]
+        clue: PathBuf,
+        /// A belief saved as JSON; default: the initial belief of the briefing.
+        #[arg(long)]
+        belief: Option<PathBuf>,
+        /// `deterministic`, `openai:URL` or `local:PATH` (GGUF).
+        #[arg(long, default_value = "deterministic")]
+        reasoner: String,
+        /// The strategy being executed; default: the belief's dominant one.
+        #[arg(long)]
+        active: Option<Strategy>,
+        /// Battery of the reporting drone, percent.
+        #[arg(long, default_value_t = 80.0)]
+        battery: f64,
+        /// Human-readable output instead of JSON.
+        #[arg(long)]
+        pretty: bool,
+    },
+    /// Print a stage-1 clue report for a library clue placed on the mission's map.
+    Clue {
+        #[arg(long)]
+        briefing: PathBuf,
+        /// Id of a clue in the knowledge base's library, e.g. `red_hat_in_water`.
+        #[arg(long)]
+        library_clue: String,
+        /// Location type, e.g. `water`, `near_lkp`, `trailhead`.
+        #[arg(long)]
+        location: String,
+        #[arg(long)]
+        c_cv: f64,
+        /// Onboard estimate of an inspection detour, minutes.
+        #[arg(long)]
+        detour_minutes: Option<f64>,
+        #[arg(long, default_value_t = 1)]
+        n: u64,
+    },
+}
+
+/// The config file.
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct GcsConfig {
+    belief: BeliefConfig,
+    pipeline: PipelineConfig,
+    openai: OpenAiConfig,
+}
+
+fn load_config(path: Option<&Path>) -> Result<GcsConfig> {
+    let cfg: GcsConfig = match path {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("{}", p.display()))?
+        }
+        None => GcsConfig::default(),
+    };
+    cfg.belief.validate()?;
+    cfg.pipeline.validate().map_err(anyhow::Error::msg)?;
+    Ok(cfg)
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading {what} {}", path.display()))?;
+    let mut de = serde_json::Deserializer::from_str(&text);
+    serde_path_to_error::deserialize(&mut de).with_context(|| format!("{what} {}", path.display()))
+}
+
+fn load_context(path: &Path) -> Result<MissionContext> {
+    let ctx: MissionContext = read_json(path, "briefing")?;
+    ctx.validate()
+        .map_err(|e| anyhow::anyhow!("briefing {}: {e}", path.display()))?;
+    Ok(ctx)
+}
+
+fn load_kb(dir: Option<&Path>) -> Result<KnowledgeBase> {
+    Ok(match dir {
+        Some(d) => KnowledgeBase::load(d)?,
+        None => KnowledgeBase::embedded()?,
+    })
+}
+
+fn backend(spec: &str, cfg: &GcsConfig) -> Result<Box<dyn Reasoner>> {
+    if spec == "deterministic" {
+        return Ok(Box::new(cairn_gcs::pipeline::deterministic::Deterministic));
+    }
+    if let Some(url) = spec.strip_prefix("openai:") {
+        let oc = OpenAiConfig {
+            base_url: url.to_owned(),
+            ..cfg.openai.clone()
+        };
+        return Ok(Box::new(
+            OpenAiReasoner::new(oc).map_err(anyhow::Error::msg)?,
+        ));
+    }
+    if let Some(path) = spec.strip_prefix("local:") {
+        bail!(
+            "local GGUF backend ({path}) is not available in this build: it is not implemented yet (see the crate README)"
+        );
+    }
+    bail!("--reasoner `{spec}`: expected deterministic, openai:URL or local:PATH")
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let cfg = load_config(cli.config.as_deref())?;
+    match cli.cmd {
+        Cmd::Belief { briefing, pretty } => {
+            let ctx = load_context(&briefing)?;
+            let model = BeliefModel::embedded(cfg.belief.clone())?;
+            let evidence = model.evidence(&ctx)?;
+            let belief = Belief::initial(&model, evidence.clone(), MissionTime::ZERO)?;
+            if pretty {
+                println!(
+                    "Evidence E0: {}",
+                    evidence
+                        .iter()
+                        .map(|(k, v)| format!("{k}={v}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
+                println!("Initial belief P0(s | E0) (Eq. 1):");
+                print_belief(belief.distribution());
+                println!(
+                    "Dominant: {}  normalised entropy: {:.3}",
+                    belief.dominant(),
+                    belief.entropy()
+                );
+            } else {
+                let out = serde_json::json!({
+                    "evidence": evidence,
+                    "belief": belief.distribution(),
+                    "dominant": belief.dominant(),
+                    "entropy": belief.entropy(),
+                    "state": belief,
+                });
+                println!("{}", serde_json::to_string_pretty(&out)?);
+            }
+        }
+        Cmd::Assess {
+            briefing,
+            clue,
+            belief,
+            reasoner,
+            active,
+            battery,
+            pretty,
+        } => {
+            let ctx = load_context(&briefing)?;
+            let report: ClueReport = read_json(&clue, "clue")?;
+            let model = BeliefModel::embedded(cfg.belief.clone())?;
+            let belief = match belief {
+                Some(p) => read_json::<Belief>(&p, "belief")?,
+                None => Belief::initial(&model, model.evidence(&ctx)?, MissionTime::ZERO)?,
+            };
+            let kb = load_kb(cli.kb.as_deref())?;
+            let pipeline = Pipeline::new(kb, backend(&reasoner, &cfg)?, cfg.pipeline.clone())?;
+            let drone = DroneState {
+                battery_pct: battery,
+                ..DroneState::default()
+            };
+            let a = pipeline.assess(&AssessInput {
+                ctx: &ctx,
+                clue: &report,
+                belief: &belief,
+                active,
+                drone,
+            })?;
+            let mut after = belief.clone();
+            let applied = a.belief_update.as_ref().is_some_and(|u| u.autonomous)
+                && a.apply(&mut after, report.detected_at).is_some();
+            if pretty {
+                print_assessment(&a, &belief, &after, applied);
+            } else {
+                let out = serde_json::json!({
+                    "assessment": a,
+                    "belief_before": belief.distribution(),
+                    "belief_after": after.distribution(),
+                    "belief_updated": applied,
+                    "belief_state": after,
+                });
+                println!("{}", serde_json::to_string_pretty(&out)?);
+            }
+        }
+        Cmd::Clue {
+            briefing,
+            library_clue,
+            location,
+            c_cv,
+            detour_minutes,
+            n,
+        } => {
+            let ctx = load_context(&briefing)?;
+            let kb = load_kb(cli.kb.as_deref())?;
+            let template = kb
+                .clue(&library_clue)
+                .with_context(|| format!("no clue `{library_clue}` in the library"))?;
+            let loc: LocationType =
+                serde_json::from_value(serde_json::Value::String(location.clone()))
+                    .with_context(|| format!("--location `{location}` is not a location type"))?;
+            if !(0.0..=1.0).contains(&c_cv) {
+                bail!("--c-cv {c_cv} is not in [0, 1]");
+            }
+            let r = cairn_gcs::scenario::clue_report(&ctx, template, loc, c_cv, detour_minutes, n);
+            println!("{}", serde_json::to_string_pretty(&r)?);
+        }
+    }
+    Ok(())
+}
+
+fn print_belief(p: &cairn_proto::StrategyDistribution) {
+    for (s, v) in p.iter() {
+        println!(
+            "  {:<10} {:>6.3}  {}",
+            s.as_str(),
+            v,
+            "#".repeat((v * 40.0).round() as usize)
+        );
+    }
+}
+
+fn print_assessment(a: &Assessment, before: &Belief, after: &Belief, applied: bool) {
+    println!(
+        "Clue {} — backend {} — retrieval {}",
+        a.clue, a.backend, a.retrieval
+    );
+    for s in &a.stages {
+        let src = match s.source {
+            OutputSource::Deterministic => "deterministic",
+            OutputSource::Model => "model",
+            OutputSource::Fallback => "FALLBACK to deterministic",
+            OutputSource::Rules => "rules",
+            OutputSource::Skipped => "skipped",
+        };
+        println!("\nStage {} ({}) [{}]", s.paper_stage, s.stage, src);
+        if let Some(n) = &s.note {
+            println!("  note: {n}");
+        }
+        if !s.retrieved.is_empty() {
+            println!("  retrieved: {}", s.retrieved.join(", "));
+        }
+        for (i, t) in s.attempts.iter().enumerate() {
+            println!("  attempt {}: {:?}", i + 1, t.outcome);
+        }
+        match s.stage {
+            cairn_kb::Stage::Relevance => println!(
+                "  relevance {} — {}",
+                a.relevance.relevance, a.relevance.rationale
+            ),
+            cairn_kb::Stage::Tactics => println!(
+                "  {} (strategy {}, C_interp {})",
+                a.tactics.implication, a.tactics.strategy, a.tactics.c_interp
+            ),
+            cairn_kb::Stage::Plan => {
+                println!("  strategy {}: {}", a.plan.strategy, a.plan.rationale);
+                for t in &a.plan.tasks {
+                    println!(
+                        "    {:?} at {:.5}, {:.5} r {:.0} m, {} drone(s){}",
+                        t.action,
+                        t.lat,
+                        t.lon,
+                        t.radius_m,
+                        t.drones,
+                        t.feature
+                            .as_ref()
+                            .map(|f| format!(" along {f}"))
+                            .unwrap_or_default()
+                    );
+                }
+                println!(
+                    "  cost: {:.1} flight min, {:.1} abandoned min, {:.0} % battery of {:.0} %",
+                    a.cost.flight_minutes,
+                    a.cost.abandoned_minutes,
+                    a.cost.battery_pct,
+                    a.cost.battery_available_pct
+                );
+            }
+            _ => {}
+        }
+    }
+    for r in &a.advocates {
+        println!("\n{:?} advocate: {:?}", r.advocate, r.vote);
+        for c in &r.concerns {
+            println!(
+                "  - {} [{}]{}",
+                c.text,
+                c.rule,
+                if c.blocking { " (objection)" } else { "" }
+            );
+        }
+    }
+    let d = &a.decision;
+    println!("\nDecision: {:?}", d.kind);
+    for r in &d.rationale {
+        println!("  - {r}");
+    }
+    if !d.concerns.is_empty() {
+        println!("  concerns for the operator:");
+        for c in &d.concerns {
+            println!("    * {c}");
+        }
+    }
+    if !d.cited.is_empty() {
+        println!("  knowledge-base entries: {}", d.cited.join(", "));
+    }
+    if let Some(u) = &a.belief_update {
+        println!(
+            "\nStage 9: γ = α = {:.3} on {} (R {}, C_cv {}, C_interp {}); {}",
+            u.gamma,
+            u.strategy,
+            u.evidence.relevance,
+            u.evidence.c_cv,
+            u.evidence.c_interp,
+            if applied {
+                "applied"
+            } else {
+                "applied only after the operator approves"
+            }
+        );
+    }
+    println!("\nBelief before:");
+    print_belief(before.distribution());
+    println!("Belief {}:", if applied { "after" } else { "if accepted" });
+    print_belief(if applied {
+        after.distribution()
+    } else {
+        &d.numbers.belief_after
+    });
+}
