@@ -724,7 +724,11 @@ impl Autopilot {
         };
         if mode == FlightMode::Mission {
             if self.item_state == ItemState::Finished {
-                self.mission_current = if self.flavour == Flavour::ArduPilot { 1 } else { 0 };
+                self.mission_current = if self.flavour == Flavour::ArduPilot {
+                    1
+                } else {
+                    0
+                };
                 self.item_state = ItemState::Pending;
                 self.reset_jumps();
             }
@@ -1357,7 +1361,12 @@ impl Autopilot {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
                 let id = p[0] as u32;
                 let now = self.now.as_millis();
-                match self.streams.iter_mut().find(|s| s.id == id) {
+                let stream = if p[1].is_finite() {
+                    self.streams.iter_mut().find(|s| s.id == id)
+                } else {
+                    None
+                };
+                match stream {
                     Some(s) => {
                         let us = p[1];
                         s.interval_ms = if us < 0.0 {
@@ -1365,7 +1374,7 @@ impl Autopilot {
                         } else if us == 0.0 {
                             s.default_ms
                         } else {
-                            ((f64::from(us) / 1000.0).round() as u64).max(1)
+                            ((f64::from(us) / 1000.0).round() as u64).clamp(1, 3_600_000)
                         };
                         s.next_due = now;
                         MAV_RESULT_ACCEPTED
@@ -2367,8 +2376,12 @@ impl Autopilot {
             }
             let id = s.id;
             let interval = s.interval_ms;
-            let next = s.next_due + interval;
-            self.streams[k].next_due = if next <= now { now + interval } else { next };
+            let next = s.next_due.saturating_add(interval);
+            self.streams[k].next_due = if next <= now {
+                now.saturating_add(interval)
+            } else {
+                next
+            };
             if let Some(m) = self.telemetry_message(id) {
                 self.send(m);
             }

@@ -189,6 +189,30 @@ impl FrameDecoder {
     }
 }
 
+/// Builds an unsigned MAVLink 2 frame around an arbitrary payload with a correct CRC
+/// (for fuzzing the parsers behind the CRC check). `None` for ids outside the dialect.
+pub fn raw_frame_v2(sys: u8, comp: u8, seq: u8, msgid: u32, payload: &[u8]) -> Option<Vec<u8>> {
+    MavMessage::default_message_from_id(msgid)?;
+    let payload = &payload[..payload.len().min(255)];
+    let id = msgid.to_le_bytes();
+    let mut f = vec![
+        STX_V2,
+        payload.len() as u8,
+        0,
+        0,
+        seq,
+        sys,
+        comp,
+        id[0],
+        id[1],
+        id[2],
+    ];
+    f.extend_from_slice(payload);
+    let c = crc(&f[1..], MavMessage::extra_crc(msgid));
+    f.extend_from_slice(&c.to_le_bytes());
+    Some(f)
+}
+
 /// Serialises `msg` as a MAVLink 2 frame appended to `out`; returns its length.
 pub fn encode_v2(out: &mut Vec<u8>, header: MavHeader, msg: &MavMessage) -> usize {
     // Writing into a Vec cannot fail.
