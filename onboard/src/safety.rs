@@ -584,7 +584,20 @@ impl Zone {
         if a == b {
             return Euclidean.distance(&geo::Point(a), self.poly.exterior()) >= m;
         }
-        Euclidean.distance(&Line::new(a, b), self.poly.exterior()) >= m
+        // Both ends inside a simple polygon: the segment stays inside unless it crosses an
+        // edge, and keeps the margin unless some edge comes within `m`. Edges whose box
+        // (grown by m) misses the segment's box are skipped cheaply.
+        let seg = Line::new(a, b);
+        let (lo_x, hi_x) = (a.x.min(b.x) - m, a.x.max(b.x) + m);
+        let (lo_y, hi_y) = (a.y.min(b.y) - m, a.y.max(b.y) + m);
+        self.poly.exterior().lines().all(|e| {
+            let (s, t) = (e.start, e.end);
+            s.x.max(t.x) < lo_x
+                || s.x.min(t.x) > hi_x
+                || s.y.max(t.y) < lo_y
+                || s.y.min(t.y) > hi_y
+                || Euclidean.distance(&seg, &e) >= m
+        })
     }
 
     /// Whether the segment keeps at least `m` from the polygon (0 when it crosses or is inside).
@@ -1401,10 +1414,11 @@ mod tests {
     #[test]
     fn battery_reserve_includes_energy_to_return_home() {
         let mut env = envelope();
-        // Near home, 30 % is above reserve (25) + margin (3) + a few seconds of flight.
+        // Near home at 10 m: climb to 60 m, hover, descend at 0.7 m/s: ~2 min = 3.8 %.
+        // 33 % is above reserve (25) + margin (3) + that.
         assert!(
             env.check(
-                &flying(at(10.0, 0.0, 10.0), (0.0, 0.0), 30.0),
+                &flying(at(10.0, 0.0, 10.0), (0.0, 0.0), 33.0),
                 MissionTime::ZERO
             )
             .breaches

@@ -79,9 +79,11 @@ fn agent_resident_memory_while_flying_is_under_50_mb() {
     }
     let dir = tempfile::tempdir().expect("tempdir");
     let offset = free_port() % 1000 + 3000;
-    let mut sc = cairn_sim::SimConfig::default();
-    sc.vehicles = 1;
-    sc.speedup = 5.0;
+    let mut sc = cairn_sim::SimConfig {
+        vehicles: 1,
+        speedup: 5.0,
+        ..cairn_sim::SimConfig::default()
+    };
     sc.ports.port_offset = offset;
     sc.ports.px4_gcs_link = false;
     let sim = cairn_sim::runner::spawn(sc).expect("sim");
