@@ -19,5 +19,6 @@ pub mod belief;
 pub mod context;
 pub mod guardrails;
 pub mod pipeline;
+pub mod planner;
 pub mod reasoner;
 pub mod scenario;

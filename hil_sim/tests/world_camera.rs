@@ -1,5 +1,7 @@
 //! World queries and the camera model.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures: a panic is a test failure
+
 use cairn_kb::KnowledgeBase;
 use cairn_proto::{GeoPoint, LatLon};
 use cairn_sim::world::{

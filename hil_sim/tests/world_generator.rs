@@ -1,6 +1,8 @@
 //! The scenario generator: deterministic per seed, people placed by the ISRID rings, clues
 //! along and around the path.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures: a panic is a test failure
+
 use cairn_kb::KnowledgeBase;
 use cairn_sim::world::{GeneratorConfig, MapData, MissionGenerator, World};
 use std::path::PathBuf;

@@ -9,12 +9,21 @@
 //! `cargo test -p cairn-sim --test world_mapgen -- --ignored`; the normal test run only checks
 //! that the generator still reproduces the committed files byte for byte.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+// test fixtures: a panic is a test failure
+
+// Phases use 6.28 rather than TAU: they are arbitrary, and changing them would change the
+// committed maps.
+#![allow(clippy::approx_constant)]
+
 use serde_json::{Value, json};
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
 type P = (f64, f64);
+/// A grid edge: (0 = horizontal, 1 = vertical, row, column).
+type Edge = (u8, usize, usize);
 
 /// Local metres <-> lon/lat around an origin (equirectangular with the WGS84 metre-per-degree
 /// series; ample for generating data a few km across).
@@ -207,7 +216,7 @@ impl Grid {
         let n = self.n;
         let z = |r: usize, c: usize| self.z[r * n + c];
         // Edge keys: (0, r, c) horizontal (r,c)-(r,c+1); (1, r, c) vertical (r,c)-(r+1,c).
-        let point = |k: (u8, usize, usize)| -> P {
+        let point = |k: Edge| -> P {
             let (a, b) = if k.0 == 0 {
                 ((k.1, k.2), (k.1, k.2 + 1))
             } else {
@@ -219,7 +228,7 @@ impl Grid {
             let pb = (self.coord(b.1), self.coord(b.0));
             (pa.0 + t * (pb.0 - pa.0), pa.1 + t * (pb.1 - pa.1))
         };
-        let mut segs: Vec<((u8, usize, usize), (u8, usize, usize))> = Vec::new();
+        let mut segs: Vec<(Edge, Edge)> = Vec::new();
         for r in 0..n - 1 {
             for c in 0..n - 1 {
                 let b = |zz: f64| (zz > level) as u8;
@@ -228,7 +237,7 @@ impl Grid {
                     | b(z(r + 1, c + 1)) << 2
                     | b(z(r + 1, c)) << 3;
                 let (s, e, nn, w) = ((0, r, c), (1, r, c + 1), (0, r + 1, c), (1, r, c));
-                let pairs: &[((u8, usize, usize), (u8, usize, usize))] = match case {
+                let pairs: &[(Edge, Edge)] = match case {
                     1 | 14 => &[(w, s)],
                     2 | 13 => &[(s, e)],
                     3 | 12 => &[(w, e)],
@@ -257,11 +266,8 @@ impl Grid {
             let mut chain = std::collections::VecDeque::from([segs[start].0, segs[start].1]);
             for forward in [true, false] {
                 loop {
-                    let end = if forward {
-                        *chain.back().unwrap()
-                    } else {
-                        *chain.front().unwrap()
-                    };
+                    let end = if forward { chain.back() } else { chain.front() };
+                    let Some(&end) = end else { break };
                     let next = at[&end].iter().copied().find(|&i| !used[i]);
                     let Some(i) = next else { break };
                     used[i] = true;
@@ -281,7 +287,7 @@ impl Grid {
                 lines.push(chain.into_iter().map(point).collect());
             }
         }
-        lines.sort_by(|a: &Vec<P>, b: &Vec<P>| b.len().cmp(&a.len()));
+        lines.sort_by_key(|l: &Vec<P>| std::cmp::Reverse(l.len()));
         lines
     }
 }
@@ -337,9 +343,9 @@ impl MapBuilder {
     }
     fn write(self, name: &str, source: &str, eco: &str, terrain: &str) -> String {
         let mut s = String::new();
-        let _ = write!(
+        let _ = writeln!(
             s,
-            "{{\"type\":\"FeatureCollection\",\"name\":{},\"source\":{},\"eco_region\":\"{eco}\",\"terrain\":\"{terrain}\",\"features\":[\n",
+            "{{\"type\":\"FeatureCollection\",\"name\":{},\"source\":{},\"eco_region\":\"{eco}\",\"terrain\":\"{terrain}\",\"features\":[",
             json!(name),
             json!(source)
         );

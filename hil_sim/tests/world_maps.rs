@@ -1,6 +1,8 @@
 //! The committed maps and scenarios load and validate; broken files give errors that name the
 //! feature (or entry) and the field.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures: a panic is a test failure
+
 use cairn_kb::KnowledgeBase;
 use cairn_sim::world::{MapData, MapFeature, ScenarioFile};
 use std::path::PathBuf;

@@ -45,10 +45,14 @@ impl Elevation {
     pub fn at(&self, p: LatLon) -> Option<f64> {
         let fy = (p.lat - self.south) / (self.north - self.south) * (self.rows - 1) as f64;
         let fx = (p.lon - self.west) / (self.east - self.west) * (self.cols - 1) as f64;
-        if !(fx >= 0.0 && fy >= 0.0 && fx <= (self.cols - 1) as f64 && fy <= (self.rows - 1) as f64) {
+        if !(fx >= 0.0 && fy >= 0.0 && fx <= (self.cols - 1) as f64 && fy <= (self.rows - 1) as f64)
+        {
             return None;
         }
-        let (c0, r0) = ((fx as usize).min(self.cols - 2), (fy as usize).min(self.rows - 2));
+        let (c0, r0) = (
+            (fx as usize).min(self.cols - 2),
+            (fy as usize).min(self.rows - 2),
+        );
         let (tx, ty) = (fx - c0 as f64, fy - r0 as f64);
         let z = |r: usize, c: usize| self.values_m[r * self.cols + c];
         let s = z(r0, c0) * (1.0 - tx) + z(r0, c0 + 1) * tx;
@@ -102,9 +106,17 @@ impl SearchMap {
             .map_err(|e| err("collection".into(), "FeatureCollection", e.to_string()))?;
         let fm = fc.foreign_members.clone().unwrap_or_default();
         let mut map = SearchMap {
-            name: fm.get("name").and_then(JsonValue::as_str).unwrap_or("map").to_owned(),
-            eco_region: fm.get("eco_region").and_then(|v| serde_json::from_value(v.clone()).ok()),
-            terrain: fm.get("terrain").and_then(|v| serde_json::from_value(v.clone()).ok()),
+            name: fm
+                .get("name")
+                .and_then(JsonValue::as_str)
+                .unwrap_or("map")
+                .to_owned(),
+            eco_region: fm
+                .get("eco_region")
+                .and_then(|v| serde_json::from_value(v.clone()).ok()),
+            terrain: fm
+                .get("terrain")
+                .and_then(|v| serde_json::from_value(v.clone()).ok()),
             ..SearchMap::default()
         };
         for (i, f) in fc.features.iter().enumerate() {
@@ -114,7 +126,10 @@ impl SearchMap {
                 .get("kind")
                 .and_then(JsonValue::as_str)
                 .ok_or_else(|| err(loc(), "properties.kind", "missing or not a string".into()))?;
-            let name = props.get("name").and_then(JsonValue::as_str).map(str::to_owned);
+            let name = props
+                .get("name")
+                .and_then(JsonValue::as_str)
+                .map(str::to_owned);
             let geom = f
                 .geometry
                 .as_ref()
@@ -122,11 +137,18 @@ impl SearchMap {
                 .ok_or_else(|| err(loc(), "geometry", "missing".into()))?;
             let pos = |c: &geojson::Position| -> Result<LatLon, MapError> {
                 let s = c.as_slice();
-                let p = LatLon::new(*s.get(1).unwrap_or(&f64::NAN), *s.first().unwrap_or(&f64::NAN));
+                let p = LatLon::new(
+                    *s.get(1).unwrap_or(&f64::NAN),
+                    *s.first().unwrap_or(&f64::NAN),
+                );
                 if p.is_valid() {
                     Ok(p)
                 } else {
-                    Err(err(loc(), "geometry.coordinates", format!("{s:?} is not a WGS84 lon/lat")))
+                    Err(err(
+                        loc(),
+                        "geometry.coordinates",
+                        format!("{s:?} is not a WGS84 lon/lat"),
+                    ))
                 }
             };
             let line = || -> Result<Vec<LatLon>, MapError> {
@@ -134,22 +156,38 @@ impl SearchMap {
                     GeometryValue::LineString { coordinates } if coordinates.len() >= 2 => {
                         coordinates.iter().map(pos).collect()
                     }
-                    other => Err(err(loc(), "geometry", format!("expected a LineString of 2+ positions, found {}", other.type_name()))),
+                    other => Err(err(
+                        loc(),
+                        "geometry",
+                        format!(
+                            "expected a LineString of 2+ positions, found {}",
+                            other.type_name()
+                        ),
+                    )),
                 }
             };
             let ring = || -> Result<Vec<LatLon>, MapError> {
                 match geom {
                     GeometryValue::Polygon { coordinates } if !coordinates.is_empty() => {
-                        let mut r: Vec<LatLon> = coordinates[0].iter().map(pos).collect::<Result<_, _>>()?;
+                        let mut r: Vec<LatLon> =
+                            coordinates[0].iter().map(pos).collect::<Result<_, _>>()?;
                         if r.len() >= 2 && r.first() == r.last() {
                             r.pop();
                         }
                         if r.len() < 3 {
-                            return Err(err(loc(), "geometry.coordinates", "a polygon needs 3+ vertices".into()));
+                            return Err(err(
+                                loc(),
+                                "geometry.coordinates",
+                                "a polygon needs 3+ vertices".into(),
+                            ));
                         }
                         Ok(r)
                     }
-                    other => Err(err(loc(), "geometry", format!("expected a Polygon, found {}", other.type_name()))),
+                    other => Err(err(
+                        loc(),
+                        "geometry",
+                        format!("expected a Polygon, found {}", other.type_name()),
+                    )),
                 }
             };
             match kind {
@@ -164,21 +202,34 @@ impl SearchMap {
                         _ => {
                             let r = ring()?;
                             let n = r.len() as f64;
-                            LatLon::new(r.iter().map(|p| p.lat).sum::<f64>() / n, r.iter().map(|p| p.lon).sum::<f64>() / n)
+                            LatLon::new(
+                                r.iter().map(|p| p.lat).sum::<f64>() / n,
+                                r.iter().map(|p| p.lon).sum::<f64>() / n,
+                            )
                         }
                     };
                     map.structures.push(Structure {
                         name,
                         location,
                         shelter: kind == "shelter",
-                        category: props.get("category").and_then(JsonValue::as_str).unwrap_or("building").to_owned(),
+                        category: props
+                            .get("category")
+                            .and_then(JsonValue::as_str)
+                            .unwrap_or("building")
+                            .to_owned(),
                     });
                 }
                 "contour" => {
                     let z = props
                         .get("elevation_m")
                         .and_then(JsonValue::as_f64)
-                        .ok_or_else(|| err(loc(), "properties.elevation_m", "missing or not a number".into()))?;
+                        .ok_or_else(|| {
+                            err(
+                                loc(),
+                                "properties.elevation_m",
+                                "missing or not a number".into(),
+                            )
+                        })?;
                     map.contours.push((z, line()?));
                 }
                 "elevation_grid" => {
@@ -186,10 +237,13 @@ impl SearchMap {
                     let lat = r.iter().map(|p| p.lat);
                     let lon = r.iter().map(|p| p.lon);
                     let num = |k: &str| {
-                        props
-                            .get(k)
-                            .and_then(JsonValue::as_f64)
-                            .ok_or_else(|| err(loc(), &format!("properties.{k}"), "missing or not a number".into()))
+                        props.get(k).and_then(JsonValue::as_f64).ok_or_else(|| {
+                            err(
+                                loc(),
+                                &format!("properties.{k}"),
+                                "missing or not a number".into(),
+                            )
+                        })
                     };
                     let (rows, cols) = (num("rows")? as usize, num("cols")? as usize);
                     let values_m: Vec<f64> = props
@@ -198,7 +252,11 @@ impl SearchMap {
                         .map(|a| a.iter().filter_map(JsonValue::as_f64).collect())
                         .unwrap_or_default();
                     if rows < 2 || cols < 2 || values_m.len() != rows * cols {
-                        return Err(err(loc(), "properties.elevations_m", format!("{} values for {rows} x {cols}", values_m.len())));
+                        return Err(err(
+                            loc(),
+                            "properties.elevations_m",
+                            format!("{} values for {rows} x {cols}", values_m.len()),
+                        ));
                     }
                     map.elevation = Some(Elevation {
                         south: lat.clone().fold(f64::MAX, f64::min),
@@ -211,7 +269,13 @@ impl SearchMap {
                     });
                 }
                 "landcover" => {}
-                other => return Err(err(loc(), "properties.kind", format!("unknown kind `{other}`"))),
+                other => {
+                    return Err(err(
+                        loc(),
+                        "properties.kind",
+                        format!("unknown kind `{other}`"),
+                    ));
+                }
             }
         }
         Ok(map)

@@ -1,0 +1,964 @@
+//! The Global Planner (paper Sec. 2 and stage 10): turns the belief over search strategies into
+//! search tasks over the map, allocates them to drones, re-plans, queues deferred and
+//! human-pending tasks, and tracks coverage per strategy for negative evidence.
+//!
+//! Sans-IO, in the `quinn-proto` style: feed [`PlannerInput`]s with the current time through
+//! [`GlobalPlanner::handle`], then drain [`GlobalPlanner::poll_assignment`] and
+//! [`GlobalPlanner::poll_cancellation`]; read [`GlobalPlanner::coverage`] for the belief.
+//!
+//! ```no_run
+//! use cairn_gcs::planner::{GlobalPlanner, PlannerConfig, PlannerInput, RingDistances, SearchMap};
+//! # fn demo(briefing: cairn_proto::MissionBriefing, prior: cairn_proto::StrategyDistribution) {
+//! let map = SearchMap::load("knowledge_base/scenarios/maps/rocky_lake.geojson").unwrap();
+//! let rings = RingDistances { p25_m: 161.0, p50_m: 805.0, p75_m: 1448.0, p95_m: 3701.0 };
+//! let mut planner = GlobalPlanner::new(map, &briefing, rings, PlannerConfig::default()).unwrap();
+//! planner.handle(PlannerInput::BeliefChanged(prior), cairn_proto::MissionTime::ZERO);
+//! while let Some(task) = planner.poll_assignment() {
+//!     // publish on cairn/v1/<mission>/<task.drone>/task
+//! }
+//! # }
+//! ```
+//!
+//! # Allocation: a sequential auction with belief quotas
+//! Each strategy gets a quota of drones proportional to its belief (largest remainder; a
+//! strategy with no tasks left passes its share on). Idle drones then bid on tasks of
+//! strategies below quota; a bid is the task's value (belief × the task's share of its
+//! strategy's probability) per minute of flight (transit + task), and only tasks the drone's
+//! battery can fly with the reserve left, including the way home, may be bid on. The highest
+//! bid wins, and the auction repeats until every idle drone has a task. Chosen over optimal
+//! (Hungarian) assignment because drones free up one at a time and tasks arrive continually:
+//! re-solving globally would reshuffle drones already flying for little gain, and greedy
+//! sequential auctions are within a factor of two of optimal for this kind of utility.
+//! When the belief changes, drones on strategies now above quota are moved (lowest progress
+//! first) to strategies below it; a lost drone's task goes back to the head of its queue.
+
+pub mod map;
+pub mod tasks;
+
+use cairn_proto::{
+    ApprovalId, DroneId, GeoPoint, MissionBriefing, MissionTime, Strategy, StrategyDistribution,
+    TaskAssignment, TaskId, TaskKind, TaskState, TaskStatus,
+};
+use geo::{Contains, Coord, LineString, Polygon};
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+pub use map::{MapError, SearchMap};
+pub use tasks::{RingDistances, sweep_spacing_m};
+
+use tasks::{Builder, Candidate, Plane, Xy, dist};
+
+/// Planner settings (TOML section `[planner]`); every field has a default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    /// Search altitude above home, metres.
+    pub altitude_rel_m: f64,
+    /// Search ground speed, m/s.
+    pub speed_m_s: f64,
+    /// Camera horizontal field of view, degrees (footprint width at the search altitude).
+    pub camera_hfov_deg: f64,
+    /// Effective sweep width W as a fraction of the footprint width (Koopman's W folds the
+    /// detection probability across the swath into one width).
+    pub sweep_width_factor: f64,
+    /// Probability of detection one sweep should reach; sets the lawnmower spacing.
+    pub target_pod: f64,
+    /// Longest task, minutes of flight; larger areas and lines are split.
+    pub max_task_minutes: f64,
+    /// Lateral offsets flown along a followed line, metres (0 = on the line).
+    pub line_offsets_m: Vec<f64>,
+    /// Orbit radius around a structure, metres.
+    pub orbit_radius_m: f64,
+    pub orbit_turns: f64,
+    /// Contours within this many metres of the LKP's elevation are followed.
+    pub contour_band_m: f64,
+    /// Lakes smaller than this (m²) are swept as well as followed round.
+    pub small_water_m2: f64,
+    /// Flight time on a full battery, minutes.
+    pub endurance_min: f64,
+    /// Battery percent to keep for landing and contingencies.
+    pub battery_reserve_pct: f64,
+    /// Aborted tasks are retried this many times before being dropped.
+    pub max_attempts: u32,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        PlannerConfig {
+            altitude_rel_m: 40.0,
+            speed_m_s: 8.0,
+            camera_hfov_deg: 70.0,
+            sweep_width_factor: 0.6,
+            target_pod: 0.8,
+            max_task_minutes: 10.0,
+            line_offsets_m: vec![0.0],
+            orbit_radius_m: 30.0,
+            orbit_turns: 2.0,
+            contour_band_m: 30.0,
+            small_water_m2: 300_000.0,
+            endurance_min: 40.0,
+            battery_reserve_pct: 25.0,
+            max_attempts: 3,
+        }
+    }
+}
+
+impl PlannerConfig {
+    /// Checks every field; the error names it.
+    pub fn validate(&self) -> Result<(), PlannerError> {
+        let check = |name: &str, v: f64, lo: f64, hi: f64| {
+            if v.is_finite() && v >= lo && v <= hi {
+                Ok(())
+            } else {
+                Err(PlannerError::Config(format!(
+                    "planner.{name}: {v} is outside [{lo}, {hi}]"
+                )))
+            }
+        };
+        check("altitude_rel_m", self.altitude_rel_m, 5.0, 500.0)?;
+        check("speed_m_s", self.speed_m_s, 0.5, 40.0)?;
+        check("camera_hfov_deg", self.camera_hfov_deg, 5.0, 170.0)?;
+        check("sweep_width_factor", self.sweep_width_factor, 0.05, 1.0)?;
+        check("target_pod", self.target_pod, 0.05, 0.99)?;
+        check("max_task_minutes", self.max_task_minutes, 1.0, 120.0)?;
+        check("orbit_radius_m", self.orbit_radius_m, 5.0, 500.0)?;
+        check("orbit_turns", self.orbit_turns, 0.25, 20.0)?;
+        check("contour_band_m", self.contour_band_m, 1.0, 1000.0)?;
+        check("small_water_m2", self.small_water_m2, 0.0, 1e9)?;
+        check("endurance_min", self.endurance_min, 1.0, 600.0)?;
+        check("battery_reserve_pct", self.battery_reserve_pct, 0.0, 90.0)?;
+        if self.line_offsets_m.is_empty()
+            || self
+                .line_offsets_m
+                .iter()
+                .any(|o| !o.is_finite() || o.abs() > 200.0)
+        {
+            return Err(PlannerError::Config(
+                "planner.line_offsets_m: give 1+ offsets within ±200 m".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Camera footprint width at the search altitude (flat ground, nadir), metres.
+    pub fn footprint_width_m(&self) -> f64 {
+        2.0 * self.altitude_rel_m * (self.camera_hfov_deg.to_radians() / 2.0).tan()
+    }
+
+    /// Lawnmower spacing from the footprint and the target POD (Koopman).
+    pub fn spacing_m(&self) -> f64 {
+        sweep_spacing_m(
+            self.footprint_width_m() * self.sweep_width_factor,
+            self.target_pod,
+        )
+    }
+}
+
+/// Planner errors.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlannerError {
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    #[error("invalid briefing: {0}")]
+    Briefing(String),
+}
+
+/// What the planner is told.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PlannerInput {
+    /// The belief over strategies changed (Eq. 1 prior, Eq. 2 updates).
+    BeliefChanged(StrategyDistribution),
+    /// A drone reported progress on a task.
+    TaskStatus(TaskStatus),
+    DroneOnline(DroneId),
+    /// The drone is lost (link loss, MQTT last will, failsafe landing).
+    DroneOffline(DroneId),
+    DroneTelemetry {
+        drone: DroneId,
+        position: GeoPoint,
+        battery_pct: f64,
+    },
+    /// Tasks decided by the reasoning core (stage 10) to run now; `drone` is a preference
+    /// and `preempt` asks to replace that drone's current task at once.
+    ApprovedTasks(Vec<TaskAssignment>),
+    /// Tasks waiting for the operator (stage 8).
+    PendingApproval {
+        approval: ApprovalId,
+        tasks: Vec<TaskAssignment>,
+    },
+    /// The operator decided on pending tasks.
+    ApprovalResolved {
+        approval: ApprovalId,
+        approved: bool,
+    },
+    /// Nothing new; re-run allocation.
+    Tick,
+}
+
+/// A task taken from a drone.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cancellation {
+    pub task: TaskId,
+    pub drone: DroneId,
+    pub reason: String,
+}
+
+/// Coverage per strategy: the fraction of the strategy's task area imaged, and the
+/// probability of detection it implies (fraction × target POD), which is the β for the
+/// belief's negative evidence.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CoverageReport {
+    /// Area covered / strategy area, [0, 1].
+    pub per_strategy: StrategyDistribution,
+    /// Cumulative POD of the strategy's area so far, [0, 1].
+    pub pod: StrategyDistribution,
+    /// Strategy area, m².
+    pub area_m2: StrategyDistribution,
+}
+
+/// Where a queued task stands.
+#[derive(Debug, Clone, PartialEq)]
+pub enum QueueState {
+    /// Waiting for a drone.
+    Pending,
+    /// Its strategy currently has no drones (belief too low): deferred.
+    Deferred,
+    AwaitingHuman(ApprovalId),
+}
+
+/// A task not yet flying, for the operator's view.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QueuedTask {
+    pub task: TaskId,
+    pub strategy: Option<Strategy>,
+    pub state: QueueState,
+    pub rationale: String,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Phase {
+    Pending,
+    Awaiting(ApprovalId),
+    Assigned(DroneId),
+    Completed,
+    Dropped,
+}
+
+#[derive(Debug, Clone)]
+struct Task {
+    id: TaskId,
+    c: Candidate,
+    priority: u8,
+    /// Generated by the planner from a strategy (counts towards coverage).
+    planned: bool,
+    preferred: Option<DroneId>,
+    preempt: bool,
+    phase: Phase,
+    progress: f64,
+    attempts: u32,
+    /// Requeued after its drone was lost or preempted: goes first.
+    resumed: bool,
+}
+
+#[derive(Debug, Clone)]
+struct Drone {
+    id: DroneId,
+    online: bool,
+    xy: Xy,
+    battery_pct: f64,
+    task: Option<usize>,
+    returning: bool,
+}
+
+/// The Global Planner.
+pub struct GlobalPlanner {
+    cfg: PlannerConfig,
+    plane: Plane,
+    home: Xy,
+    belief: StrategyDistribution,
+    tasks: Vec<Task>,
+    drones: Vec<Drone>,
+    next_id: u64,
+    assignments: VecDeque<TaskAssignment>,
+    cancellations: VecDeque<Cancellation>,
+    now: MissionTime,
+}
+
+impl std::fmt::Debug for GlobalPlanner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GlobalPlanner")
+            .field("tasks", &self.tasks.len())
+            .field("drones", &self.drones.len())
+            .finish()
+    }
+}
+
+impl GlobalPlanner {
+    /// Builds the tasks of all five strategies for the briefing's area. The drones of the
+    /// briefing start online at home with full batteries; allocation starts with the first
+    /// [`GlobalPlanner::handle`] call (normally `BeliefChanged` with the Eq. 1 prior).
+    pub fn new(
+        map: SearchMap,
+        briefing: &MissionBriefing,
+        rings: RingDistances,
+        cfg: PlannerConfig,
+    ) -> Result<GlobalPlanner, PlannerError> {
+        cfg.validate()?;
+        rings.check().map_err(PlannerError::Briefing)?;
+        if !briefing.lkp.is_valid() {
+            return Err(PlannerError::Briefing("lkp: not a WGS84 position".into()));
+        }
+        let plane = Plane::new(briefing.lkp.latlon());
+        let lkp = [0.0, 0.0];
+        let fence = match &briefing.geofence {
+            Some(g) => {
+                g.check()
+                    .map_err(|e| PlannerError::Briefing(format!("geofence: {e}")))?;
+                plane.polygon(&g.exterior)
+            }
+            None => {
+                let r = rings.p95_m;
+                Polygon::new(
+                    LineString::from(vec![
+                        Coord { x: -r, y: -r },
+                        Coord { x: r, y: -r },
+                        Coord { x: r, y: r },
+                        Coord { x: -r, y: r },
+                    ]),
+                    vec![],
+                )
+            }
+        };
+        if !fence.contains(&geo::Point::new(0.0, 0.0)) {
+            return Err(PlannerError::Briefing("lkp: outside the geofence".into()));
+        }
+        let lkp_elevation_m = map
+            .elevation_at(briefing.lkp.latlon())
+            .or((briefing.lkp.alt_amsl_m != 0.0).then_some(briefing.lkp.alt_amsl_m));
+        let b = Builder {
+            plane: &plane,
+            map: &map,
+            fence: &fence,
+            lkp,
+            lkp_elevation_m,
+            rings,
+            cfg: &cfg,
+            spacing_m: cfg.spacing_m(),
+        };
+        let mut candidates = Vec::new();
+        for mut set in [
+            b.trail(),
+            b.shelter(),
+            b.waterways(),
+            b.contour(),
+            b.region(),
+        ] {
+            let total: f64 = set.iter().map(|c| c.weight).sum();
+            if total > 0.0 {
+                set.iter_mut().for_each(|c| c.weight /= total);
+            }
+            candidates.extend(set);
+        }
+        let home = plane.xy(briefing.home.latlon());
+        let mut p = GlobalPlanner {
+            plane,
+            home,
+            belief: StrategyDistribution::uniform(),
+            tasks: Vec::new(),
+            drones: briefing
+                .drones
+                .iter()
+                .map(|d| Drone {
+                    id: d.clone(),
+                    online: true,
+                    xy: home,
+                    battery_pct: 100.0,
+                    task: None,
+                    returning: false,
+                })
+                .collect(),
+            next_id: 0,
+            assignments: VecDeque::new(),
+            cancellations: VecDeque::new(),
+            now: MissionTime::ZERO,
+            cfg,
+        };
+        for c in candidates {
+            p.push(c, 1, true, None, false, Phase::Pending);
+        }
+        tracing::info!(
+            tasks = p.tasks.len(),
+            spacing_m = p.cfg.spacing_m(),
+            "global planner: tasks built"
+        );
+        Ok(p)
+    }
+
+    fn push(
+        &mut self,
+        c: Candidate,
+        priority: u8,
+        planned: bool,
+        preferred: Option<DroneId>,
+        preempt: bool,
+        phase: Phase,
+    ) -> usize {
+        self.next_id += 1;
+        let id = TaskId::new(format!("gp{}", self.next_id))
+            .unwrap_or_else(|_| TaskId::from_counter(self.next_id));
+        self.tasks.push(Task {
+            id,
+            c,
+            priority,
+            planned,
+            preferred,
+            preempt,
+            phase,
+            progress: 0.0,
+            attempts: 0,
+            resumed: false,
+        });
+        self.tasks.len() - 1
+    }
+
+    /// Feeds one input at `now`; assignments and cancellations queue up for polling.
+    pub fn handle(&mut self, input: PlannerInput, now: MissionTime) {
+        self.now = now;
+        match input {
+            PlannerInput::BeliefChanged(b) => {
+                if let Some(n) = b.normalized() {
+                    self.belief = n;
+                    self.rebalance();
+                }
+            }
+            PlannerInput::TaskStatus(s) => self.on_status(s),
+            PlannerInput::DroneOnline(id) => {
+                if let Some(d) = self.drone_mut(&id) {
+                    d.online = true;
+                }
+            }
+            PlannerInput::DroneOffline(id) => self.on_lost(&id),
+            PlannerInput::DroneTelemetry {
+                drone,
+                position,
+                battery_pct,
+            } => {
+                let xy = self.plane.xy(position.latlon());
+                if let Some(d) = self.drone_mut(&drone) {
+                    d.xy = xy;
+                    if battery_pct.is_finite() {
+                        // A fresh battery after landing ends the return home.
+                        if d.returning && d.task.is_none() && battery_pct >= 90.0 {
+                            d.returning = false;
+                        }
+                        d.battery_pct = battery_pct.clamp(0.0, 100.0);
+                    }
+                }
+            }
+            PlannerInput::ApprovedTasks(list) => {
+                for t in list {
+                    self.external(t, Phase::Pending);
+                }
+            }
+            PlannerInput::PendingApproval { approval, tasks } => {
+                for t in tasks {
+                    self.external(t, Phase::Awaiting(approval.clone()));
+                }
+            }
+            PlannerInput::ApprovalResolved { approval, approved } => {
+                for t in &mut self.tasks {
+                    if t.phase == Phase::Awaiting(approval.clone()) {
+                        t.phase = if approved {
+                            Phase::Pending
+                        } else {
+                            Phase::Dropped
+                        };
+                    }
+                }
+            }
+            PlannerInput::Tick => {}
+        }
+        self.allocate();
+    }
+
+    fn external(&mut self, t: TaskAssignment, phase: Phase) {
+        let start = match &t.kind {
+            TaskKind::Orbit { center, .. } => self.plane.xy(*center),
+            TaskKind::FollowLine { line, .. } => {
+                line.first().map(|p| self.plane.xy(*p)).unwrap_or(self.home)
+            }
+            TaskKind::WaypointPath { waypoints, .. } => waypoints
+                .first()
+                .map(|p| self.plane.xy(p.latlon()))
+                .unwrap_or(self.home),
+            TaskKind::AreaSweep { area, .. } => area
+                .exterior
+                .first()
+                .map(|p| self.plane.xy(*p))
+                .unwrap_or(self.home),
+            TaskKind::Hold { .. } | TaskKind::ReturnHome => self.home,
+        };
+        let c = Candidate {
+            strategy: t.strategy.unwrap_or(Strategy::Region),
+            kind: t.kind.clone(),
+            weight: 0.0,
+            area_m2: 0.0,
+            length_m: estimate_length(&t.kind, &self.plane),
+            start,
+            rationale: t.rationale.clone(),
+        };
+        let preferred = Some(t.drone.clone());
+        let i = self.push(c, t.priority.max(1), false, preferred, t.preempt, phase);
+        // Keep the caller's id so its approvals and logs refer to the same task.
+        if !self.tasks.iter().any(|o| o.id == t.task) {
+            self.tasks[i].id = t.task;
+        }
+    }
+
+    fn drone_mut(&mut self, id: &DroneId) -> Option<&mut Drone> {
+        self.drones.iter_mut().find(|d| &d.id == id)
+    }
+
+    fn on_status(&mut self, s: TaskStatus) {
+        let Some(i) = self.tasks.iter().position(|t| t.id == s.task) else {
+            tracing::warn!(task = %s.task, "status for an unknown task");
+            return;
+        };
+        if self.tasks[i].phase != Phase::Assigned(s.drone.clone()) {
+            return; // stale: the task moved on
+        }
+        let t = &mut self.tasks[i];
+        if s.progress.is_finite() {
+            t.progress = t.progress.max(s.progress.clamp(0.0, 1.0));
+        }
+        let free = match s.state {
+            TaskState::Accepted | TaskState::Active => false,
+            TaskState::Completed => {
+                t.progress = 1.0;
+                t.phase = Phase::Completed;
+                true
+            }
+            TaskState::Rejected { reason } => {
+                tracing::warn!(task = %t.id, %reason, "task rejected; dropped");
+                t.phase = Phase::Dropped;
+                true
+            }
+            TaskState::Aborted { reason } => {
+                t.attempts += 1;
+                t.phase = if t.attempts >= self.cfg.max_attempts {
+                    Phase::Dropped
+                } else {
+                    Phase::Pending
+                };
+                t.resumed = true;
+                tracing::info!(task = %t.id, %reason, attempts = t.attempts, "task aborted");
+                true
+            }
+        };
+        if free && let Some(d) = self.drone_mut(&s.drone) {
+            d.task = None;
+        }
+    }
+
+    fn on_lost(&mut self, id: &DroneId) {
+        let Some(d) = self.drone_mut(id) else { return };
+        d.online = false;
+        let task = d.task.take();
+        if let Some(i) = task {
+            let t = &mut self.tasks[i];
+            t.phase = Phase::Pending;
+            t.resumed = true;
+            self.cancellations.push_back(Cancellation {
+                task: t.id.clone(),
+                drone: id.clone(),
+                reason: format!("drone {id} lost; task requeued for reassignment"),
+            });
+        }
+    }
+
+    fn quotas(&self) -> [usize; 5] {
+        let n = self
+            .drones
+            .iter()
+            .filter(|d| d.online && !d.returning)
+            .count();
+        let open = |s: Strategy| {
+            self.tasks.iter().any(|t| {
+                t.c.strategy == s && matches!(t.phase, Phase::Pending | Phase::Assigned(_))
+            })
+        };
+        let mut share: Vec<f64> = Strategy::ALL
+            .iter()
+            .map(|s| if open(*s) { self.belief.get(*s) } else { 0.0 })
+            .collect();
+        let total: f64 = share.iter().sum();
+        if total <= 0.0 {
+            return [0; 5];
+        }
+        share.iter_mut().for_each(|v| *v = *v / total * n as f64);
+        let mut q: Vec<usize> = share.iter().map(|v| v.floor() as usize).collect();
+        let mut rest: Vec<(usize, f64)> = share
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (i, v - v.floor()))
+            .collect();
+        rest.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        let mut left = n - q.iter().sum::<usize>();
+        for (i, _) in rest {
+            if left == 0 {
+                break;
+            }
+            q[i] += 1;
+            left -= 1;
+        }
+        [q[0], q[1], q[2], q[3], q[4]]
+    }
+
+    fn busy(&self) -> [usize; 5] {
+        let mut b = [0; 5];
+        for d in &self.drones {
+            if let (true, Some(i)) = (d.online, d.task)
+                && self.tasks[i].planned
+            {
+                b[self.tasks[i].c.strategy.index()] += 1;
+            }
+        }
+        b
+    }
+
+    /// Moves drones from strategies above their quota to strategies below it.
+    fn rebalance(&mut self) {
+        let q = self.quotas();
+        loop {
+            let b = self.busy();
+            let over = (0..5).filter(|&s| b[s] > q[s]).max_by_key(|&s| b[s] - q[s]);
+            let under = (0..5).any(|s| b[s] < q[s] && self.has_pending(Strategy::ALL[s]));
+            let (Some(s_over), true) = (over, under) else {
+                break;
+            };
+            // The drone on that strategy with the least progress yields.
+            let victim = self
+                .drones
+                .iter()
+                .enumerate()
+                .filter(|(_, d)| {
+                    d.online
+                        && d.task.is_some_and(|i| {
+                            self.tasks[i].planned && self.tasks[i].c.strategy.index() == s_over
+                        })
+                })
+                .min_by(|a, b| {
+                    let pa = a.1.task.map(|i| self.tasks[i].progress).unwrap_or(0.0);
+                    let pb = b.1.task.map(|i| self.tasks[i].progress).unwrap_or(0.0);
+                    pa.total_cmp(&pb)
+                })
+                .map(|(k, _)| k);
+            let Some(k) = victim else { break };
+            let Some((next, _)) = self.best_task(k, &q, true) else {
+                break;
+            };
+            if self.tasks[next].c.strategy.index() == s_over {
+                break;
+            }
+            let Some(i) = self.drones[k].task.take() else {
+                break;
+            };
+            let t = &mut self.tasks[i];
+            t.phase = Phase::Pending;
+            t.resumed = true;
+            self.cancellations.push_back(Cancellation {
+                task: t.id.clone(),
+                drone: self.drones[k].id.clone(),
+                reason: format!("belief moved away from {}; drone reassigned", t.c.strategy),
+            });
+            // Its next task preempts the current one.
+            self.assign(k, next, true);
+        }
+    }
+
+    fn has_pending(&self, s: Strategy) -> bool {
+        self.tasks
+            .iter()
+            .any(|t| t.planned && t.c.strategy == s && t.phase == Phase::Pending)
+    }
+
+    /// Minutes the drone can still fly before its reserve.
+    fn minutes_left(&self, d: &Drone) -> f64 {
+        self.cfg.endurance_min * (d.battery_pct - self.cfg.battery_reserve_pct).max(0.0) / 100.0
+    }
+
+    fn minutes(&self, metres: f64) -> f64 {
+        metres / self.cfg.speed_m_s / 60.0
+    }
+
+    fn end_of(&self, t: &Task) -> Xy {
+        match &t.c.kind {
+            TaskKind::FollowLine { line, .. } => {
+                line.last().map(|p| self.plane.xy(*p)).unwrap_or(t.c.start)
+            }
+            _ => t.c.start,
+        }
+    }
+
+    /// The bid of drone `d` for task `t`: value per minute, or None when infeasible.
+    fn bid(&self, d: &Drone, t: &Task) -> Option<f64> {
+        let transit = dist(d.xy, t.c.start);
+        let back = dist(self.end_of(t), self.home);
+        let need = self.minutes(transit + t.c.length_m + back);
+        if need > self.minutes_left(d) {
+            return None;
+        }
+        let value = if t.planned {
+            self.belief.get(t.c.strategy) * t.c.weight
+        } else {
+            1.0
+        };
+        let resumed = if t.resumed { 2.0 } else { 1.0 };
+        Some(value * resumed / (self.minutes(transit) + self.minutes(t.c.length_m) + 0.5))
+    }
+
+    /// Drone `k`'s best task: the highest bid among pending strategy tasks, restricted to
+    /// strategies below quota when `restrict` and any such strategy has tasks.
+    fn best_task(&self, k: usize, q: &[usize; 5], restrict: bool) -> Option<(usize, f64)> {
+        let b = self.busy();
+        let any_under = (0..5).any(|s| b[s] < q[s] && self.has_pending(Strategy::ALL[s]));
+        let d = &self.drones[k];
+        let mut best: Option<(usize, f64)> = None;
+        for (i, t) in self.tasks.iter().enumerate() {
+            if t.phase != Phase::Pending || !t.planned || self.belief.get(t.c.strategy) <= 0.0 {
+                continue;
+            }
+            if restrict && any_under && b[t.c.strategy.index()] >= q[t.c.strategy.index()] {
+                continue;
+            }
+            if let Some(v) = self.bid(d, t)
+                && best.is_none_or(|(_, bv)| v > bv)
+            {
+                best = Some((i, v));
+            }
+        }
+        best
+    }
+
+    fn assign(&mut self, k: usize, i: usize, preempt: bool) {
+        let drone = self.drones[k].id.clone();
+        self.drones[k].task = Some(i);
+        let t = &mut self.tasks[i];
+        t.phase = Phase::Assigned(drone.clone());
+        t.resumed = false;
+        self.assignments.push_back(TaskAssignment {
+            task: t.id.clone(),
+            drone,
+            kind: t.c.kind.clone(),
+            priority: t.priority,
+            strategy: Some(t.c.strategy),
+            rationale: t.c.rationale.clone(),
+            preempt: preempt || t.preempt,
+        });
+    }
+
+    fn allocate(&mut self) {
+        // External (reasoning-core) tasks first: to the preferred drone when it is online.
+        for i in 0..self.tasks.len() {
+            if self.tasks[i].planned || self.tasks[i].phase != Phase::Pending {
+                continue;
+            }
+            let pref = self.tasks[i].preferred.clone();
+            let k = pref
+                .and_then(|p| {
+                    self.drones
+                        .iter()
+                        .position(|d| d.id == p && d.online && !d.returning)
+                })
+                .filter(|&k| self.tasks[i].preempt || self.drones[k].task.is_none())
+                .or_else(|| {
+                    self.drones
+                        .iter()
+                        .position(|d| d.online && !d.returning && d.task.is_none())
+                });
+            let Some(k) = k else { continue };
+            if let Some(old) = self.drones[k].task.take() {
+                let t = &mut self.tasks[old];
+                t.phase = Phase::Pending;
+                t.resumed = true;
+                self.cancellations.push_back(Cancellation {
+                    task: t.id.clone(),
+                    drone: self.drones[k].id.clone(),
+                    reason: "preempted by an approved task".into(),
+                });
+            }
+            let preempt = self.tasks[i].preempt;
+            self.assign(k, i, preempt);
+        }
+        // Then the auction among idle drones.
+        let q = self.quotas();
+        loop {
+            let idle: Vec<usize> = (0..self.drones.len())
+                .filter(|&k| {
+                    self.drones[k].online
+                        && !self.drones[k].returning
+                        && self.drones[k].task.is_none()
+                })
+                .collect();
+            if idle.is_empty() {
+                break;
+            }
+            // Every idle drone bids; the highest bid wins this round. Quotas first; if no idle
+            // drone can fly a task of an under-quota strategy, any strategy.
+            let mut best: Option<(usize, usize, f64)> = None;
+            for restrict in [true, false] {
+                for &k in &idle {
+                    if let Some((i, v)) = self.best_task(k, &q, restrict)
+                        && best.is_none_or(|(_, _, bv)| v > bv)
+                    {
+                        best = Some((k, i, v));
+                    }
+                }
+                if best.is_some() {
+                    break;
+                }
+            }
+            match best {
+                Some((k, i, _)) => self.assign(k, i, false),
+                None => {
+                    // Nothing the idle drones can fly: low batteries go home.
+                    for k in idle {
+                        let d = &self.drones[k];
+                        let has_work = self.tasks.iter().any(|t| {
+                            t.planned
+                                && t.phase == Phase::Pending
+                                && self.belief.get(t.c.strategy) > 0.0
+                        });
+                        if has_work && !d.returning {
+                            let id = d.id.clone();
+                            self.drones[k].returning = true;
+                            self.next_id += 1;
+                            self.assignments.push_back(TaskAssignment {
+                                task: TaskId::from_counter(self.next_id),
+                                drone: id,
+                                kind: TaskKind::ReturnHome,
+                                priority: 0,
+                                strategy: None,
+                                rationale:
+                                    "battery too low for any remaining task with the reserve kept"
+                                        .into(),
+                                preempt: false,
+                            });
+                        }
+                    }
+                    break;
+                }
+            }
+        }
+    }
+
+    /// The next assignment to send, if any.
+    pub fn poll_assignment(&mut self) -> Option<TaskAssignment> {
+        self.assignments.pop_front()
+    }
+
+    /// The next task taken from a drone, if any.
+    pub fn poll_cancellation(&mut self) -> Option<Cancellation> {
+        self.cancellations.pop_front()
+    }
+
+    /// Coverage per strategy over the planner's own strategy tasks.
+    pub fn coverage(&self) -> CoverageReport {
+        let (mut covered, mut area) = ([0.0; 5], [0.0; 5]);
+        for t in self.tasks.iter().filter(|t| t.planned) {
+            let s = t.c.strategy.index();
+            area[s] += t.c.area_m2;
+            covered[s] += t.c.area_m2 * t.progress;
+        }
+        let frac: [f64; 5] = std::array::from_fn(|s| {
+            if area[s] > 0.0 {
+                covered[s] / area[s]
+            } else {
+                0.0
+            }
+        });
+        CoverageReport {
+            per_strategy: StrategyDistribution::from_array(frac),
+            pod: StrategyDistribution::from_array(frac.map(|f| f * self.cfg.target_pod)),
+            area_m2: StrategyDistribution::from_array(area),
+        }
+    }
+
+    /// Tasks not flying yet: pending, deferred (strategy without drones) and awaiting a human.
+    pub fn queue(&self) -> Vec<QueuedTask> {
+        let q = self.quotas();
+        self.tasks
+            .iter()
+            .filter_map(|t| {
+                let state = match &t.phase {
+                    Phase::Pending if t.planned && q[t.c.strategy.index()] == 0 => {
+                        QueueState::Deferred
+                    }
+                    Phase::Pending => QueueState::Pending,
+                    Phase::Awaiting(a) => QueueState::AwaitingHuman(a.clone()),
+                    _ => return None,
+                };
+                Some(QueuedTask {
+                    task: t.id.clone(),
+                    strategy: Some(t.c.strategy),
+                    state,
+                    rationale: t.c.rationale.clone(),
+                })
+            })
+            .collect()
+    }
+
+    /// All tasks the planner built for a strategy (any phase), as they would be assigned.
+    pub fn strategy_tasks(&self, s: Strategy) -> Vec<TaskKind> {
+        self.tasks
+            .iter()
+            .filter(|t| t.planned && t.c.strategy == s)
+            .map(|t| t.c.kind.clone())
+            .collect()
+    }
+
+    /// The task a drone is flying, if any.
+    pub fn current_task(&self, drone: &DroneId) -> Option<&TaskId> {
+        self.drones
+            .iter()
+            .find(|d| &d.id == drone)
+            .and_then(|d| d.task)
+            .map(|i| &self.tasks[i].id)
+    }
+
+    /// Current belief the allocation uses.
+    pub fn belief(&self) -> &StrategyDistribution {
+        &self.belief
+    }
+
+    /// Lawnmower spacing in use, metres.
+    pub fn spacing_m(&self) -> f64 {
+        self.cfg.spacing_m()
+    }
+}
+
+fn estimate_length(k: &TaskKind, plane: &Plane) -> f64 {
+    match k {
+        TaskKind::FollowLine {
+            line, offsets_m, ..
+        } => tasks::length(&plane.line(line)) * offsets_m.len().max(1) as f64,
+        TaskKind::WaypointPath { waypoints, .. } => {
+            let l: Vec<_> = waypoints.iter().map(|p| p.latlon()).collect();
+            tasks::length(&plane.line(&l))
+        }
+        TaskKind::Orbit {
+            radius_m, turns, ..
+        } => std::f64::consts::TAU * radius_m * turns,
+        TaskKind::AreaSweep { area, pattern, .. } => {
+            use geo::Area;
+            let a = plane.polygon(&area.exterior).unsigned_area();
+            let s = match pattern {
+                cairn_proto::SweepPattern::Lawnmower { spacing_m, .. }
+                | cairn_proto::SweepPattern::ExpandingSquare { spacing_m } => *spacing_m,
+            };
+            a / s.max(1.0)
+        }
+        TaskKind::Hold { duration_s } => duration_s.unwrap_or(60.0) * 2.0,
+        TaskKind::ReturnHome => 0.0,
+    }
+}
