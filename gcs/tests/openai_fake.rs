@@ -114,7 +114,12 @@ fn ctx() -> MissionContext {
 }
 
 fn pipeline(url: &str, timeout_ms: u64) -> Pipeline {
+    pipeline_with(url, timeout_ms, false)
+}
+
+fn pipeline_with(url: &str, timeout_ms: u64, vision: bool) -> Pipeline {
     let cfg = OpenAiConfig {
+        vision,
         base_url: url.into(),
         model: "fake-gpt".into(),
         api_key_env: None,
@@ -309,4 +314,54 @@ fn world_text_reaches_the_model_only_as_quoted_data_and_changes_nothing() {
             .unwrap()
             .contains("description")
     );
+}
+
+#[test]
+fn stage_2_sends_the_thumbnail_to_a_vision_backend() {
+    let (url, script) = serve(Box::new(|stage, _, _| Reply::Content(good(stage))));
+    let p = pipeline_with(&url, 5000, true);
+    let ctx = ctx();
+    let kb = KnowledgeBase::embedded().unwrap();
+    let m = BeliefModel::embedded(BeliefConfig::default()).unwrap();
+    let belief = Belief::initial(&m, m.evidence(&ctx).unwrap(), MissionTime::ZERO).unwrap();
+    let mut clue = cairn_gcs::scenario::clue_report(
+        &ctx,
+        kb.clue("red_hat_in_water").unwrap(),
+        LocationType::Water,
+        0.3,
+        None,
+        1,
+    );
+    clue.thumbnail = Some(cairn_proto::Thumbnail {
+        jpeg: vec![0xFF, 0xD8, 0xFF, 0xD9],
+        width: 2,
+        height: 2,
+    });
+    let a = p
+        .assess(&AssessInput {
+            ctx: &ctx,
+            clue: &clue,
+            belief: &belief,
+            active: None,
+            drone: DroneState::default(),
+        })
+        .unwrap();
+    assert!(
+        stage(&a, Stage::Reclassify)
+            .note
+            .as_deref()
+            .unwrap()
+            .contains("thumbnail sent")
+    );
+    // Stage 2's C_cv (the model said high) replaces stage 1's low one in Eq. 3.
+    assert_eq!(a.belief_update.as_ref().unwrap().evidence.c_cv, Level::High);
+    let reqs = script.requests.lock().unwrap();
+    let r = reqs
+        .iter()
+        .find(|r| r["response_format"]["json_schema"]["name"] == "reclassify")
+        .unwrap();
+    let url = r["messages"][1]["content"][1]["image_url"]["url"]
+        .as_str()
+        .unwrap();
+    assert_eq!(url, "data:image/jpeg;base64,/9j/2Q==");
 }
