@@ -70,6 +70,8 @@ enum Cmd {
         #[arg(long)]
         pretty: bool,
     },
+    /// Print the default configuration as TOML (a starting point for `--config`).
+    DefaultConfig,
     /// Print a stage-1 clue report for a library clue placed on the mission's map.
     Clue {
         #[arg(long)]
@@ -242,6 +244,7 @@ fn main() -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&out)?);
             }
         }
+        Cmd::DefaultConfig => print!("{}", toml::to_string_pretty(&GcsConfig::default())?),
         Cmd::Clue {
             briefing,
             library_clue,

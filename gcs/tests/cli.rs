@@ -144,3 +144,30 @@ fn bad_input_fails_with_a_message_naming_the_problem() {
             .contains("expected deterministic, openai:URL or local:PATH")
     );
 }
+
+#[test]
+fn the_example_config_is_the_default_and_bad_fields_are_named() {
+    let out = bin().arg("default-config").output().unwrap();
+    assert!(out.status.success());
+    let example = std::fs::read_to_string(ex("../gcs.example.toml")).unwrap();
+    assert_eq!(
+        String::from_utf8(out.stdout).unwrap(),
+        example,
+        "regenerate with `cairn-gcs default-config > gcs/gcs.example.toml`"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[belief]\nlambda = 1.5\n").unwrap();
+    let out = bin()
+        .args([
+            "--config",
+            bad.to_str().unwrap(),
+            "belief",
+            "--briefing",
+            &ex("lost_girl/briefing.json"),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("`lambda`"));
+}
