@@ -208,13 +208,11 @@ impl Agent {
     fn send_direct(&mut self, channel: Channel, message: Message, retain: bool, now: MissionTime) {
         let env = self.envelope_for(message, now);
         let qos = if channel.is_reliable() { 1 } else { 0 };
-        if channel != Channel::Telemetry {
-            self.log(
-                now,
-                "/mqtt/out",
-                json!({ "topic": self.topic(channel), "id": env.id, "message": env.message }),
-            );
-        }
+        self.log(
+            now,
+            "/mqtt/out",
+            json!({ "topic": self.topic(channel), "id": env.id, "message": env.message }),
+        );
         self.mqtt.push_back(MqttPublish {
             topic: self.topic(channel),
             payload: cairn_proto::encode(&env),

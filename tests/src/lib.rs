@@ -205,9 +205,11 @@ impl Lockstep {
         tweak_sim: impl FnOnce(&mut SimConfig),
         tweak_agent: impl FnOnce(&Geo, &mut OnboardConfig),
     ) -> Self {
-        let mut sc = SimConfig::default();
-        sc.vehicles = 1;
-        sc.flavour = flavour;
+        let mut sc = SimConfig {
+            vehicles: 1,
+            flavour,
+            ..SimConfig::default()
+        };
         tweak_sim(&mut sc);
         let swarm = Swarm::new(sc).expect("sim config is valid");
         let home = swarm.vehicle(0).map(|v| v.home()).expect("one vehicle");

@@ -16,10 +16,12 @@ use std::time::{Duration, Instant};
 const SPEEDUP: f64 = 5.0;
 
 fn sim(flavour: Flavour, offset: u16) -> runner::SimHandle {
-    let mut c = SimConfig::default();
-    c.vehicles = 1;
-    c.flavour = flavour;
-    c.speedup = SPEEDUP;
+    let mut c = SimConfig {
+        vehicles: 1,
+        flavour,
+        speedup: SPEEDUP,
+        ..SimConfig::default()
+    };
     c.ports.port_offset = offset;
     c.ports.px4_gcs_link = false;
     runner::spawn(c).expect("sim starts")
