@@ -314,9 +314,7 @@ fn ardupilot_guided_takeoff_mission_rtl_land() {
         MavResult::MAV_RESULT_ACCEPTED
     );
     let mut reached = Vec::new();
-    let (_, out) = run_until(&mut sw, 300.0, |t| {
-        t.mission_finished
-    });
+    let (_, out) = run_until(&mut sw, 300.0, |t| t.mission_finished);
     for m in &out {
         if let MavMessage::MISSION_ITEM_REACHED(r) = m {
             reached.push(r.seq);
@@ -842,4 +840,78 @@ fn fine_grained_ticks_and_interleaved_messages_keep_physics_on_time() {
     assert!(coarse > 14.0, "1.5 m/s for 10 s: {coarse}");
     assert!((coarse - fine).abs() < 0.05, "coarse {coarse} fine {fine}");
     assert_eq!(hb_coarse, hb_fine);
+}
+
+#[test]
+fn mission_takeoff_loiter_speed_change_and_land_items_execute() {
+    let mut sw = swarm(Flavour::Px4);
+    sw.step(Duration::from_secs(1));
+    let mut items = vec![MISSION_ITEM_INT_DATA {
+        seq: 0,
+        command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+        frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        z: 20.0,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    }];
+    let mut loiter = wp(1, &sw, 0.0, 30.0, 20.0);
+    loiter.command = MavCmd::MAV_CMD_NAV_LOITER_TIME;
+    loiter.param1 = 15.0;
+    items.push(loiter);
+    items.push(MISSION_ITEM_INT_DATA {
+        seq: 2,
+        command: MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+        param1: 1.0,
+        param2: 10.0,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
+    items.push(wp(3, &sw, 100.0, 30.0, 20.0));
+    let mut land = wp(4, &sw, 100.0, 60.0, 0.0);
+    land.command = MavCmd::MAV_CMD_NAV_LAND;
+    items.push(land);
+    assert_eq!(
+        upload(&mut sw, items),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    cmd(
+        &mut sw,
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [1.0, 4.0, 4.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    cmd(
+        &mut sw,
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    let mut reached_at = Vec::new();
+    let mut max_gs: f64 = 0.0;
+    let mut t = 0.0;
+    while sw.truth(0).unwrap().armed || t < 5.0 {
+        sw.step(Duration::from_millis(100));
+        t += 0.1;
+        assert!(t < 400.0, "mission did not end: {:?}", sw.truth(0));
+        let tr = sw.truth(0).unwrap();
+        max_gs = max_gs.max(tr.velocity_ned[0].hypot(tr.velocity_ned[1]));
+        for m in sw.vehicle_mut(0).unwrap().drain_outgoing() {
+            if let MavMessage::MISSION_ITEM_REACHED(r) = m {
+                reached_at.push((r.seq, t));
+            }
+        }
+    }
+    let seqs: Vec<u16> = reached_at.iter().map(|r| r.0).collect();
+    assert_eq!(seqs, vec![0, 1, 2, 3, 4]);
+    // Loiter: item 1 is reported only after its 15 s hold.
+    assert!(reached_at[1].1 - reached_at[0].1 >= 15.0, "{reached_at:?}");
+    // DO_CHANGE_SPEED to 10 m/s took effect on the next leg (default cruise is 5 m/s).
+    assert!(max_gs > 9.0 && max_gs <= 12.0, "max ground speed {max_gs}");
+    let tr = sw.truth(0).unwrap();
+    assert!(tr.landed && !tr.armed);
+    assert!(
+        (tr.enu.e - 100.0).abs() < 1.5 && (tr.enu.n - 60.0).abs() < 1.5,
+        "landed at {:?}",
+        tr.enu
+    );
 }

@@ -220,6 +220,7 @@ pub fn encode_v2(out: &mut Vec<u8>, header: MavHeader, msg: &MavMessage) -> usiz
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use mavlink::dialects::ardupilotmega::*;

@@ -513,8 +513,18 @@ impl SimConfig {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_example_file_is_valid() {
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sim.example.toml");
+        let c = SimConfig::from_toml_file(&p).unwrap();
+        assert_eq!(c.vehicles, 4);
+        assert_eq!(c.flavour_of(3), Flavour::ArduPilot);
+        assert_eq!(c.gps.dropouts.len(), 1);
+    }
 
     #[test]
     fn empty_toml_is_the_default() {

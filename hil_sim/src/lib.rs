@@ -88,4 +88,5 @@ pub enum SimError {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod autopilot_tests;

@@ -218,6 +218,7 @@ fn decode_value(flavour: Flavour, kind: ParamKind, wire: f32) -> f64 {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

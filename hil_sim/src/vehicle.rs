@@ -487,6 +487,7 @@ pub fn wrap_2pi(a: f64) -> f64 {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::config::{GpsDropout, SimConfig};

@@ -1,7 +1,7 @@
 //! Property tests: random bytes, random well-framed payloads and random command streams
 //! never panic the sim, and the airframe limits hold whatever is commanded.
 
-#![allow(deprecated)]
+#![allow(deprecated, clippy::unwrap_used)]
 
 use std::time::Duration;
 
