@@ -18,6 +18,7 @@ pub mod advocates;
 pub mod belief;
 pub mod context;
 pub mod guardrails;
+pub mod mission;
 pub mod pipeline;
 pub mod planner;
 pub mod reasoner;

@@ -1,0 +1,977 @@
+//! The GCS mission service core (issue 6): the join of the belief, the clue pipeline, the
+//! guardrails' decisions and the Global Planner, with the operator's approvals queue.
+//!
+//! Sans-IO: [`MissionControl::handle`] takes one decoded [`Envelope`] from a drone with the
+//! current mission time, [`MissionControl::tick`] advances time (unattended approvals,
+//! allocation), [`MissionControl::decide`] takes an operator's decision, and
+//! [`MissionControl::poll_outgoing`] drains the `(topic, Envelope)` pairs to publish. The
+//! shell (MQTT, HTTP) only moves bytes.
+//!
+//! Flow per clue (paper Sec. 3, stages 2-10): pipeline assessment → guardrail decision →
+//! Act / ActAndNotify apply the belief update at once and hand the plan's tasks to the
+//! planner; AskHuman / Queue open an approval whose tasks wait in the planner's queue until
+//! the operator (or the unattended policy) decides. Every belief change re-plans; task
+//! completion feeds coverage as negative evidence (Sec. 2.2) back into the belief.
+
+#[cfg(test)]
+mod tests;
+
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
+
+use cairn_proto::topics::{self, Channel};
+use cairn_proto::{
+    Ack, Alert, ApprovalId, ApprovalRequest, ApprovalSubject, ClueId, ClueReport, DroneId,
+    Envelope, GeoPolygon, Message, MessageId, MissionTime, NodeId, OperatorDecision, Severity,
+    Strategy, StrategyDistribution, SweepPattern, TaskAssignment, TaskId, TaskKind, TaskState,
+    Verdict,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::belief::{Belief, CoverageOutcome};
+use crate::context::MissionContext;
+use crate::guardrails::DecisionKind;
+use crate::pipeline::types::{PlannedTask, TaskAction};
+use crate::pipeline::{AssessInput, Assessment, DroneState, Pipeline};
+use crate::planner::{GlobalPlanner, PlannerInput};
+
+/// How approvals are answered when nobody is at the console.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "policy", rename_all = "snake_case", deny_unknown_fields)]
+pub enum UnattendedPolicy {
+    /// Approve a pending request `after_s` seconds of mission time after it was raised.
+    ApproveAfter { after_s: f64 },
+    /// Never decide for the human: requests wait until [`MissionControl::decide`].
+    AlwaysWait,
+}
+
+/// Mission service settings (TOML section `[mission]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MissionConfig {
+    /// What answers approvals in unattended runs.
+    pub unattended: UnattendedPolicy,
+    /// Operator name recorded for decisions the unattended policy makes.
+    pub unattended_operator: String,
+    /// Seconds between coverage checks (negative evidence into the belief).
+    pub coverage_interval_s: f64,
+    /// A drone silent this long (no telemetry or status) is treated as lost, seconds.
+    pub drone_timeout_s: f64,
+    /// Track spacing for sweeps the pipeline plans, metres.
+    pub sweep_spacing_m: f64,
+    /// Orbit radius for inspections, metres.
+    pub inspect_radius_m: f64,
+}
+
+impl Default for MissionConfig {
+    fn default() -> Self {
+        MissionConfig {
+            unattended: UnattendedPolicy::ApproveAfter { after_s: 30.0 },
+            unattended_operator: "unattended-policy".into(),
+            coverage_interval_s: 10.0,
+            drone_timeout_s: 30.0,
+            sweep_spacing_m: 40.0,
+            inspect_radius_m: 20.0,
+        }
+    }
+}
+
+/// Mission service errors.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MissionError {
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    #[error("unknown approval {0}")]
+    UnknownApproval(ApprovalId),
+}
+
+impl MissionConfig {
+    /// Checks every field; the error names it.
+    pub fn validate(&self) -> Result<(), MissionError> {
+        let pos = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(MissionError::Config(format!(
+                    "mission.{name}: {v} must be > 0"
+                )))
+            }
+        };
+        if let UnattendedPolicy::ApproveAfter { after_s } = self.unattended
+            && !(after_s.is_finite() && after_s >= 0.0)
+        {
+            return Err(MissionError::Config(format!(
+                "mission.unattended.after_s: {after_s} must be >= 0"
+            )));
+        }
+        if self.unattended_operator.trim().is_empty() {
+            return Err(MissionError::Config(
+                "mission.unattended_operator: must not be empty".into(),
+            ));
+        }
+        pos("coverage_interval_s", self.coverage_interval_s)?;
+        pos("drone_timeout_s", self.drone_timeout_s)?;
+        pos("sweep_spacing_m", self.sweep_spacing_m)?;
+        pos("inspect_radius_m", self.inspect_radius_m)
+    }
+}
+
+/// What a timeline entry records.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum EventKind {
+    MissionStarted,
+    /// A clue reached the GCS (first copy only).
+    ClueReceived {
+        clue: ClueId,
+        label: String,
+        drone: DroneId,
+    },
+    /// A copy of a message already handled (re-sent by store-and-forward).
+    Duplicate {
+        message: MessageId,
+    },
+    /// Stage 7's decision for a clue.
+    ClueDecision {
+        clue: ClueId,
+        label: String,
+        decision: DecisionKind,
+        relevance: cairn_proto::Level,
+        strategy: Strategy,
+    },
+    ApprovalRequested {
+        approval: ApprovalId,
+        clue: Option<ClueId>,
+    },
+    ApprovalDecided {
+        approval: ApprovalId,
+        verdict: Verdict,
+        operator: String,
+    },
+    BeliefUpdated {
+        dominant: Strategy,
+        entropy: f64,
+        revision: u64,
+    },
+    TaskAssigned {
+        task: TaskId,
+        drone: DroneId,
+        strategy: Option<Strategy>,
+    },
+    TaskFinished {
+        task: TaskId,
+        drone: DroneId,
+        state: String,
+    },
+    TaskReassigned {
+        task: TaskId,
+        from: DroneId,
+    },
+    DroneOnline {
+        drone: DroneId,
+    },
+    DroneLost {
+        drone: DroneId,
+    },
+    DroneAlert {
+        drone: DroneId,
+        severity: Severity,
+        text: String,
+    },
+    /// A person clue the guardrails accepted (or the operator confirmed).
+    PersonFound {
+        clue: ClueId,
+        drone: DroneId,
+    },
+}
+
+/// One entry of the mission timeline.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TimelineEvent {
+    pub at: MissionTime,
+    #[serde(flatten)]
+    pub kind: EventKind,
+    /// Why, in words (guardrail rationale, planner rationale, policy).
+    pub rationale: String,
+}
+
+/// An approval waiting for the operator.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PendingApproval {
+    pub request: ApprovalRequest,
+    /// The assessment whose update and tasks wait on it.
+    pub assessment: Option<Assessment>,
+    /// The drone that asked, when the request came from a drone.
+    pub from_drone: Option<DroneId>,
+    pub tasks: Vec<TaskId>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct DroneInfo {
+    battery_pct: f64,
+    last_heard: MissionTime,
+    online: bool,
+}
+
+/// Counters for reports and the benchmark.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MissionCounts {
+    pub messages: u64,
+    pub duplicates: u64,
+    pub clues: u64,
+    pub approvals: u64,
+    /// Approvals answered by a person (through [`MissionControl::decide`]).
+    pub human_decisions: u64,
+    pub unattended_decisions: u64,
+    pub tasks_assigned: u64,
+}
+
+/// The GCS mission service core.
+pub struct MissionControl {
+    cfg: MissionConfig,
+    ctx: MissionContext,
+    pipeline: Pipeline,
+    belief: Belief,
+    planner: GlobalPlanner,
+    active: Strategy,
+    seen: HashSet<MessageId>,
+    clues: BTreeMap<ClueId, ClueReport>,
+    pending: BTreeMap<ApprovalId, PendingApproval>,
+    drones: HashMap<DroneId, DroneInfo>,
+    outgoing: VecDeque<(String, Envelope)>,
+    timeline: Vec<TimelineEvent>,
+    found: Option<ClueId>,
+    counts: MissionCounts,
+    next_message: u128,
+    seq: u64,
+    next_approval: u64,
+    next_task: u64,
+    last_coverage: MissionTime,
+    last_belief_revision: Option<u64>,
+    now: MissionTime,
+}
+
+impl std::fmt::Debug for MissionControl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MissionControl")
+            .field("mission", &self.ctx.briefing.mission)
+            .field("counts", &self.counts)
+            .finish_non_exhaustive()
+    }
+}
+
+impl MissionControl {
+    /// Starts the mission at `now`: the planner gets the initial belief and the first
+    /// assignments queue up for polling.
+    pub fn new(
+        ctx: MissionContext,
+        pipeline: Pipeline,
+        belief: Belief,
+        planner: GlobalPlanner,
+        cfg: MissionConfig,
+        now: MissionTime,
+    ) -> Result<MissionControl, MissionError> {
+        cfg.validate()?;
+        ctx.validate().map_err(MissionError::Config)?;
+        let drones = ctx
+            .briefing
+            .drones
+            .iter()
+            .map(|d| {
+                (
+                    d.clone(),
+                    DroneInfo {
+                        battery_pct: 100.0,
+                        last_heard: now,
+                        online: true,
+                    },
+                )
+            })
+            .collect();
+        let mut mc = MissionControl {
+            active: belief.dominant(),
+            cfg,
+            ctx,
+            pipeline,
+            belief,
+            planner,
+            seen: HashSet::new(),
+            clues: BTreeMap::new(),
+            pending: BTreeMap::new(),
+            drones,
+            outgoing: VecDeque::new(),
+            timeline: Vec::new(),
+            found: None,
+            counts: MissionCounts::default(),
+            next_message: 0,
+            seq: 0,
+            next_approval: 0,
+            next_task: 0,
+            last_coverage: now,
+            last_belief_revision: None,
+            now,
+        };
+        let rationale = format!(
+            "briefing for {} ({}), {} drones; initial belief dominant {} (Eq. 1)",
+            mc.ctx.briefing.mission,
+            mc.ctx.briefing.subject.profile,
+            mc.ctx.briefing.drones.len(),
+            mc.active
+        );
+        mc.event(EventKind::MissionStarted, rationale);
+        let b = *mc.belief.distribution();
+        mc.planner.handle(PlannerInput::BeliefChanged(b), now);
+        mc.after_change();
+        Ok(mc)
+    }
+
+    pub fn belief(&self) -> &Belief {
+        &self.belief
+    }
+    pub fn planner(&self) -> &GlobalPlanner {
+        &self.planner
+    }
+    pub fn context(&self) -> &MissionContext {
+        &self.ctx
+    }
+    pub fn timeline(&self) -> &[TimelineEvent] {
+        &self.timeline
+    }
+    pub fn counts(&self) -> MissionCounts {
+        self.counts
+    }
+    /// The strategy the swarm is executing (changes only through accepted decisions).
+    pub fn active_strategy(&self) -> Strategy {
+        self.active
+    }
+    /// Approvals waiting, oldest first.
+    pub fn pending(&self) -> impl Iterator<Item = &PendingApproval> {
+        self.pending.values()
+    }
+    /// Every distinct clue received, by id.
+    pub fn clues(&self) -> &BTreeMap<ClueId, ClueReport> {
+        &self.clues
+    }
+    /// The person clue that ended the search, if any.
+    pub fn found(&self) -> Option<&ClueId> {
+        self.found.as_ref()
+    }
+
+    /// The next message to publish.
+    pub fn poll_outgoing(&mut self) -> Option<(String, Envelope)> {
+        self.outgoing.pop_front()
+    }
+
+    /// One message from a drone. Reliable messages are acknowledged every time they arrive
+    /// (the drone re-sends until acked), but handled only the first time.
+    pub fn handle(&mut self, env: Envelope, now: MissionTime) {
+        self.now = self.now.max(now);
+        let NodeId::Drone(drone) = env.sender.clone() else {
+            return; // our own messages echoed by the broker
+        };
+        if !matches!(env.message, Message::Presence(_) | Message::Telemetry(_)) {
+            self.send(
+                Some(&drone),
+                Channel::Acks,
+                Message::Ack(Ack {
+                    messages: vec![env.id],
+                }),
+            );
+        }
+        if !self.seen.insert(env.id) {
+            self.counts.duplicates += 1;
+            if matches!(env.message, Message::ClueReport(_)) {
+                self.event(
+                    EventKind::Duplicate { message: env.id },
+                    format!("re-sent by {drone}; already handled"),
+                );
+            }
+            return;
+        }
+        self.counts.messages += 1;
+        if let Some(d) = self.drones.get_mut(&drone) {
+            d.last_heard = self.now;
+        }
+        match env.message {
+            Message::Telemetry(t) => {
+                if let Some(d) = self.drones.get_mut(&drone) {
+                    d.battery_pct = t.battery_pct;
+                }
+                self.mark_online(&drone);
+                self.planner.handle(
+                    PlannerInput::DroneTelemetry {
+                        drone,
+                        position: t.position,
+                        battery_pct: t.battery_pct,
+                    },
+                    self.now,
+                );
+            }
+            Message::ClueReport(c) => self.on_clue(c),
+            Message::TaskStatus(s) => {
+                let finished = match &s.state {
+                    TaskState::Completed => Some("completed".to_string()),
+                    TaskState::Rejected { reason } => Some(format!("rejected: {reason}")),
+                    TaskState::Aborted { reason } => Some(format!("aborted: {reason}")),
+                    _ => None,
+                };
+                if let Some(state) = finished {
+                    self.event(
+                        EventKind::TaskFinished {
+                            task: s.task.clone(),
+                            drone: s.drone.clone(),
+                            state,
+                        },
+                        format!(
+                            "{:.0} m flown, {:.0} m² imaged",
+                            s.distance_flown_m, s.area_covered_m2
+                        ),
+                    );
+                }
+                let completed = s.state == TaskState::Completed;
+                self.planner.handle(PlannerInput::TaskStatus(s), self.now);
+                if completed {
+                    self.apply_coverage();
+                }
+            }
+            Message::Presence(p) => {
+                if p.online {
+                    self.mark_online(&p.drone);
+                } else {
+                    self.mark_lost(&p.drone, &p.reason);
+                }
+            }
+            Message::Alert(a) => self.event(
+                EventKind::DroneAlert {
+                    drone,
+                    severity: a.severity,
+                    text: a.text.clone(),
+                },
+                a.source,
+            ),
+            Message::ApprovalRequest(r) => {
+                self.counts.approvals += 1;
+                let id = r.approval.clone();
+                self.event(
+                    EventKind::ApprovalRequested {
+                        approval: id.clone(),
+                        clue: r.clue.clone(),
+                    },
+                    format!("{drone} asks: {}", r.question),
+                );
+                self.pending.insert(
+                    id,
+                    PendingApproval {
+                        request: ApprovalRequest {
+                            requested_at: self.now,
+                            deadline: self.deadline(self.now),
+                            ..r
+                        },
+                        assessment: None,
+                        from_drone: Some(drone),
+                        tasks: Vec::new(),
+                    },
+                );
+            }
+            // GCS → drone kinds are not expected from drones.
+            other => tracing::debug!(kind = other.kind(), %drone, "ignored message"),
+        }
+        self.after_change();
+    }
+
+    /// Advances time: unattended approvals, silent drones, coverage, allocation.
+    pub fn tick(&mut self, now: MissionTime) {
+        self.now = self.now.max(now);
+        let due: Vec<ApprovalId> = self
+            .pending
+            .values()
+            .filter(|p| p.request.deadline.is_some_and(|d| d <= self.now))
+            .map(|p| p.request.approval.clone())
+            .collect();
+        for id in due {
+            let decision = OperatorDecision {
+                approval: id.clone(),
+                verdict: Verdict::Approve,
+                operator: self.cfg.unattended_operator.clone(),
+                note: Some("unattended policy: approve after the deadline".into()),
+                decided_at: self.now,
+            };
+            self.counts.unattended_decisions += 1;
+            self.resolve(decision);
+        }
+        let timeout = self.cfg.drone_timeout_s;
+        let silent: Vec<DroneId> = self
+            .drones
+            .iter()
+            .filter(|(_, d)| d.online && secs(self.now) - secs(d.last_heard) > timeout)
+            .map(|(id, _)| id.clone())
+            .collect();
+        for d in silent {
+            self.mark_lost(&d, &format!("silent for more than {timeout} s"));
+        }
+        if secs(self.now) - secs(self.last_coverage) >= self.cfg.coverage_interval_s {
+            self.apply_coverage();
+        }
+        self.planner.handle(PlannerInput::Tick, self.now);
+        self.after_change();
+    }
+
+    /// An operator's decision on a pending approval (from the HTTP API or the console).
+    pub fn decide(
+        &mut self,
+        approval: &ApprovalId,
+        decision: OperatorDecision,
+    ) -> Result<(), MissionError> {
+        if !self.pending.contains_key(approval) || &decision.approval != approval {
+            return Err(MissionError::UnknownApproval(approval.clone()));
+        }
+        self.now = self.now.max(decision.decided_at);
+        self.counts.human_decisions += 1;
+        self.resolve(decision);
+        self.after_change();
+        Ok(())
+    }
+
+    fn resolve(&mut self, d: OperatorDecision) {
+        let Some(p) = self.pending.remove(&d.approval) else {
+            return;
+        };
+        let approved = !matches!(d.verdict, Verdict::Reject);
+        let mut rationale = format!("{} decided {:?}", d.operator, d.verdict);
+        if let Some(n) = &d.note {
+            rationale.push_str(&format!(" ({n})"));
+        }
+        self.event(
+            EventKind::ApprovalDecided {
+                approval: d.approval.clone(),
+                verdict: d.verdict.clone(),
+                operator: d.operator.clone(),
+            },
+            rationale,
+        );
+        if let Some(a) = &p.assessment
+            && approved
+        {
+            let target = match d.verdict {
+                Verdict::Modify { strategy } => strategy,
+                _ => a.plan.strategy,
+            };
+            if let Some(u) = &a.belief_update
+                && let Err(e) = self.belief.apply_clue(target, u.evidence.clone(), self.now)
+            {
+                tracing::warn!(error = %e, "approved belief update refused");
+            }
+            if target != self.active {
+                self.active = target;
+            }
+            let label = self.clues.get(&a.clue).map(|c| c.label.clone());
+            if label.is_some_and(|l| is_person(a, &l)) {
+                self.mark_found(&a.clue);
+            }
+        }
+        self.planner.handle(
+            PlannerInput::ApprovalResolved {
+                approval: d.approval.clone(),
+                approved,
+            },
+            self.now,
+        );
+        if let Some(drone) = p.from_drone {
+            self.send(
+                Some(&drone),
+                Channel::Decisions,
+                Message::OperatorDecision(d),
+            );
+        }
+    }
+
+    fn on_clue(&mut self, c: ClueReport) {
+        if self.clues.contains_key(&c.clue) {
+            // The same clue under a new message id (a drone restart without its journal).
+            return;
+        }
+        self.counts.clues += 1;
+        self.clues.insert(c.clue.clone(), c.clone());
+        self.event(
+            EventKind::ClueReceived {
+                clue: c.clue.clone(),
+                label: c.label.clone(),
+                drone: c.drone.clone(),
+            },
+            format!(
+                "C_cv {:.2} at {:.5},{:.5}",
+                c.c_cv, c.position.lat, c.position.lon
+            ),
+        );
+        let battery = self
+            .drones
+            .get(&c.drone)
+            .map_or(80.0, |d| d.battery_pct.clamp(0.0, 100.0));
+        let input = AssessInput {
+            ctx: &self.ctx,
+            clue: &c,
+            belief: &self.belief,
+            active: Some(self.active),
+            drone: DroneState {
+                battery_pct: battery,
+                remaining_task_minutes: DroneState::default().remaining_task_minutes,
+            },
+        };
+        let a = match self.pipeline.assess(&input) {
+            Ok(a) => a,
+            Err(e) => {
+                self.event(
+                    EventKind::DroneAlert {
+                        drone: c.drone.clone(),
+                        severity: Severity::Warning,
+                        text: format!("clue {} could not be assessed: {e}", c.clue),
+                    },
+                    "pipeline error".into(),
+                );
+                return;
+            }
+        };
+        let kind = a.decision.kind;
+        self.event(
+            EventKind::ClueDecision {
+                clue: c.clue.clone(),
+                label: c.label.clone(),
+                decision: kind,
+                relevance: a.relevance.relevance,
+                strategy: a.plan.strategy,
+            },
+            a.decision.rationale.join("; "),
+        );
+        match kind {
+            DecisionKind::Ignore => {}
+            DecisionKind::Act | DecisionKind::ActAndNotify => {
+                if let Some(u) = &a.belief_update
+                    && u.autonomous
+                {
+                    a.apply(&mut self.belief, self.now);
+                }
+                self.active = a.plan.strategy;
+                let tasks = self.tasks_for(&a, &c);
+                self.planner
+                    .handle(PlannerInput::ApprovedTasks(tasks), self.now);
+                if kind == DecisionKind::ActAndNotify {
+                    self.send(
+                        None,
+                        Channel::Alerts,
+                        Message::Alert(Alert {
+                            severity: Severity::Info,
+                            source: "guardrails".into(),
+                            text: format!(
+                                "acted on {} ({}): {}",
+                                c.label,
+                                c.clue,
+                                a.decision.rationale.join("; ")
+                            ),
+                            clue: Some(c.clue.clone()),
+                            task: None,
+                        }),
+                    );
+                }
+                if is_person(&a, &c.label) {
+                    self.mark_found(&c.clue);
+                }
+            }
+            DecisionKind::AskHuman | DecisionKind::Queue => {
+                let tasks = self.tasks_for(&a, &c);
+                self.open_approval(a, &c, tasks);
+            }
+        }
+    }
+
+    fn open_approval(&mut self, a: Assessment, c: &ClueReport, tasks: Vec<TaskAssignment>) {
+        self.next_approval += 1;
+        let id = ApprovalId::from_counter(self.next_approval);
+        let subject = if a.plan.strategy != self.active {
+            ApprovalSubject::StrategySwitch {
+                from: self.active,
+                to: a.plan.strategy,
+            }
+        } else if !a.decision.concerns.is_empty() && a.decision.kind == DecisionKind::AskHuman {
+            ApprovalSubject::AdvocateConcern {
+                concerns: a.decision.concerns.clone(),
+            }
+        } else {
+            ApprovalSubject::CostlyTasks {
+                tasks: tasks.clone(),
+                cost_minutes: a.cost.flight_minutes + a.cost.abandoned_minutes,
+            }
+        };
+        let request = ApprovalRequest {
+            approval: id.clone(),
+            clue: Some(c.clue.clone()),
+            subject,
+            question: format!(
+                "{} ({}) suggests {}: approve {} task(s)?",
+                c.label,
+                c.clue,
+                a.plan.strategy,
+                tasks.len()
+            ),
+            rationale: a
+                .decision
+                .rationale
+                .iter()
+                .chain(&a.decision.concerns)
+                .cloned()
+                .collect::<Vec<_>>()
+                .join("; "),
+            requested_at: self.now,
+            deadline: self.deadline(self.now),
+        };
+        self.counts.approvals += 1;
+        self.event(
+            EventKind::ApprovalRequested {
+                approval: id.clone(),
+                clue: Some(c.clue.clone()),
+            },
+            request.rationale.clone(),
+        );
+        self.send(
+            None,
+            Channel::ApprovalRequests,
+            Message::ApprovalRequest(request.clone()),
+        );
+        let ids = tasks.iter().map(|t| t.task.clone()).collect();
+        self.planner.handle(
+            PlannerInput::PendingApproval {
+                approval: id.clone(),
+                tasks,
+            },
+            self.now,
+        );
+        self.pending.insert(
+            id,
+            PendingApproval {
+                request,
+                assessment: Some(a),
+                from_drone: None,
+                tasks: ids,
+            },
+        );
+    }
+
+    fn deadline(&self, at: MissionTime) -> Option<MissionTime> {
+        match self.cfg.unattended {
+            UnattendedPolicy::ApproveAfter { after_s } => Some(MissionTime::from_millis(
+                at.as_millis() + (after_s * 1000.0).round() as u64,
+            )),
+            UnattendedPolicy::AlwaysWait => None,
+        }
+    }
+
+    /// Stage 5's circles as drone tasks (the planner re-homes them to the best drone).
+    fn tasks_for(&mut self, a: &Assessment, c: &ClueReport) -> Vec<TaskAssignment> {
+        let mut out = Vec::new();
+        for t in &a.plan.tasks {
+            self.next_task += 1;
+            let task = TaskId::new(format!("mc{}", self.next_task))
+                .unwrap_or_else(|_| TaskId::from_counter(self.next_task));
+            out.push(TaskAssignment {
+                task,
+                drone: c.drone.clone(),
+                kind: task_kind(t, &self.cfg),
+                priority: 5,
+                strategy: Some(a.plan.strategy),
+                rationale: format!("clue {} ({}): {}", c.clue, c.label, a.plan.rationale),
+                preempt: t.action == TaskAction::Inspect,
+            });
+        }
+        out
+    }
+
+    fn mark_online(&mut self, drone: &DroneId) {
+        let Some(d) = self.drones.get_mut(drone) else {
+            return;
+        };
+        d.last_heard = self.now;
+        if !d.online {
+            d.online = true;
+            self.event(
+                EventKind::DroneOnline {
+                    drone: drone.clone(),
+                },
+                "heard again".into(),
+            );
+            self.planner
+                .handle(PlannerInput::DroneOnline(drone.clone()), self.now);
+        }
+    }
+
+    fn mark_lost(&mut self, drone: &DroneId, reason: &str) {
+        let Some(d) = self.drones.get_mut(drone) else {
+            return;
+        };
+        if !d.online {
+            return;
+        }
+        d.online = false;
+        self.event(
+            EventKind::DroneLost {
+                drone: drone.clone(),
+            },
+            reason.into(),
+        );
+        self.planner
+            .handle(PlannerInput::DroneOffline(drone.clone()), self.now);
+    }
+
+    fn mark_found(&mut self, clue: &ClueId) {
+        if self.found.is_some() {
+            return;
+        }
+        let drone = self
+            .clues
+            .get(clue)
+            .map(|c| c.drone.clone())
+            .or_else(|| self.ctx.briefing.drones.first().cloned());
+        self.found = Some(clue.clone());
+        if let Some(drone) = drone {
+            self.event(
+                EventKind::PersonFound {
+                    clue: clue.clone(),
+                    drone,
+                },
+                "a person clue was accepted".into(),
+            );
+        }
+    }
+
+    /// Negative evidence (Sec. 2.2): each strategy's cumulative POD from the planner's
+    /// coverage goes into the belief (deferred below the belief's threshold).
+    fn apply_coverage(&mut self) {
+        self.last_coverage = self.now;
+        let pod = self.planner.coverage().pod;
+        for s in Strategy::ALL {
+            let v = pod.get(s).clamp(0.0, 1.0);
+            if v <= 0.0 {
+                continue;
+            }
+            match self.belief.record_coverage(s, v, self.now) {
+                Ok(CoverageOutcome::Applied { .. }) => {}
+                Ok(_) => {}
+                Err(e) => tracing::warn!(error = %e, strategy = %s, "coverage refused"),
+            }
+        }
+    }
+
+    /// After any input: re-plan on a belief change, publish the snapshot, drain the planner.
+    fn after_change(&mut self) {
+        let rev = self.belief.revision();
+        if self.last_belief_revision != Some(rev) {
+            self.last_belief_revision = Some(rev);
+            let snap = self.belief.snapshot();
+            self.event(
+                EventKind::BeliefUpdated {
+                    dominant: self.belief.dominant(),
+                    entropy: snap.entropy,
+                    revision: rev,
+                },
+                snap.cause.clone(),
+            );
+            self.send(None, Channel::Belief, Message::BeliefSnapshot(snap));
+            let b: StrategyDistribution = *self.belief.distribution();
+            self.planner
+                .handle(PlannerInput::BeliefChanged(b), self.now);
+        }
+        while let Some(c) = self.planner.poll_cancellation() {
+            self.event(
+                EventKind::TaskReassigned {
+                    task: c.task.clone(),
+                    from: c.drone.clone(),
+                },
+                c.reason,
+            );
+        }
+        while let Some(t) = self.planner.poll_assignment() {
+            self.counts.tasks_assigned += 1;
+            self.event(
+                EventKind::TaskAssigned {
+                    task: t.task.clone(),
+                    drone: t.drone.clone(),
+                    strategy: t.strategy,
+                },
+                t.rationale.clone(),
+            );
+            let drone = t.drone.clone();
+            self.send(Some(&drone), Channel::Tasks, Message::TaskAssignment(t));
+        }
+    }
+
+    fn event(&mut self, kind: EventKind, rationale: String) {
+        tracing::debug!(?kind, %rationale, "mission event");
+        self.timeline.push(TimelineEvent {
+            at: self.now,
+            kind,
+            rationale,
+        });
+    }
+
+    fn send(&mut self, drone: Option<&DroneId>, channel: Channel, message: Message) {
+        self.next_message += 1;
+        self.seq += 1;
+        // Deterministic ids: mission-unique high bits, a counter below.
+        let id = MessageId::from_u128((0x6763_7300u128 << 96) | self.next_message);
+        let env = Envelope::new(id, NodeId::Gcs, self.seq, self.now, message);
+        let mission = &self.ctx.briefing.mission;
+        let topic = match drone {
+            Some(d) => topics::drone_topic(mission, d, channel),
+            None => topics::gcs_topic(mission, channel),
+        };
+        self.outgoing.push_back((topic, env));
+    }
+}
+
+fn secs(t: MissionTime) -> f64 {
+    t.as_secs_f64()
+}
+
+/// Whether an accepted clue is a sighting of the person themself.
+fn is_person(a: &Assessment, label: &str) -> bool {
+    label == "person" && a.relevance.relevance == cairn_proto::Level::High
+}
+
+/// A circle as a 16-gon.
+fn circle(t: &PlannedTask) -> GeoPolygon {
+    GeoPolygon::new(t.ring(16))
+}
+
+fn task_kind(t: &PlannedTask, cfg: &MissionConfig) -> TaskKind {
+    let alt = t.altitude_m;
+    match t.action {
+        TaskAction::Inspect | TaskAction::StructureCheck => TaskKind::Orbit {
+            center: t.center(),
+            radius_m: if t.action == TaskAction::Inspect {
+                cfg.inspect_radius_m
+            } else {
+                t.radius_m.min(100.0)
+            },
+            altitude_rel_m: alt,
+            turns: 1.0,
+        },
+        TaskAction::AreaSweep => TaskKind::AreaSweep {
+            area: circle(t),
+            pattern: SweepPattern::Lawnmower {
+                spacing_m: cfg.sweep_spacing_m,
+                heading_deg: 0.0,
+            },
+            altitude_rel_m: alt,
+            speed_m_s: None,
+        },
+        TaskAction::Shoreline | TaskAction::TrailFollow => {
+            let mut line = t.ring(16);
+            if let Some(first) = line.first().copied() {
+                line.push(first);
+            }
+            TaskKind::FollowLine {
+                line,
+                altitude_rel_m: alt,
+                offsets_m: vec![0.0],
+                speed_m_s: None,
+            }
+        }
+    }
+}

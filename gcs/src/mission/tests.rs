@@ -1,0 +1,477 @@
+use cairn_kb::{KnowledgeBase, RetrieverConfig};
+use cairn_proto::{
+    DroneId, Envelope, Message, MessageId, MissionTime, NodeId, OperatorDecision, Presence,
+    Strategy, TaskState, TaskStatus, Verdict,
+};
+
+use super::*;
+use crate::belief::{BeliefConfig, BeliefModel};
+use crate::pipeline::PipelineConfig;
+use crate::planner::{PlannerConfig, RingDistances, SearchMap};
+
+fn ctx() -> MissionContext {
+    serde_json::from_str(include_str!("../../examples/lost_girl/briefing.json")).unwrap()
+}
+
+fn kb() -> KnowledgeBase {
+    KnowledgeBase::embedded().unwrap()
+}
+
+fn mission(policy: UnattendedPolicy) -> MissionControl {
+    mission_with(MissionConfig {
+        unattended: policy,
+        ..MissionConfig::default()
+    })
+}
+
+fn mission_with(cfg: MissionConfig) -> MissionControl {
+    let ctx = ctx();
+    let kb = kb();
+    let pipeline = Pipeline::deterministic(
+        kb,
+        PipelineConfig {
+            retriever: RetrieverConfig::bm25_only(),
+            ..PipelineConfig::default()
+        },
+    )
+    .unwrap();
+    let model = BeliefModel::embedded(BeliefConfig::default()).unwrap();
+    let belief = Belief::initial(&model, model.evidence(&ctx).unwrap(), MissionTime::ZERO).unwrap();
+    let map = SearchMap::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../knowledge_base/scenarios/maps/rocky_lake.geojson"
+    ))
+    .unwrap();
+    let rings = RingDistances {
+        p25_m: 161.0,
+        p50_m: 805.0,
+        p75_m: 1448.0,
+        p95_m: 3701.0,
+    };
+    let planner = GlobalPlanner::new(map, &ctx.briefing, rings, PlannerConfig::default()).unwrap();
+    MissionControl::new(ctx, pipeline, belief, planner, cfg, MissionTime::ZERO).unwrap()
+}
+
+/// The lost-girl scenario's clue `name` as its drone reports it.
+fn clue(name: &str, n: u64) -> ClueReport {
+    let kb = kb();
+    let s = kb.scenario("lost_girl_rockies").unwrap();
+    let c = s.clues.iter().find(|c| c.clue == name).unwrap();
+    crate::scenario::clue_report(
+        &ctx(),
+        kb.clue(&c.clue).unwrap(),
+        c.location,
+        c.c_cv,
+        c.inspection_minutes,
+        n,
+    )
+}
+
+fn from_drone(id: u128, drone: &str, message: Message) -> Envelope {
+    Envelope::new(
+        MessageId::from_u128(id),
+        NodeId::Drone(DroneId::new(drone).unwrap()),
+        id as u64,
+        MissionTime::ZERO,
+        message,
+    )
+}
+
+fn drain(mc: &mut MissionControl) -> Vec<(String, Envelope)> {
+    std::iter::from_fn(|| mc.poll_outgoing()).collect()
+}
+
+fn decisions(mc: &MissionControl) -> Vec<(String, DecisionKind)> {
+    mc.timeline()
+        .iter()
+        .filter_map(|e| match &e.kind {
+            EventKind::ClueDecision {
+                label, decision, ..
+            } => Some((label.clone(), *decision)),
+            _ => None,
+        })
+        .collect()
+}
+
+fn t(s: f64) -> MissionTime {
+    MissionTime::from_secs_f64(s)
+}
+
+#[test]
+fn start_assigns_one_region_task_per_drone_and_publishes_the_belief() {
+    let mut mc = mission(UnattendedPolicy::AlwaysWait);
+    assert_eq!(mc.active_strategy(), Strategy::Region);
+    let out = drain(&mut mc);
+    let tasks: Vec<&TaskAssignment> = out
+        .iter()
+        .filter_map(|(_, e)| match &e.message {
+            Message::TaskAssignment(t) => Some(t),
+            _ => None,
+        })
+        .collect();
+    let mut drones: Vec<&DroneId> = tasks.iter().map(|t| &t.drone).collect();
+    drones.sort();
+    drones.dedup();
+    assert_eq!(drones.len(), 7, "every drone gets a task: {tasks:?}");
+    for (topic, e) in &out {
+        if let Message::TaskAssignment(t) = &e.message {
+            assert_eq!(topic, &format!("cairn/v1/lost-girl/{}/tasks", t.drone));
+        }
+    }
+    assert!(
+        out.iter()
+            .any(|(topic, e)| topic == "cairn/v1/lost-girl/gcs/belief"
+                && matches!(e.message, Message::BeliefSnapshot(_)))
+    );
+    // Distinct message ids: drones de-duplicate on them.
+    let mut ids: Vec<MessageId> = out.iter().map(|(_, e)| e.id).collect();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len(), out.len());
+}
+
+#[test]
+fn doll_acts_in_region_irrelevant_clues_change_nothing() {
+    let mut mc = mission(UnattendedPolicy::AlwaysWait);
+    drain(&mut mc);
+    let rev = mc.belief().revision();
+    mc.handle(
+        from_drone(1, "uav-1", Message::ClueReport(clue("spectacles", 1))),
+        t(60.0),
+    );
+    assert_eq!(mc.belief().revision(), rev, "spectacles are ignored");
+    mc.handle(
+        from_drone(2, "uav-2", Message::ClueReport(clue("doll", 2))),
+        t(120.0),
+    );
+    let d = decisions(&mc);
+    let glasses = clue("spectacles", 1).label;
+    assert!(d.contains(&(glasses, DecisionKind::Ignore)), "{d:?}");
+    let doll = d.iter().find(|(l, _)| l == "doll").unwrap().1;
+    assert!(
+        matches!(doll, DecisionKind::Act | DecisionKind::ActAndNotify),
+        "{d:?}"
+    );
+    assert!(mc.belief().revision() > rev, "the doll updates the belief");
+    assert_eq!(mc.active_strategy(), Strategy::Region);
+    assert!(mc.pending().next().is_none());
+}
+
+#[test]
+fn red_hat_switch_waits_for_the_human_then_replans_to_waterways() {
+    // Drones stay online without telemetry here: this test is about the approval.
+    let mut mc = mission_with(MissionConfig {
+        unattended: UnattendedPolicy::AlwaysWait,
+        drone_timeout_s: 1e6,
+        ..MissionConfig::default()
+    });
+    let start = drain(&mut mc);
+    mc.handle(
+        from_drone(1, "uav-3", Message::ClueReport(clue("red_hat_in_water", 1))),
+        t(300.0),
+    );
+    assert!(
+        mc.planner()
+            .queue()
+            .iter()
+            .any(|t| matches!(t.state, crate::planner::QueueState::AwaitingHuman(_)))
+    );
+    let out = drain(&mut mc);
+    let req = out
+        .iter()
+        .find_map(|(topic, e)| match &e.message {
+            Message::ApprovalRequest(r) if topic.ends_with("/gcs/approval_requests") => Some(r),
+            _ => None,
+        })
+        .expect("an approval request is published");
+    assert_eq!(
+        req.subject,
+        ApprovalSubject::StrategySwitch {
+            from: Strategy::Region,
+            to: Strategy::Waterways
+        }
+    );
+    assert_eq!(req.deadline, None, "always-wait sets no deadline");
+    let waterways_before = mc.belief().get(Strategy::Waterways);
+    // Waiting: time passes, nothing is decided for the human.
+    mc.tick(t(10_000.0));
+    assert_eq!(mc.pending().count(), 1);
+    assert_eq!(mc.active_strategy(), Strategy::Region);
+    assert_eq!(mc.belief().get(Strategy::Waterways), waterways_before);
+    let id = req.approval.clone();
+    drain(&mut mc);
+    mc.decide(
+        &id,
+        OperatorDecision {
+            approval: id.clone(),
+            verdict: Verdict::Approve,
+            operator: "ic".into(),
+            note: None,
+            decided_at: t(10_001.0),
+        },
+    )
+    .unwrap();
+    assert_eq!(mc.active_strategy(), Strategy::Waterways);
+    assert!(mc.belief().get(Strategy::Waterways) > waterways_before);
+    assert_eq!(mc.counts().human_decisions, 1);
+    // The approved tasks leave the human queue and go to the next free drone.
+    let q = mc.planner().queue();
+    assert!(
+        q.iter()
+            .all(|t| !matches!(t.state, crate::planner::QueueState::AwaitingHuman(_)))
+    );
+    let out = drain(&mut mc);
+    let first = out
+        .iter()
+        .chain(&start)
+        .find_map(|(_, e)| match &e.message {
+            Message::TaskAssignment(t) if t.drone.as_str() == "uav-3" => Some(t.clone()),
+            _ => None,
+        })
+        .unwrap();
+    mc.handle(
+        from_drone(
+            2,
+            "uav-3",
+            Message::TaskStatus(TaskStatus {
+                task: first.task.clone(),
+                drone: first.drone.clone(),
+                state: TaskState::Completed,
+                progress: 1.0,
+                area_covered_m2: 10_000.0,
+                distance_flown_m: 1_000.0,
+            }),
+        ),
+        t(10_100.0),
+    );
+    let next = drain(&mut mc);
+    assert!(
+        next.iter().any(|(_, e)| matches!(&e.message,
+            Message::TaskAssignment(t) if t.strategy == Some(Strategy::Waterways))),
+        "the freed drone flies waterways: {next:?}"
+    );
+    assert!(
+        mc.decide(
+            &id,
+            OperatorDecision {
+                approval: id.clone(),
+                verdict: Verdict::Approve,
+                operator: "ic".into(),
+                note: None,
+                decided_at: t(10_002.0),
+            }
+        )
+        .is_err(),
+        "an approval is decided once"
+    );
+}
+
+#[test]
+fn unattended_policy_approves_after_the_deadline_only() {
+    let mut mc = mission(UnattendedPolicy::ApproveAfter { after_s: 30.0 });
+    mc.handle(
+        from_drone(1, "uav-3", Message::ClueReport(clue("red_hat_in_water", 1))),
+        t(300.0),
+    );
+    assert_eq!(mc.pending().count(), 1);
+    mc.tick(t(329.0));
+    assert_eq!(mc.pending().count(), 1, "not before the deadline");
+    mc.tick(t(330.5));
+    assert_eq!(mc.pending().count(), 0);
+    assert_eq!(mc.counts().unattended_decisions, 1);
+    assert_eq!(mc.counts().human_decisions, 0);
+    assert_eq!(mc.active_strategy(), Strategy::Waterways);
+    assert!(mc.timeline().iter().any(|e| matches!(
+        &e.kind,
+        EventKind::ApprovalDecided { operator, .. } if operator == "unattended-policy"
+    )));
+}
+
+#[test]
+fn rejected_switch_keeps_the_strategy_and_drops_the_tasks() {
+    let mut mc = mission(UnattendedPolicy::AlwaysWait);
+    mc.handle(
+        from_drone(1, "uav-3", Message::ClueReport(clue("red_hat_in_water", 1))),
+        t(300.0),
+    );
+    let id = mc.pending().next().unwrap().request.approval.clone();
+    let before = *mc.belief().distribution();
+    mc.decide(
+        &id,
+        OperatorDecision {
+            approval: id.clone(),
+            verdict: Verdict::Reject,
+            operator: "ic".into(),
+            note: Some("hat blew in".into()),
+            decided_at: t(301.0),
+        },
+    )
+    .unwrap();
+    assert_eq!(mc.active_strategy(), Strategy::Region);
+    assert_eq!(*mc.belief().distribution(), before);
+}
+
+#[test]
+fn duplicates_are_acked_again_but_handled_once() {
+    let mut mc = mission(UnattendedPolicy::AlwaysWait);
+    drain(&mut mc);
+    let env = from_drone(7, "uav-2", Message::ClueReport(clue("doll", 1)));
+    mc.handle(env.clone(), t(60.0));
+    let first = drain(&mut mc);
+    mc.handle(env.clone(), t(65.0));
+    let second = drain(&mut mc);
+    for out in [&first, &second] {
+        assert!(
+            out.iter()
+                .any(|(topic, e)| topic == "cairn/v1/lost-girl/uav-2/acks"
+                    && matches!(&e.message, Message::Ack(a) if a.messages == vec![env.id]))
+        );
+    }
+    assert_eq!(second.len(), 1, "only the ack: {second:?}");
+    assert_eq!(mc.counts().clues, 1);
+    assert_eq!(mc.counts().duplicates, 1);
+    assert_eq!(mc.clues().len(), 1);
+    // The same clue id under a fresh message id (journal lost) is not assessed twice.
+    mc.handle(
+        from_drone(8, "uav-2", Message::ClueReport(clue("doll", 1))),
+        t(70.0),
+    );
+    assert_eq!(decisions(&mc).len(), 1);
+}
+
+#[test]
+fn lost_drone_task_is_reassigned_and_completion_replans() {
+    let mut mc = mission(UnattendedPolicy::AlwaysWait);
+    let out = drain(&mut mc);
+    let assigned: Vec<TaskAssignment> = out
+        .iter()
+        .filter_map(|(_, e)| match &e.message {
+            Message::TaskAssignment(t) => Some(t.clone()),
+            _ => None,
+        })
+        .collect();
+    let lost = assigned
+        .iter()
+        .find(|t| t.drone.as_str() == "uav-1")
+        .unwrap();
+    // uav-2 finishes its task: it gets a new one.
+    let done = assigned
+        .iter()
+        .find(|t| t.drone.as_str() == "uav-2")
+        .unwrap();
+    mc.handle(
+        from_drone(
+            1,
+            "uav-2",
+            Message::TaskStatus(TaskStatus {
+                task: done.task.clone(),
+                drone: done.drone.clone(),
+                state: TaskState::Completed,
+                progress: 1.0,
+                area_covered_m2: 50_000.0,
+                distance_flown_m: 3_000.0,
+            }),
+        ),
+        t(400.0),
+    );
+    let next = drain(&mut mc);
+    assert!(
+        next.iter().any(|(_, e)| matches!(&e.message,
+            Message::TaskAssignment(t) if t.drone.as_str() == "uav-2" && t.task != done.task)),
+        "{next:?}"
+    );
+    mc.handle(
+        from_drone(
+            2,
+            "uav-1",
+            Message::Presence(Presence {
+                drone: DroneId::new("uav-1").unwrap(),
+                online: false,
+                reason: "last will".into(),
+            }),
+        ),
+        t(410.0),
+    );
+    assert!(mc.timeline().iter().any(|e| matches!(
+        &e.kind,
+        EventKind::TaskReassigned { task, .. } if *task == lost.task
+    )));
+    // The lost drone's task goes to another drone once one frees up.
+    let other = assigned
+        .iter()
+        .find(|t| t.drone.as_str() == "uav-3")
+        .unwrap();
+    mc.handle(
+        from_drone(
+            3,
+            "uav-3",
+            Message::TaskStatus(TaskStatus {
+                task: other.task.clone(),
+                drone: other.drone.clone(),
+                state: TaskState::Completed,
+                progress: 1.0,
+                area_covered_m2: 50_000.0,
+                distance_flown_m: 3_000.0,
+            }),
+        ),
+        t(420.0),
+    );
+    let out = drain(&mut mc);
+    let all_tasks: Vec<&TaskAssignment> = next
+        .iter()
+        .chain(&out)
+        .filter_map(|(_, e)| match &e.message {
+            Message::TaskAssignment(t) => Some(t),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        all_tasks
+            .iter()
+            .any(|t| t.task == lost.task && t.drone.as_str() != "uav-1"),
+        "{all_tasks:?}"
+    );
+    assert!(all_tasks.iter().all(|t| t.drone.as_str() != "uav-1"));
+}
+
+#[test]
+fn silent_drone_is_declared_lost_after_the_timeout() {
+    let mut mc = mission(UnattendedPolicy::AlwaysWait);
+    mc.tick(t(20.0));
+    assert!(
+        !mc.timeline()
+            .iter()
+            .any(|e| matches!(e.kind, EventKind::DroneLost { .. }))
+    );
+    mc.tick(t(31.0));
+    let lost = mc
+        .timeline()
+        .iter()
+        .filter(|e| matches!(e.kind, EventKind::DroneLost { .. }))
+        .count();
+    assert_eq!(lost, 7, "nobody has reported");
+}
+
+#[test]
+fn config_errors_name_the_field() {
+    let c = MissionConfig {
+        coverage_interval_s: 0.0,
+        ..MissionConfig::default()
+    };
+    assert!(
+        c.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("coverage_interval_s")
+    );
+    let c = MissionConfig {
+        unattended: UnattendedPolicy::ApproveAfter { after_s: -1.0 },
+        ..MissionConfig::default()
+    };
+    assert!(c.validate().unwrap_err().to_string().contains("after_s"));
+    let c: MissionConfig =
+        toml::from_str("unattended = { policy = \"always_wait\" }\ndrone_timeout_s = 12.0")
+            .unwrap();
+    assert_eq!(c.unattended, UnattendedPolicy::AlwaysWait);
+    assert_eq!(c.drone_timeout_s, 12.0);
+}
