@@ -356,6 +356,24 @@ impl MissionControl {
         self.found.as_ref()
     }
 
+    /// The timeline as a markdown table (mission report).
+    pub fn timeline_markdown(&self) -> String {
+        let mut out = String::from("| t (s) | event | rationale |\n|---:|---|---|\n");
+        for e in &self.timeline {
+            let kind = serde_json::to_value(&e.kind)
+                .map(|v| v.to_string())
+                .unwrap_or_default();
+            let clean = |s: &str| s.replace('|', "\\|").replace('\n', " ");
+            out.push_str(&format!(
+                "| {:.1} | {} | {} |\n",
+                e.at.as_secs_f64(),
+                clean(&kind),
+                clean(&e.rationale)
+            ));
+        }
+        out
+    }
+
     /// The next message to publish.
     pub fn poll_outgoing(&mut self) -> Option<(String, Envelope)> {
         self.outgoing.pop_front()

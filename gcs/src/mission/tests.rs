@@ -475,3 +475,61 @@ fn config_errors_name_the_field() {
     assert_eq!(c.unattended, UnattendedPolicy::AlwaysWait);
     assert_eq!(c.drone_timeout_s, 12.0);
 }
+
+#[test]
+fn completed_coverage_lowers_the_searched_strategy() {
+    let mut mc = mission_with(MissionConfig {
+        unattended: UnattendedPolicy::AlwaysWait,
+        drone_timeout_s: 1e6,
+        ..MissionConfig::default()
+    });
+    let mut open: Vec<TaskAssignment> = Vec::new();
+    let mut id = 100;
+    let mut now = 0.0;
+    let coverage = |mc: &MissionControl| {
+        mc.belief().history().iter().find_map(|u| match u.cause {
+            crate::belief::UpdateCause::Coverage { .. } => Some(u.clone()),
+            _ => None,
+        })
+    };
+    for _ in 0..300 {
+        for (_, e) in drain(&mut mc) {
+            if let Message::TaskAssignment(t) = e.message {
+                open.push(t);
+            }
+        }
+        if coverage(&mc).is_some() {
+            break;
+        }
+        let Some(task) = open.pop() else { break };
+        now += 15.0;
+        id += 1;
+        mc.handle(
+            from_drone(
+                id,
+                task.drone.as_str(),
+                Message::TaskStatus(TaskStatus {
+                    task: task.task.clone(),
+                    drone: task.drone.clone(),
+                    state: TaskState::Completed,
+                    progress: 1.0,
+                    area_covered_m2: 100_000.0,
+                    distance_flown_m: 4_000.0,
+                }),
+            ),
+            t(now),
+        );
+        mc.tick(t(now + 1.0));
+    }
+    let u = coverage(&mc).expect("completed tasks reach the coverage threshold");
+    let s = u.strategy.unwrap();
+    assert!(u.gamma.unwrap() < 0.0);
+    assert!(u.after.get(s) < u.before.get(s), "{u:?}");
+    // The timeline report shows it with its cause.
+    let md = mc.timeline_markdown();
+    assert!(md.starts_with("| t (s) | event | rationale |"));
+    assert!(
+        md.contains("belief_updated") && md.contains("task_finished"),
+        "{md}"
+    );
+}
