@@ -533,3 +533,30 @@ fn completed_coverage_lowers_the_searched_strategy() {
         "{md}"
     );
 }
+
+#[test]
+fn an_accepted_person_clue_ends_the_search() {
+    let mut mc = mission(UnattendedPolicy::ApproveAfter { after_s: 0.0 });
+    assert!(mc.found().is_none());
+    let kb = kb();
+    let report = crate::scenario::clue_report(
+        &ctx(),
+        kb.clue("person_lying_shoreline").unwrap(),
+        cairn_kb::LocationType::Shoreline,
+        0.95,
+        None,
+        1,
+    );
+    let clue_id = report.clue.clone();
+    mc.handle(
+        from_drone(1, "uav-4", Message::ClueReport(report)),
+        t(600.0),
+    );
+    mc.tick(t(601.0));
+    assert_eq!(mc.found(), Some(&clue_id), "{:#?}", decisions(&mc));
+    assert!(
+        mc.timeline()
+            .iter()
+            .any(|e| matches!(&e.kind, EventKind::PersonFound { clue, .. } if *clue == clue_id))
+    );
+}
