@@ -80,6 +80,9 @@ impl Default for MissionConfig {
 pub enum MissionError {
     #[error("invalid configuration: {0}")]
     Config(String),
+    /// Building the belief, pipeline or planner failed.
+    #[error("mission setup: {0}")]
+    Setup(String),
     #[error("unknown approval {0}")]
     UnknownApproval(ApprovalId),
 }
@@ -322,6 +325,36 @@ impl MissionControl {
         mc.planner.handle(PlannerInput::BeliefChanged(b), now);
         mc.after_change();
         Ok(mc)
+    }
+
+    /// The embedded defaults: the built-in knowledge base, the deterministic reasoner, the
+    /// embedded belief network with the briefing's evidence (Eq. 1), and the Global Planner
+    /// over `map` with the profile's distance `rings`.
+    pub fn embedded(
+        ctx: MissionContext,
+        map: crate::planner::SearchMap,
+        rings: crate::planner::RingDistances,
+        planner: crate::planner::PlannerConfig,
+        cfg: MissionConfig,
+        now: MissionTime,
+    ) -> Result<MissionControl, MissionError> {
+        let setup = |e: String| MissionError::Setup(e);
+        let kb = cairn_kb::KnowledgeBase::embedded().map_err(|e| setup(e.to_string()))?;
+        let pipeline = Pipeline::deterministic(
+            kb,
+            crate::pipeline::PipelineConfig {
+                retriever: cairn_kb::RetrieverConfig::bm25_only(),
+                ..crate::pipeline::PipelineConfig::default()
+            },
+        )
+        .map_err(|e| setup(e.to_string()))?;
+        let model = crate::belief::BeliefModel::embedded(crate::belief::BeliefConfig::default())
+            .map_err(|e| setup(e.to_string()))?;
+        let evidence = model.evidence(&ctx).map_err(|e| setup(e.to_string()))?;
+        let belief = Belief::initial(&model, evidence, now).map_err(|e| setup(e.to_string()))?;
+        let planner = GlobalPlanner::new(map, &ctx.briefing, rings, planner)
+            .map_err(|e| setup(e.to_string()))?;
+        MissionControl::new(ctx, pipeline, belief, planner, cfg, now)
     }
 
     pub fn belief(&self) -> &Belief {

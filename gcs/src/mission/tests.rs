@@ -1,12 +1,10 @@
-use cairn_kb::{KnowledgeBase, RetrieverConfig};
+use cairn_kb::KnowledgeBase;
 use cairn_proto::{
     DroneId, Envelope, Message, MessageId, MissionTime, NodeId, OperatorDecision, Presence,
     Strategy, TaskState, TaskStatus, Verdict,
 };
 
 use super::*;
-use crate::belief::{BeliefConfig, BeliefModel};
-use crate::pipeline::PipelineConfig;
 use crate::planner::{PlannerConfig, RingDistances, SearchMap};
 
 fn ctx() -> MissionContext {
@@ -25,18 +23,6 @@ fn mission(policy: UnattendedPolicy) -> MissionControl {
 }
 
 fn mission_with(cfg: MissionConfig) -> MissionControl {
-    let ctx = ctx();
-    let kb = kb();
-    let pipeline = Pipeline::deterministic(
-        kb,
-        PipelineConfig {
-            retriever: RetrieverConfig::bm25_only(),
-            ..PipelineConfig::default()
-        },
-    )
-    .unwrap();
-    let model = BeliefModel::embedded(BeliefConfig::default()).unwrap();
-    let belief = Belief::initial(&model, model.evidence(&ctx).unwrap(), MissionTime::ZERO).unwrap();
     let map = SearchMap::load(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../knowledge_base/scenarios/maps/rocky_lake.geojson"
@@ -48,8 +34,15 @@ fn mission_with(cfg: MissionConfig) -> MissionControl {
         p75_m: 1448.0,
         p95_m: 3701.0,
     };
-    let planner = GlobalPlanner::new(map, &ctx.briefing, rings, PlannerConfig::default()).unwrap();
-    MissionControl::new(ctx, pipeline, belief, planner, cfg, MissionTime::ZERO).unwrap()
+    MissionControl::embedded(
+        ctx(),
+        map,
+        rings,
+        PlannerConfig::default(),
+        cfg,
+        MissionTime::ZERO,
+    )
+    .unwrap()
 }
 
 /// The lost-girl scenario's clue `name` as its drone reports it.
