@@ -418,7 +418,18 @@ async fn run_loop(
     let mut flight_log = Some(flight_log);
     let mut mav_seq: u8 = 0;
     let mut mqtt_connected = false;
+    // systemd (Type=notify, WatchdogSec): ready once wired; the watchdog is pinged from this
+    // loop, so a hung loop gets the process restarted. Both are no-ops outside systemd.
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    let watchdog_every = sd_notify::watchdog_enabled().map(|d| d / 2);
+    let mut last_watchdog = std::time::Instant::now();
     let result: Result<(), ShellError> = loop {
+        if let Some(every) = watchdog_every
+            && last_watchdog.elapsed() >= every
+        {
+            let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+            last_watchdog = std::time::Instant::now();
+        }
         let deadline = agent.poll_timeout();
         tokio::select! {
             m = mav_rx.recv() => match m {

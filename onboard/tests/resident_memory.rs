@@ -104,7 +104,15 @@ fn agent_resident_memory_while_flying_is_under_50_mb() {
     std::fs::write(&cfg_path, toml::to_string(&cfg).expect("config serialises"))
         .expect("write config");
 
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_cairn-onboard"))
+    // CAIRN_ONBOARD_CMD runs another build of the agent, e.g. the aarch64 binary under
+    // `qemu-aarch64 -L /usr/aarch64-linux-gnu ...` (cross/README.md); words split on spaces.
+    let command = std::env::var("CAIRN_ONBOARD_CMD")
+        .unwrap_or_else(|_| env!("CARGO_BIN_EXE_cairn-onboard").to_owned());
+    let mut words = command.split_whitespace();
+    let program = words.next().expect("CAIRN_ONBOARD_CMD is empty");
+    println!("agent command: {command}");
+    let mut child = std::process::Command::new(program)
+        .args(words)
         .args(["--config", cfg_path.to_str().expect("utf-8 path"), "run"])
         .env("RUST_LOG", "warn")
         .spawn()
@@ -153,7 +161,7 @@ fn agent_resident_memory_while_flying_is_under_50_mb() {
             }
         });
         // Re-publish for a while: the agent de-duplicates by message id.
-        for _ in 0..20 {
+        for _ in 0..40 {
             let _ = client
                 .publish(
                     topic.clone(),
