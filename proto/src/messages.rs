@@ -3,7 +3,7 @@
 
 use crate::geometry::{GeoPoint, GeoPolygon, LatLon};
 use crate::ids::{ApprovalId, ClueId, DroneId, MessageId, MissionId, TaskId};
-use crate::strategy::{Level, Strategy, StrategyDistribution};
+use crate::strategy::{Strategy, StrategyDistribution};
 use crate::time::MissionTime;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -399,9 +399,6 @@ pub struct Presence {
 pub struct Ack {
     pub messages: Vec<MessageId>,
 }
-
-/// Level of a stage's output, re-exported for messages that carry it.
-pub type ConfidenceLevel = Level;
 
 mod base64_bytes {
     use base64::Engine;
