@@ -9,6 +9,7 @@
 //! | [`advocates`] | Sec. 4.1.3, stage 6 | safety (MIL-STD-882E), ethics, regulatory (Part 107) |
 //! | [`guardrails`] | Sec. 4.1, stage 7 | belief entropy (Table 2), cost-benefit, the [`guardrails::Decision`] |
 //! | [`scenario`] | Sec. 4.1 | clue reports for the knowledge base's scenarios (tests, examples, replays) |
+//! | [`service`] | — | the running mission shared by the MQTT shell and the oversight HTTP API |
 //!
 //! Every core here is a value without IO: the belief takes updates with their time, the
 //! pipeline takes a mission, a clue and a belief and returns an assessment. Only model
@@ -23,3 +24,4 @@ pub mod pipeline;
 pub mod planner;
 pub mod reasoner;
 pub mod scenario;
+pub mod service;
