@@ -10,6 +10,7 @@
 //!   link loss).
 //! - [`gcs_link`]: store-and-forward outbox, de-duplication and GCS-link-loss policy.
 //! - [`agent`]: wires the cores together.
+//! - [`perception`]: camera frames → detector → geolocated, merged clue reports (stage 1).
 //!
 //! Thin shells: [`shell`] (tokio: MAVLink over UDP/TCP/serial, MQTT via rumqttc, the journal
 //! file and the flight log), [`flight_log`] (MCAP), [`config`] (TOML).
@@ -20,6 +21,7 @@ pub mod config;
 pub mod flight_log;
 pub mod gcs_link;
 pub mod mission;
+pub mod perception;
 pub mod safety;
 pub mod shell;
 pub mod vehicle_state;

@@ -1,0 +1,76 @@
+//! Onboard perception (paper stage 1, issue 7): camera frames → YOLO detector → geolocated,
+//! calibrated, de-duplicated [`cairn_proto::ClueReport`]s for the Local Planner.
+//!
+//! ```text
+//! FrameSource ──(iceoryx2 shared memory, or in process)──► Detector (ONNX Runtime)
+//!   camera / video / folder / simulator                   letterbox → infer → decode + NMS
+//!                                                          │ RawDetection (class, score, box)
+//!                                                          ▼
+//!                               Perception core: class map → C_cv, Geolocator → ground point
+//!                               + error radius, thumbnail → ClueTracker → one ClueReport/object
+//! ```
+//!
+//! Always built (pure Rust): [`image`], [`letterbox`] (with a Rust resize fallback),
+//! [`decode`], [`classmap`], [`geoloc`], [`track`], [`pipeline`], [`config`], [`source`]
+//! (image folders of PNGs). Behind features: [`detector`] (`detector`: `ort`, load-dynamic),
+//! OpenCV camera/video sources, `imgproc` letterbox and `imgcodecs` decoding (`opencv`), and
+//! [`transport`] (`iceoryx2`).
+
+pub mod classmap;
+pub mod config;
+#[cfg(feature = "opencv")]
+pub mod cv;
+pub mod decode;
+#[cfg(feature = "detector")]
+pub mod detector;
+pub mod geoloc;
+pub mod image;
+pub mod letterbox;
+pub mod pipeline;
+pub mod source;
+pub mod track;
+#[cfg(feature = "iceoryx2")]
+pub mod transport;
+
+pub use classmap::{Calibration, ClassMap};
+pub use config::{PerceptionConfig, Provider};
+pub use decode::{DecodeParams, RawDetection, Rect};
+pub use geoloc::{
+    Attitude, CameraIntrinsics, CameraState, FlatGround, Geolocator, Gimbal, GimbalMount,
+    GroundFix, Terrain, TerrainGrid, Uncertainty,
+};
+pub use image::Image;
+pub use letterbox::Letterbox;
+pub use pipeline::{Perception, PerceptionStats, ThumbnailConfig};
+pub use source::{Frame, FrameSource, ImageFolderSource};
+pub use track::{ClueTracker, Observation, TrackerConfig};
+
+use std::path::PathBuf;
+
+/// Errors of the perception stack.
+#[derive(Debug, thiserror::Error)]
+pub enum PerceptionError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("image: {0}")]
+    Image(String),
+    /// The model does not fit: wrong input or output shape, class count, names.
+    #[error("model: {0}")]
+    Model(String),
+    #[error("class map: {0}")]
+    ClassMap(String),
+    /// ONNX Runtime failed (loading the library, building the session, running).
+    #[error("ONNX Runtime: {0}")]
+    Runtime(String),
+    #[error(
+        "no ONNX Runtime library: set ORT_DYLIB_PATH or perception.ort_dylib_path (see .ci/setup.d/perception.sh)"
+    )]
+    NoRuntime,
+    #[error("frame source: {0}")]
+    Source(String),
+    #[error("frame transport: {0}")]
+    Transport(String),
+}
