@@ -13,12 +13,13 @@ use crate::autopilot::{AutopilotEvent, AutopilotLink, message_name};
 use crate::config::OnboardConfig;
 use crate::gcs_link::{Dedup, JournalOp, LinkLossMonitor, LinkLossStage, Outbox, OutboxRecord};
 use crate::mission::{FlightRequest, Mission, MissionOutput, MissionState};
+use crate::planner::{DroneSituation, LocalAction, LocalDecision, LocalPlanner};
 use crate::safety::{ApprovedCommand, FailsafeAction, Refusal, SafetyEnvelope};
 use crate::vehicle_state::{TelemetryUpdate, VehicleState};
 use cairn_proto::topics::{self, Channel};
 use cairn_proto::{
-    Alert, ClueReport, Envelope, LatLon, Message, MessageId, MissionCommand, MissionTime, NodeId,
-    Presence, Severity, Telemetry,
+    Alert, ApprovalRequest, ApprovalSubject, ClueReport, Envelope, GeoPoint, LatLon, Message,
+    MessageId, MissionCommand, MissionTime, NodeId, Presence, Severity, Telemetry, Verdict,
 };
 use mavlink::dialects::ardupilotmega::MavMessage;
 use serde::Serialize;
@@ -66,6 +67,7 @@ pub struct Agent {
     state: VehicleState,
     envelope: Option<SafetyEnvelope>,
     mission: Mission,
+    planner: LocalPlanner,
     outbox: Outbox,
     dedup: Dedup,
     gcs_loss: LinkLossMonitor,
@@ -90,6 +92,7 @@ impl Agent {
     pub fn new(cfg: OnboardConfig, id_nonce: u64) -> Self {
         let link = AutopilotLink::new(cfg.autopilot.clone());
         let mission = Mission::new(cfg.flight.clone(), cfg.drone.clone());
+        let planner = LocalPlanner::new(cfg.planner.clone(), cfg.drone.as_str());
         let outbox = Outbox::new(Duration::from_secs_f64(cfg.gcs.resend_after_s));
         let gcs_loss = LinkLossMonitor::new(cfg.gcs.link_loss.clone());
         Self {
@@ -98,6 +101,7 @@ impl Agent {
             state: VehicleState::default(),
             envelope: None,
             mission,
+            planner,
             outbox,
             dedup: Dedup::new(4096),
             gcs_loss,
@@ -137,6 +141,9 @@ impl Agent {
     }
     pub fn autopilot(&self) -> &AutopilotLink {
         &self.link
+    }
+    pub fn local_planner(&self) -> &LocalPlanner {
+        &self.planner
     }
 
     /// MQTT topics the agent subscribes to: its own GCS → drone channels and the briefing.
@@ -292,6 +299,111 @@ impl Agent {
         );
         self.drain_mission(now);
         r
+    }
+
+    /// One detection from the detector or the simulator's camera model (paper stage 1): the
+    /// [`LocalPlanner`] decides, the agent carries it out, and the decision is logged on
+    /// `/planner/decision` with its rationale.
+    pub fn handle_detection(&mut self, report: ClueReport, now: MissionTime) -> LocalDecision {
+        let state = self.mission.state();
+        let position = self.state.position;
+        let needed = match (self.envelope.as_ref(), position) {
+            (Some(env), Some(p)) => Some(env.battery_needed_pct(&GeoPoint::new(
+                report.position.lat,
+                report.position.lon,
+                p.alt_amsl_m,
+                p.alt_rel_m,
+            ))),
+            _ => None,
+        };
+        let situation = DroneSituation {
+            position: position.map(|p| p.latlon()),
+            battery_pct: self.state.battery_pct,
+            battery_needed_at_object_pct: needed,
+            drain_pct_per_min: self.cfg.safety.battery_drain_pct_per_min,
+            cruise_speed_m_s: self.cfg.flight.cruise_speed_m_s,
+            inspect_hold_s: self.cfg.flight.inspect_hold_s,
+            can_inspect: matches!(
+                state,
+                MissionState::Transit | MissionState::ExecutingTask | MissionState::AwaitingTask
+            ),
+            task_active: self.mission.current_task().is_some(),
+        };
+        let d = self.planner.handle_detection(report, &situation, now);
+        self.carry_out(&d, now);
+        d
+    }
+
+    /// Logs a Local Planner decision and sends what it asks for.
+    fn carry_out(&mut self, d: &LocalDecision, now: MissionTime) {
+        self.log(
+            now,
+            "/planner/decision",
+            json!({
+                "action": d.action,
+                "track": d.track,
+                "clue": d.report.as_ref().map(|r| r.clue.clone()),
+                "expected_value": d.expected_value,
+                "detour_min": d.detour_min,
+                "cost_min": d.cost_min,
+                "rationale": d.rationale,
+            }),
+        );
+        if let Some(r) = d.report.clone() {
+            let (clue, label, point) = (r.clue.clone(), r.label.clone(), r.position);
+            self.report_clue(r, now);
+            match &d.action {
+                LocalAction::RequestHelp => {
+                    let task = self.mission.current_task().cloned();
+                    self.send_reliable(
+                        Channel::Alerts,
+                        Message::Alert(Alert {
+                            severity: Severity::Info,
+                            source: "local_planner".into(),
+                            text: format!(
+                                "help requested: inspect {label} at {:.6},{:.6}: {}",
+                                point.lat, point.lon, d.rationale
+                            ),
+                            clue: Some(clue),
+                            task,
+                        }),
+                        now,
+                    );
+                }
+                LocalAction::DeferToHuman { approval } => {
+                    let request = ApprovalRequest {
+                        approval: approval.clone(),
+                        clue: Some(clue.clone()),
+                        subject: ApprovalSubject::ConfirmClue,
+                        question: format!(
+                            "{} saw a possible {label} ({clue}) at {:.6},{:.6}: divert {} to inspect it{}?",
+                            self.cfg.drone,
+                            point.lat,
+                            point.lon,
+                            self.cfg.drone,
+                            d.detour_min
+                                .map(|m| format!(" ({m:.1} min detour)"))
+                                .unwrap_or_default()
+                        ),
+                        rationale: d.rationale.clone(),
+                        requested_at: now,
+                        deadline: None,
+                    };
+                    self.send_reliable(
+                        Channel::ApprovalRequests,
+                        Message::ApprovalRequest(request),
+                        now,
+                    );
+                }
+                _ => {}
+            }
+        }
+        if let (LocalAction::Inspect { point }, Some(track)) = (&d.action, d.track)
+            && let Err(why) = self.request_inspect(*point, now)
+            && let Some(back) = self.planner.inspection_refused(track, &why)
+        {
+            self.carry_out(&back, now);
+        }
     }
 
     // ---- MAVLink ----
@@ -483,9 +595,11 @@ impl Agent {
     }
 
     fn drain_mission(&mut self, now: MissionTime) {
+        let mut inspection_over = false;
         while let Some(out) = self.mission.poll_output() {
             match out {
                 MissionOutput::Transition { from, to, cause } => {
+                    inspection_over |= from == MissionState::Inspecting;
                     tracing::info!(
                         from = from.as_str(),
                         to = to.as_str(),
@@ -502,6 +616,11 @@ impl Agent {
                     self.send_reliable(Channel::TaskStatus, Message::TaskStatus(s), now);
                 }
                 MissionOutput::Request(req) => self.approve_and_send(req, now),
+            }
+        }
+        if inspection_over {
+            for d in self.planner.inspection_finished(now) {
+                self.carry_out(&d, now);
             }
         }
     }
@@ -652,14 +771,19 @@ impl Agent {
                 }
             }
             Message::OperatorDecision(d) => {
-                // No onboard approvals yet (the Local Planner will ask for some): record it.
                 self.log(
                     now,
                     "/mission/decision",
                     json!({ "approval": d.approval, "verdict": d.verdict }),
                 );
+                // A Local Planner deferral: divert to inspect when approved.
+                let approved = !matches!(d.verdict, Verdict::Reject);
+                if let Some(point) = self.planner.operator_decided(&d.approval, approved) {
+                    let _ = self.request_inspect(point, now);
+                }
             }
             Message::MissionBriefing(b) => {
+                self.planner.set_subject(&b.subject.description);
                 self.log(
                     now,
                     "/mission/briefing",
@@ -720,12 +844,18 @@ impl Agent {
         if let Some(g) = self.gcs_loss.poll_timeout() {
             t = t.min(g);
         }
+        if let Some(p) = self.planner.poll_timeout() {
+            t = t.min(p);
+        }
         t
     }
 
     pub fn handle_timeout(&mut self, now: MissionTime) {
         self.link.handle_timeout(now);
         self.drain_link(now);
+        for d in self.planner.handle_timeout(now) {
+            self.carry_out(&d, now);
+        }
         if now >= self.next_tick {
             self.next_tick = now + TICK;
             self.tick_mission(now);

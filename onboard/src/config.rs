@@ -2,6 +2,7 @@
 //! `onboard/onboard.example.toml`; [`OnboardConfig::validate`] runs at start and names the
 //! offending field.
 
+use crate::planner::LocalPlannerConfig;
 use crate::safety::{FailsafeAction, SafetyConfig};
 use crate::vehicle_state::Flavour;
 use cairn_proto::{DroneId, MissionId};
@@ -51,6 +52,9 @@ pub struct OnboardConfig {
     pub flight: FlightConfig,
     #[serde(default)]
     pub log: LogConfig,
+    /// `[planner]`: the Local Planner's decision thresholds.
+    #[serde(default)]
+    pub planner: LocalPlannerConfig,
     /// Mission-clock speed relative to the monotonic clock (1.0 in flight). Only for a
     /// sped-up simulator, which must run at the same factor.
     #[serde(default = "one")]
@@ -238,6 +242,7 @@ impl OnboardConfig {
             safety: SafetyConfig::default(),
             flight: FlightConfig::default(),
             log: LogConfig::default(),
+            planner: LocalPlannerConfig::default(),
             clock_speedup: 1.0,
         }
     }
@@ -300,6 +305,12 @@ impl OnboardConfig {
         positive("flight.camera_swath_m", f.camera_swath_m)?;
         positive("flight.inspect_hold_s", f.inspect_hold_s)?;
         positive("flight.return_alt_m", f.return_alt_m)?;
+        self.planner
+            .validate("planner")
+            .map_err(|e| ConfigError::Field {
+                field: e.field,
+                reason: e.reason,
+            })?;
         Ok(())
     }
 
@@ -341,5 +352,17 @@ mod tests {
         assert!(e.to_string().contains("drone"), "{e}");
         let bad = format!("{EXAMPLE}\nunknown_key = 1\n");
         assert!(OnboardConfig::from_toml(&bad).is_err());
+    }
+
+    #[test]
+    fn planner_section_is_validated() {
+        let cfg = OnboardConfig::from_toml(EXAMPLE).unwrap();
+        assert_eq!(cfg.planner, crate::planner::LocalPlannerConfig::default());
+        let bad = EXAMPLE.replace("confident_c_cv = 0.75", "confident_c_cv = 0.1");
+        let e = OnboardConfig::from_toml(&bad).unwrap_err();
+        assert!(e.to_string().contains("planner.confident_c_cv"), "{e}");
+        let bad = EXAMPLE.replace("hat = 0.6", "hat = 2.0");
+        let e = OnboardConfig::from_toml(&bad).unwrap_err();
+        assert!(e.to_string().contains("planner.label_values.hat"), "{e}");
     }
 }

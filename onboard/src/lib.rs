@@ -9,6 +9,8 @@
 //! - [`autopilot`]: the MAVLink protocol (PX4 / ArduPilot modes, commands, mission upload,
 //!   link loss).
 //! - [`gcs_link`]: store-and-forward outbox, de-duplication and GCS-link-loss policy.
+//! - [`planner`]: the [`planner::LocalPlanner`] (paper stage 1 and the onboard cost-benefit
+//!   guardrail): ignore, report, inspect, ask the swarm, or defer to the human.
 //! - [`agent`]: wires the cores together.
 //! - [`perception`]: camera frames → detector → geolocated, merged clue reports (stage 1).
 //!
@@ -21,6 +23,7 @@ pub mod config;
 pub mod flight_log;
 pub mod gcs_link;
 pub mod mission;
+pub mod planner;
 pub mod perception;
 pub mod safety;
 pub mod shell;
