@@ -15,13 +15,22 @@ if ! dpkg -s gcc-aarch64-linux-gnu qemu-user rustc-web cargo-web libstd-rust-web
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
     gcc-aarch64-linux-gnu libc6-dev-arm64-cross qemu-user rustc-web cargo-web libstd-rust-web-dev:arm64
 fi
-cross_cargo=(env RUSTC=/usr/bin/rustc /usr/bin/cargo)
+# Dependencies unoptimised and no debug info: this build exists to prove the target works,
+# and on 2 cores the workspace's opt-level 2 for dependencies doubles a cold build.
+cross_cargo=(env RUSTC=/usr/bin/rustc /usr/bin/cargo
+  --config 'profile.dev.package."*".opt-level=0' --config 'profile.dev.debug=0')
+# The features the Jetson build leaves out here (OpenCV cannot be installed for arm64 beside
+# the host's); CAIRN_ONBOARD_FEATURES adds some back.
+feature_args=(--no-default-features)
+[ -n "${CAIRN_ONBOARD_FEATURES:-}" ] && feature_args+=(--features "$CAIRN_ONBOARD_FEATURES")
 
 echo "--- aarch64 unit tests under qemu"
-"${cross_cargo[@]}" test --locked --target "$TARGET" -p cairn-proto -p cairn-onboard --lib
+start=$(date +%s)
+"${cross_cargo[@]}" test --locked --target "$TARGET" -p cairn-proto -p cairn-onboard --lib "${feature_args[@]}"
 
 echo "--- aarch64 agent binary"
-"${cross_cargo[@]}" build --locked --target "$TARGET" -p cairn-onboard --bin cairn-onboard
+"${cross_cargo[@]}" build --locked --target "$TARGET" -p cairn-onboard --bin cairn-onboard "${feature_args[@]}"
+echo "aarch64 build and tests took $(( $(date +%s) - start )) s"
 bin="$CARGO_TARGET_DIR/$TARGET/debug/cairn-onboard"
 file "$bin" 2>/dev/null || true
 cross/check-glibc.sh "$bin" 2.35
@@ -30,4 +39,6 @@ $QEMU "$bin" --version
 
 echo "--- SITL flight: aarch64 agent under qemu vs x86-64 cairn-sim"
 # The host test starts the sim and a broker, runs CAIRN_ONBOARD_CMD, and reports VmRSS.
-CAIRN_ONBOARD_CMD="$QEMU $bin" cargo test --locked -p cairn-onboard --test resident_memory -- --nocapture
+# Host build: the workspace's own target dir, which the host test run already filled.
+CAIRN_ONBOARD_CMD="$QEMU $bin" CARGO_TARGET_DIR="${CAIRN_HOST_TARGET_DIR:-$ROOT/target}" \
+  cargo test --locked -p cairn-onboard --test resident_memory -- --nocapture

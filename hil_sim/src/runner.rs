@@ -49,6 +49,9 @@ pub struct LinkStats {
     pub frames_out: u64,
     pub send_errors: u64,
     pub tcp_clients: usize,
+    /// Bytes read and discarded, and frames not sent, while the link was cut.
+    pub bytes_dropped_in: u64,
+    pub frames_dropped_out: u64,
 }
 
 struct UdpLink {
@@ -75,6 +78,8 @@ struct Shared {
     swarm: Mutex<Swarm>,
     stats: Mutex<Vec<LinkStats>>,
     stop: AtomicBool,
+    /// Per vehicle: the radio/serial link is cut (fault injection, [`SimHandle::cut_link`]).
+    cut: Vec<AtomicBool>,
 }
 
 /// A running simulation. Dropping it shuts the thread down.
@@ -171,6 +176,9 @@ pub fn spawn(config: SimConfig) -> Result<SimHandle, SimError> {
         swarm: Mutex::new(swarm),
         stats: Mutex::new(vec![LinkStats::default(); config.vehicles]),
         stop: AtomicBool::new(false),
+        cut: (0..config.vehicles)
+            .map(|_| AtomicBool::new(false))
+            .collect(),
     });
     let epoch_us = SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -209,14 +217,20 @@ fn run_loop(shared: Arc<Shared>, mut links: Vec<VehicleLinks>, speedup: f64) {
             let mut swarm = lock(&shared.swarm);
             swarm.advance_to(virt);
             for (i, vl) in links.iter_mut().enumerate() {
-                receive(i, vl, &mut swarm, &mut buf, virt);
+                let cut = shared.cut.get(i).is_some_and(|c| c.load(Ordering::Relaxed));
+                receive(i, vl, &mut swarm, &mut buf, virt, cut);
             }
             for (i, vl) in links.iter_mut().enumerate() {
+                let cut = shared.cut.get(i).is_some_and(|c| c.load(Ordering::Relaxed));
                 let Some(v) = swarm.vehicle_mut(i) else {
                     continue;
                 };
                 out.clear();
                 while let Some(m) = v.poll_transmit() {
+                    if cut {
+                        vl.stats.frames_dropped_out += 1;
+                        continue;
+                    }
                     let h = v.header(vl.seq);
                     vl.seq = vl.seq.wrapping_add(1);
                     encode_v2(&mut out, h, &m);
@@ -243,7 +257,16 @@ fn run_loop(shared: Arc<Shared>, mut links: Vec<VehicleLinks>, speedup: f64) {
     tracing::info!("simulation stopped");
 }
 
-fn receive(i: usize, vl: &mut VehicleLinks, swarm: &mut Swarm, buf: &mut [u8], now: MissionTime) {
+/// Reads every socket of vehicle `i`; while `cut`, what arrives is read and dropped (a cut
+/// radio loses frames, it does not queue them), and TCP connections stay open.
+fn receive(
+    i: usize,
+    vl: &mut VehicleLinks,
+    swarm: &mut Swarm,
+    buf: &mut [u8],
+    now: MissionTime,
+    cut: bool,
+) {
     let Some(v) = swarm.vehicle_mut(i) else {
         return;
     };
@@ -251,6 +274,10 @@ fn receive(i: usize, vl: &mut VehicleLinks, swarm: &mut Swarm, buf: &mut [u8], n
         loop {
             match link.sock.recv_from(buf) {
                 Ok((n, from)) => {
+                    if cut {
+                        vl.stats.bytes_dropped_in += n as u64;
+                        continue;
+                    }
                     vl.stats.bytes_in += n as u64;
                     // PX4 answers whoever talked to it last.
                     link.remote = from;
@@ -285,6 +312,7 @@ fn receive(i: usize, vl: &mut VehicleLinks, swarm: &mut Swarm, buf: &mut [u8], n
                     closed.push(k);
                     break;
                 }
+                Ok(n) if cut => vl.stats.bytes_dropped_in += n as u64,
                 Ok(n) => {
                     vl.stats.bytes_in += n as u64;
                     for (h, m) in c.decoder.push(&buf[..n]) {
@@ -389,6 +417,20 @@ impl SimHandle {
     /// Runs `f` on the swarm under the lock (fault injection: wind, GPS outage, params).
     pub fn with_swarm<R>(&self, f: impl FnOnce(&mut Swarm) -> R) -> R {
         f(&mut lock(&self.shared.swarm))
+    }
+
+    /// Cuts (`true`) or restores vehicle `i`'s MAVLink link: while cut, nothing it sends
+    /// leaves and nothing sent to it arrives, as when a radio or serial cable fails. The
+    /// vehicle itself flies on under its own failsafes. Returns false for an unknown index.
+    pub fn cut_link(&self, i: usize, cut: bool) -> bool {
+        match self.shared.cut.get(i) {
+            Some(c) => {
+                c.store(cut, Ordering::Relaxed);
+                tracing::info!(vehicle = i, cut, "MAVLink link fault injection");
+                true
+            }
+            None => false,
+        }
     }
 
     /// Whether the simulation thread is still running.

@@ -123,6 +123,12 @@ impl Agent {
     pub fn config(&self) -> &OnboardConfig {
         &self.cfg
     }
+
+    /// Starts envelope numbering at `boot << 32` (the shell counts boots on disk), so `seq`
+    /// keeps increasing across process restarts.
+    pub fn start_seq_epoch(&mut self, boot: u64) {
+        self.seq = self.seq.max(boot << 32);
+    }
     pub fn vehicle(&self) -> &VehicleState {
         &self.state
     }

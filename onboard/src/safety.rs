@@ -12,7 +12,10 @@
 
 use crate::vehicle_state::VehicleState;
 use cairn_proto::{EnuFrame, GeoPoint, GeoPolygon, GpsFix, LatLon, MissionTime};
-use geo::{BoundingRect, Contains, Distance, Euclidean, Line, LineString, Polygon, Rect, coord};
+use geo::{
+    BooleanOps, BoundingRect, Contains, Distance, Euclidean, Line, LineString, MultiPolygon,
+    Polygon, Rect, coord,
+};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -90,7 +93,8 @@ pub struct SafetyConfig {
     pub altitude_policy: AltitudePolicy,
     /// Largest horizontal distance from home, m.
     pub max_range_m: f64,
-    /// Inclusion polygons (WGS84): a target must lie inside one; empty = range limit only.
+    /// Inclusion polygons (WGS84): the allowed area is their union (overlapping polygons
+    /// join, so a path may cross from one into another); empty = range limit only.
     pub inclusion: Vec<GeoPolygon>,
     /// Exclusion polygons (WGS84): no target or path may enter them.
     pub exclusion: Vec<GeoPolygon>,
@@ -553,7 +557,8 @@ struct Zone {
 }
 
 impl Zone {
-    fn new(frame: &EnuFrame, p: &GeoPolygon) -> Option<Zone> {
+    /// The polygon in the local frame (exterior ring only; fence polygons have no holes).
+    fn enu_polygon(frame: &EnuFrame, p: &GeoPolygon) -> Polygon<f64> {
         let ring: Vec<_> = p
             .exterior
             .iter()
@@ -562,9 +567,36 @@ impl Zone {
                 coord! { x: e.e, y: e.n }
             })
             .collect();
-        let poly = Polygon::new(LineString::new(ring), vec![]);
+        Polygon::new(LineString::new(ring), vec![])
+    }
+
+    fn new(frame: &EnuFrame, p: &GeoPolygon) -> Option<Zone> {
+        Zone::from_polygon(Zone::enu_polygon(frame, p))
+    }
+
+    fn from_polygon(poly: Polygon<f64>) -> Option<Zone> {
         let bbox = poly.bounding_rect()?;
         Some(Zone { poly, bbox })
+    }
+
+    /// The union of the inclusion polygons as disjoint zones (a union can have holes, e.g.
+    /// four strips around a square).
+    fn union(frame: &EnuFrame, polys: &[GeoPolygon]) -> Vec<Zone> {
+        let mut parts = polys.iter().map(|p| Zone::enu_polygon(frame, p));
+        let Some(first) = parts.next() else {
+            return Vec::new();
+        };
+        let merged = parts.fold(MultiPolygon::new(vec![first]), |acc, p| {
+            acc.union(&MultiPolygon::new(vec![p]))
+        });
+        merged.into_iter().filter_map(Zone::from_polygon).collect()
+    }
+
+    /// Every boundary edge: the exterior and the holes' rings.
+    fn edges(&self) -> impl Iterator<Item = Line<f64>> + '_ {
+        std::iter::once(self.poly.exterior())
+            .chain(self.poly.interiors())
+            .flat_map(|r| r.lines())
     }
 
     /// Whether the box grown by `m` touches the segment's box (if not, distance > m).
@@ -581,16 +613,13 @@ impl Zone {
         if !self.poly.contains(&a) || !self.poly.contains(&b) {
             return false;
         }
-        if a == b {
-            return Euclidean.distance(&geo::Point(a), self.poly.exterior()) >= m;
-        }
-        // Both ends inside a simple polygon: the segment stays inside unless it crosses an
-        // edge, and keeps the margin unless some edge comes within `m`. Edges whose box
-        // (grown by m) misses the segment's box are skipped cheaply.
+        // Both ends inside: the segment stays inside unless it crosses an edge (of the
+        // exterior or of a hole), and keeps the margin unless some edge comes within `m`.
+        // Edges whose box (grown by m) misses the segment's box are skipped cheaply.
         let seg = Line::new(a, b);
         let (lo_x, hi_x) = (a.x.min(b.x) - m, a.x.max(b.x) + m);
         let (lo_y, hi_y) = (a.y.min(b.y) - m, a.y.max(b.y) + m);
-        self.poly.exterior().lines().all(|e| {
+        self.edges().all(|e| {
             let (s, t) = (e.start, e.end);
             s.x.max(t.x) < lo_x
                 || s.x.min(t.x) > hi_x
@@ -624,17 +653,20 @@ pub struct SafetyEnvelope {
     /// (time, battery %) at the start of the drain window.
     drain_anchor: Option<(MissionTime, f64)>,
     observed_drain_pct_per_min: Option<f64>,
+    /// When [`SafetyEnvelope::check`] last ran: the next check is about as far away, so the
+    /// predicted stopping point looks that much further ahead.
+    last_check: Option<MissionTime>,
 }
+
+/// The longest check interval the look-ahead trusts; a longer gap is a stale link, which
+/// the link-loss monitor handles, not a reason to hold at every edge.
+const MAX_LOOKAHEAD_S: f64 = 1.0;
 
 impl SafetyEnvelope {
     /// `config` must have passed [`SafetyConfig::validate`].
     pub fn new(config: SafetyConfig, home: GeoPoint) -> Self {
         let frame = EnuFrame::new(GeoPoint::new(home.lat, home.lon, home.alt_amsl_m, 0.0));
-        let inclusion = config
-            .inclusion
-            .iter()
-            .filter_map(|p| Zone::new(&frame, p))
-            .collect();
+        let inclusion = Zone::union(&frame, &config.inclusion);
         let exclusion = config
             .exclusion
             .iter()
@@ -649,6 +681,7 @@ impl SafetyEnvelope {
             failsafe: None,
             drain_anchor: None,
             observed_drain_pct_per_min: None,
+            last_check: None,
         }
     }
 
@@ -1011,13 +1044,18 @@ impl SafetyEnvelope {
         if let Some(pct) = state.battery_pct {
             self.update_drain(pct, now);
         }
+        let lookahead_s = self
+            .last_check
+            .map_or(0.0, |t| now.since(t).as_secs_f64().min(MAX_LOOKAHEAD_S));
+        self.last_check = Some(now);
         if state.airborne() {
             if let Some(p) = state.position {
                 let c = self.xy(&p.latlon());
                 self.position_breaches(c, p.alt_rel_m, &mut breaches);
                 if breaches.is_empty() {
                     let v = state.ground_speed();
-                    let d = self.stopping_distance(v);
+                    // Where it would stop if the hold were sent at the next check.
+                    let d = self.stopping_distance(v) + v * lookahead_s;
                     if v > 0.1 {
                         let (vn, ve) = (state.velocity_ned_m_s[0], state.velocity_ned_m_s[1]);
                         let s = coord! { x: c.x + ve / v * d, y: c.y + vn / v * d };
@@ -1295,6 +1333,82 @@ mod tests {
         assert!(
             matches!(r, Refusal::PathCrossesExclusion { leg: 1, .. }),
             "{r:?}"
+        );
+    }
+
+    #[test]
+    fn overlapping_inclusion_polygons_are_one_area_and_a_ring_keeps_its_hole() {
+        let rect = |e0: f64, n0: f64, e1: f64, n1: f64| {
+            let f = frame();
+            let ll = |e: f64, n: f64| f.enu_to_latlon(&cairn_proto::Enu::new(e, n, 0.0));
+            GeoPolygon::new(vec![ll(e0, n0), ll(e1, n0), ll(e1, n1), ll(e0, n1)])
+        };
+        let cfg = |inclusion| SafetyConfig {
+            inclusion,
+            ..SafetyConfig::default()
+        };
+        // Two overlapping squares: a path from deep in one to deep in the other crosses the
+        // shared edges, yet never leaves the union.
+        let env = SafetyEnvelope::new(
+            cfg(vec![
+                rect(-300.0, -300.0, 50.0, 300.0),
+                rect(-50.0, -300.0, 300.0, 300.0),
+            ]),
+            HOME,
+        );
+        assert!(
+            env.check_path(&at(-250.0, 0.0, 30.0), &[at(250.0, 0.0, 30.0)])
+                .is_ok()
+        );
+        // Four strips around a square: the middle is a hole in the union.
+        let env = SafetyEnvelope::new(
+            cfg(vec![
+                rect(-400.0, -400.0, 400.0, -200.0),
+                rect(-400.0, 200.0, 400.0, 400.0),
+                rect(-400.0, -400.0, -200.0, 400.0),
+                rect(200.0, -400.0, 400.0, 400.0),
+            ]),
+            HOME,
+        );
+        assert!(env.check_target(&at(0.0, 0.0, 30.0)).target().is_none());
+        assert!(env.check_target(&at(-300.0, 0.0, 30.0)).target().is_some());
+        // Along the ring is fine; straight across the hole is not.
+        assert!(
+            env.check_path(
+                &at(-300.0, -300.0, 30.0),
+                &[at(300.0, -300.0, 30.0), at(300.0, 300.0, 30.0)]
+            )
+            .is_ok()
+        );
+        let r = env
+            .check_path(&at(-300.0, 0.0, 30.0), &[at(300.0, 0.0, 30.0)])
+            .unwrap_err();
+        assert!(
+            matches!(r, Refusal::PathLeavesInclusion { leg: 0, .. }),
+            "{r:?}"
+        );
+    }
+
+    #[test]
+    fn the_predicted_stop_looks_ahead_by_one_check_interval() {
+        let mut env = envelope();
+        let v = 10.0;
+        let d = env.stopping_distance(v);
+        // Heading north: with no earlier check the stop point alone is 1 m inside the edge.
+        let p = at(0.0, 500.0 - d - 1.0, 30.0);
+        let s = flying(p, (v, 0.0), 90.0);
+        let t0 = MissionTime::from_millis(1_000);
+        assert!(env.check(&s, t0).breaches.is_empty());
+        // The next check comes 0.2 s later: by then it would be 2 m further, so it holds now.
+        let mut env2 = envelope();
+        env2.check(&flying(at(0.0, 0.0, 30.0), (0.0, 0.0), 90.0), t0);
+        let st = env2.check(&s, MissionTime::from_millis(1_200));
+        assert!(
+            st.breaches
+                .iter()
+                .any(|b| matches!(b, Breach::Predicted { .. })),
+            "{:?}",
+            st.breaches
         );
     }
 

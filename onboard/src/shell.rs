@@ -86,6 +86,35 @@ impl Clock {
     }
 }
 
+/// Counts process starts in `dir/boot_count` (write, fsync, rename) and returns this start's
+/// number, 1 for the first. The agent's envelope `seq` starts at `boot << 32`, so it never
+/// goes backwards across restarts and the jump shows the GCS where one happened.
+pub fn next_boot(dir: &Path) -> Result<u64, ShellError> {
+    let path = dir.join("boot_count");
+    let err = |source| ShellError::Journal {
+        path: path.display().to_string(),
+        source,
+    };
+    std::fs::create_dir_all(dir).map_err(err)?;
+    let previous = match std::fs::read_to_string(&path) {
+        Ok(t) => t.trim().parse::<u64>().map_err(|e| {
+            err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("not a boot count: {e}"),
+            ))
+        })?,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
+        Err(e) => return Err(err(e)),
+    };
+    let boot = previous.saturating_add(1);
+    let tmp = path.with_extension("tmp");
+    let mut f = File::create(&tmp).map_err(err)?;
+    f.write_all(boot.to_string().as_bytes()).map_err(err)?;
+    f.sync_all().map_err(err)?;
+    std::fs::rename(&tmp, &path).map_err(err)?;
+    Ok(boot)
+}
+
 /// The append-only store-and-forward journal (`outbox.journal`).
 pub struct Journal {
     path: PathBuf,
@@ -332,7 +361,9 @@ pub fn spawn(
         std::process::id()
     );
     let flight_log = FlightLog::create(&cfg.log.dir, cfg.drone.as_str(), &stamp)?;
+    let boot = next_boot(&cfg.gcs.outbox_dir)?;
     let mut agent = Agent::new(cfg.clone(), random_nonce());
+    agent.start_seq_epoch(boot);
     agent.restore_outbox(pending, clock.now());
 
     let (ctl_tx, ctl_rx) = mpsc::unbounded_channel();

@@ -17,7 +17,8 @@ pub struct Envelope {
     /// Unique per message; receivers de-duplicate on it.
     pub id: MessageId,
     pub sender: NodeId,
-    /// Per-sender counter, increasing by one per message sent (gaps reveal losses).
+    /// Per-sender counter, increasing by one per message sent (gaps reveal losses). Drones
+    /// start each process at `boot_count << 32`, so it never goes backwards across restarts.
     pub seq: u64,
     /// When it was sent on the mission clock.
     pub mission_time: MissionTime,

@@ -90,11 +90,11 @@ proptest! {
                 let d = stop(v);
                 let s = if v > 0.1 { coord! { x: c.x + t.velocity_ned[1] / v * d, y: c.y + t.velocity_ned[0] / v * d } } else { c };
                 let inside = inclusion.contains(&c) && !exclusion.contains(&c) && t.enu.u <= max_alt + 1.0;
-                // The stopping point may poke out by the distance covered in one telemetry
-                // period before the predicted-breach hold takes effect (1 m at 10 Hz, 10 m/s).
-                let edge = Euclidean.distance(&geo::Point(s), inclusion.exterior());
-                let stop_ok = (inclusion.contains(&s) || edge < 2.0)
-                    && (!exclusion.contains(&s) || Euclidean.distance(&geo::Point(s), exclusion.exterior()) < 2.0);
+                // The envelope looks ahead by one check interval, so even the stopping point
+                // never leaves the fence (a few centimetres of float slack at the edge).
+                let stop_ok = (inclusion.contains(&s)
+                    || Euclidean.distance(&geo::Point(s), inclusion.exterior()) < 0.05)
+                    && !exclusion.contains(&s);
                 if !(inside && stop_ok) {
                     violation = Some(format!("at {:?} v {v:.1} stop {s:?} state {:?}", t.enu, h.agent.mission_state()));
                     return true;

@@ -332,13 +332,25 @@ async fn broker_restart() {
     let mut by_id: HashMap<cairn_proto::MessageId, u32> = HashMap::new();
     let mut clue_ids: HashSet<String> = HashSet::new();
     let mut raw = 0u32;
+    let (mut first_run_max_seq, mut second_run_min_seq) = (0u64, u64::MAX);
+    let second_run: HashSet<cairn_proto::MessageId> = sent[20..].iter().copied().collect();
     while let Ok((_, env)) = gcs.rx.try_recv() {
         if let Message::ClueReport(c) = &env.message {
             raw += 1;
             *by_id.entry(env.id).or_default() += 1;
             clue_ids.insert(c.clue.to_string());
+            if second_run.contains(&env.id) {
+                second_run_min_seq = second_run_min_seq.min(env.seq);
+            } else {
+                first_run_max_seq = first_run_max_seq.max(env.seq);
+            }
         }
     }
+    // Envelope numbering continues across the restart (a new boot epoch), never backwards.
+    assert!(
+        first_run_max_seq < second_run_min_seq && second_run_min_seq >= 2 << 32,
+        "seq went backwards across the restart: {first_run_max_seq} then {second_run_min_seq}"
+    );
     let unique = by_id.len() as u32;
     let duplicates: u32 = by_id.values().map(|n| n - 1).sum();
     println!(
@@ -366,4 +378,100 @@ async fn broker_restart() {
     let _ = tokio::time::timeout(Duration::from_secs(5), task_handle).await;
     broker.kill();
     sim.shutdown();
+}
+
+/// The flight controller's link is cut mid-flight at the simulator's sockets: the agent
+/// detects the loss from missing heartbeats, latches its failsafe, and when the link comes
+/// back commands the configured regain action (RTL here); the aircraft comes home and lands.
+async fn fc_link_loss(flavour: Flavour) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let off = offset();
+    let sim = sim(flavour, off);
+    let home = sim.truth(0).expect("vehicle").home;
+    let geo = Geo::new(home);
+    let mqtt_port = free_port();
+    spawn_broker(mqtt_port);
+    let mut gcs = GcsClient::connect(mqtt_port, "gcs-fc-loss", false);
+    let mut cfg = agent_cfg(dir.path(), flavour, off, mqtt_port, home);
+    cfg.autopilot.on_link_regained = cairn_onboard::safety::FailsafeAction::Rtl;
+    let (handle, task_handle) = shell::spawn(cfg).expect("agent starts");
+    assert!(
+        wait_for(&handle, 20.0, |s| s.mqtt_connected && s.mavlink_link_up)
+            .await
+            .is_some_and(|s| s.mavlink_link_up),
+        "{flavour:?}: links not up"
+    );
+    gcs.send(task(
+        "out",
+        TaskKind::WaypointPath {
+            waypoints: vec![geo.at(0.0, 300.0, 25.0)],
+            speed_m_s: Some(6.0),
+        },
+        false,
+    ))
+    .await;
+    let s = wait_for(&handle, 90.0, |s| {
+        s.mission_state == MissionState::Transit && sim.truth(0).is_some_and(|t| t.enu.n > 50.0)
+    })
+    .await;
+    assert!(
+        s.is_some_and(|s| s.mission_state == MissionState::Transit),
+        "{flavour:?}: never in transit"
+    );
+
+    assert!(sim.cut_link(0, true));
+    let lost = wait_for(&handle, 20.0, |s| !s.mavlink_link_up).await;
+    assert!(
+        lost.as_ref().is_some_and(|s| !s.mavlink_link_up),
+        "{flavour:?}: link loss not detected: {lost:?}"
+    );
+    let lost = wait_for(&handle, 5.0, |s| s.mission_state == MissionState::Failsafe).await;
+    assert_eq!(
+        lost.map(|s| s.mission_state),
+        Some(MissionState::Failsafe),
+        "{flavour:?}: no failsafe on link loss"
+    );
+    let dropped = sim.link_stats()[0];
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    assert!(sim.cut_link(0, false));
+
+    let regained = wait_for(&handle, 20.0, |s| s.mavlink_link_up).await;
+    assert!(
+        regained.is_some_and(|s| s.mavlink_link_up),
+        "{flavour:?}: link not regained"
+    );
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while Instant::now() < deadline && sim.truth(0).is_some_and(|t| t.mode_name != "RTL") {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let t = sim.truth(0).expect("vehicle");
+    assert_eq!(t.mode_name, "RTL", "{flavour:?}: regain action not flown");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while Instant::now() < deadline && sim.truth(0).is_some_and(|t| !t.landed || t.armed) {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let t = sim.truth(0).expect("vehicle");
+    assert!(t.landed && !t.armed, "{flavour:?} did not land: {t:?}");
+    assert!(
+        t.enu.e.hypot(t.enu.n) < 10.0,
+        "{flavour:?} landed at {:?}",
+        t.enu
+    );
+    assert!(
+        dropped.frames_dropped_out > 0,
+        "the cut dropped nothing: {dropped:?}"
+    );
+    handle.shutdown();
+    let _ = tokio::time::timeout(Duration::from_secs(5), task_handle).await;
+    sim.shutdown();
+}
+
+#[test]
+fn px4_flight_controller_link_loss_over_udp() {
+    serial(fc_link_loss(Flavour::Px4));
+}
+
+#[test]
+fn ardupilot_flight_controller_link_loss_over_tcp() {
+    serial(fc_link_loss(Flavour::ArduPilot));
 }
