@@ -963,7 +963,7 @@ mod tests {
     fn low_battery_asks_the_swarm_for_a_valuable_clue() {
         let mut p = planner();
         let mut s = flying();
-        s.battery_pct = Some(36.0); // 36 - 0.33 min x 2 %/min < 35 % needed
+        s.battery_pct = Some(35.5); // 35.5 - 0.33 min x 2 %/min < 35 % needed
         let d = p.handle_detection(det(1, "hat", 0.6, 40.0, 0.0), &s, t(1.0));
         assert_eq!(d.action, LocalAction::RequestHelp, "{}", d.rationale);
         assert!(d.report.is_some());
