@@ -3,6 +3,9 @@
 //! SIGKILL (no clean disconnect, as in a crash or power loss), and the broker must deliver
 //! the will: a retained `Presence { online: false }` on the drone's presence topic.
 
+// Host only: needs the simulator and the broker (x86-64 dev-dependencies).
+#![cfg(not(target_arch = "aarch64"))]
+
 use cairn_onboard::config::OnboardConfig;
 use cairn_proto::topics::{self, Channel};
 use cairn_proto::{DroneId, Message, MissionId};

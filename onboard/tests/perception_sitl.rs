@@ -11,6 +11,9 @@
 //! above the ground, so the person is ~75 px tall in the model's 640 px input. At survey
 //! altitude with a wide lens the person would be far smaller than this model detects.
 
+// Host only: needs the simulator and the broker (x86-64 dev-dependencies).
+#![cfg(not(target_arch = "aarch64"))]
+
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures: a panic is a test failure
 
 use std::path::PathBuf;

@@ -2,6 +2,9 @@
 //! `cairn-onboard` binary against a sped-up PX4 simulator and an in-process MQTT broker, gives
 //! it a task over MQTT, and reads `VmRSS` from `/proc/<pid>/status` while it flies.
 
+// Host only: needs the simulator and the broker (x86-64 dev-dependencies).
+#![cfg(not(target_arch = "aarch64"))]
+
 use cairn_onboard::config::OnboardConfig;
 use cairn_proto::topics::{self, Channel};
 use cairn_proto::{
