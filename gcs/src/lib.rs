@@ -10,6 +10,9 @@
 //! | [`guardrails`] | Sec. 4.1, stage 7 | belief entropy (Table 2), cost-benefit, the [`guardrails::Decision`] |
 //! | [`scenario`] | Sec. 4.1 | clue reports for the knowledge base's scenarios (tests, examples, replays) |
 //! | [`service`] | — | the running mission shared by the MQTT shell and the oversight HTTP API |
+//! | [`setup`] | Sec. 2.1 | a mission from a scenario file's briefing and map |
+//! | [`shell`] | — | the MQTT shell (rumqttc) around the service |
+//! | [`broker`] | — | the embedded MQTT broker (rumqttd) |
 //!
 //! Every core here is a value without IO: the belief takes updates with their time, the
 //! pipeline takes a mission, a clue and a belief and returns an assessment. Only model
@@ -17,6 +20,7 @@
 
 pub mod advocates;
 pub mod belief;
+pub mod broker;
 pub mod context;
 pub mod guardrails;
 pub mod mission;
@@ -25,3 +29,5 @@ pub mod planner;
 pub mod reasoner;
 pub mod scenario;
 pub mod service;
+pub mod setup;
+pub mod shell;

@@ -15,6 +15,7 @@
 //! - [`config`]: [`SimConfig`] (TOML, every field defaulted and validated).
 //! - [`bench`]: lockstep throughput and real-time telemetry-rate checks.
 //! - [`world`]: terrain, lost person, clues and camera model (separate work item).
+//! - [`camera_feed`]: the camera model's detections as UDP datagrams to each vehicle's agent.
 //!
 //! # Stable API for harnesses and other crates
 //! Over real sockets (the onboard agent's SITL tests):
@@ -53,6 +54,7 @@
 
 pub mod autopilot;
 pub mod bench;
+pub mod camera_feed;
 pub mod codec;
 pub mod config;
 pub mod mission;

@@ -55,6 +55,9 @@ pub struct OnboardConfig {
     /// `[planner]`: the Local Planner's decision thresholds.
     #[serde(default)]
     pub planner: LocalPlannerConfig,
+    /// `[detections]`: simulated detections over UDP (SITL); off by default.
+    #[serde(default)]
+    pub detections: crate::detections::DetectionsConfig,
     /// Mission-clock speed relative to the monotonic clock (1.0 in flight). Only for a
     /// sped-up simulator, which must run at the same factor.
     #[serde(default = "one")]
@@ -243,6 +246,7 @@ impl OnboardConfig {
             flight: FlightConfig::default(),
             log: LogConfig::default(),
             planner: LocalPlannerConfig::default(),
+            detections: Default::default(),
             clock_speedup: 1.0,
         }
     }
@@ -305,6 +309,9 @@ impl OnboardConfig {
         positive("flight.camera_swath_m", f.camera_swath_m)?;
         positive("flight.inspect_hold_s", f.inspect_hold_s)?;
         positive("flight.return_alt_m", f.return_alt_m)?;
+        self.detections
+            .validate()
+            .map_err(|(field, reason)| ConfigError::Field { field, reason })?;
         self.planner
             .validate("planner")
             .map_err(|e| ConfigError::Field {

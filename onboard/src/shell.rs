@@ -6,6 +6,7 @@
 
 use crate::agent::{Agent, AgentStats, MqttPublish};
 use crate::config::OnboardConfig;
+use crate::detections::{self, DetectionStats};
 use crate::flight_log::FlightLog;
 use crate::gcs_link::{JournalOp, OutboxRecord, replay_journal};
 use crate::mission::MissionState;
@@ -61,6 +62,8 @@ pub enum ShellError {
     FlightLog(#[from] crate::flight_log::FlightLogError),
     #[error("MAVLink: {0}")]
     Mavlink(String),
+    #[error("detections.sim_feed `{addr}`: {reason}")]
+    Detections { addr: String, reason: String },
 }
 
 /// The mission clock: monotonic, scaled for a sped-up simulator.
@@ -225,6 +228,8 @@ pub struct AgentStatus {
     pub failsafe: Option<String>,
     pub flight_log: Option<PathBuf>,
     pub outbox_sent_total: u64,
+    /// Simulated detections received, accepted and refused (`[detections] sim_feed`).
+    pub detections: DetectionStats,
 }
 
 enum Control {
@@ -325,6 +330,30 @@ fn spawn_mavlink_reader(
     });
 }
 
+/// Binds the `[detections] sim_feed` socket at start, so a taken port fails loudly.
+fn bind_detections(feed: &str) -> Result<std::net::UdpSocket, ShellError> {
+    let err = |reason: String| ShellError::Detections {
+        addr: feed.to_owned(),
+        reason,
+    };
+    let addr = detections::parse_sim_feed(feed).map_err(err)?;
+    let s = std::net::UdpSocket::bind(addr).map_err(|e| err(e.to_string()))?;
+    s.set_nonblocking(true).map_err(|e| err(e.to_string()))?;
+    tracing::info!(%addr, "listening for simulated detections");
+    Ok(s)
+}
+
+/// The next detection datagram; never ready when no feed is configured.
+async fn next_datagram(
+    sock: Option<&tokio::net::UdpSocket>,
+    buf: &mut [u8],
+) -> std::io::Result<usize> {
+    match sock {
+        Some(s) => s.recv(buf).await,
+        None => std::future::pending().await,
+    }
+}
+
 enum MqttIn {
     Connected(bool),
     Publish(String, Vec<u8>),
@@ -351,6 +380,10 @@ pub fn spawn(
     cfg.validate()?;
     let address = mavlink_address(&cfg.autopilot.url).map_err(ShellError::Mavlink)?;
     let clock = Clock::new(cfg.clock_speedup);
+    let detections = match &cfg.detections.sim_feed {
+        Some(feed) => Some(bind_detections(feed)?),
+        None => None,
+    };
     let (journal, pending) = Journal::open(&cfg.gcs.outbox_dir)?;
     let stamp = format!(
         "{}-{}",
@@ -373,7 +406,7 @@ pub fn spawn(
         status: status.clone(),
     };
     let task = tokio::spawn(run_loop(
-        agent, cfg, address, clock, journal, flight_log, ctl_rx, status,
+        agent, cfg, address, clock, journal, flight_log, ctl_rx, status, detections,
     ));
     Ok((handle, task))
 }
@@ -388,7 +421,20 @@ async fn run_loop(
     flight_log: FlightLog,
     mut ctl_rx: mpsc::UnboundedReceiver<Control>,
     status: Arc<Mutex<Option<AgentStatus>>>,
+    detections: Option<std::net::UdpSocket>,
 ) -> Result<(), ShellError> {
+    let det_sock = match detections.map(tokio::net::UdpSocket::from_std) {
+        Some(Ok(s)) => Some(s),
+        Some(Err(e)) => {
+            return Err(ShellError::Detections {
+                addr: cfg.detections.sim_feed.clone().unwrap_or_default(),
+                reason: e.to_string(),
+            });
+        }
+        None => None,
+    };
+    let mut det_buf = vec![0u8; 65536];
+    let mut det_stats = DetectionStats::default();
     // MAVLink reader thread.
     let conn: SharedConn = Arc::new(Mutex::new(None));
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -486,6 +532,19 @@ async fn run_loop(
                 }
                 Some(Control::Shutdown) | None => break Ok(()),
             },
+            d = next_datagram(det_sock.as_ref(), &mut det_buf) => match d {
+                Ok(n) => {
+                    let r = detections::decode_detection(&det_buf[..n], &cfg.drone);
+                    det_stats.record(&r);
+                    match r {
+                        Ok(report) => {
+                            agent.report_clue(report, clock.now());
+                        }
+                        Err(reason) => tracing::warn!(reason, "rejected detection datagram"),
+                    }
+                }
+                Err(e) => tracing::debug!(error = %e, "detection socket error"),
+            },
             _ = tokio::time::sleep(clock.until(deadline)) => agent.handle_timeout(clock.now()),
         }
         let now = clock.now();
@@ -570,6 +629,7 @@ async fn run_loop(
                     .map(|(a, r)| format!("{a}: {r}")),
                 flight_log: flight_log.as_ref().map(|l| l.path().to_path_buf()),
                 outbox_sent_total: agent.outbox_sent_total(),
+                detections: det_stats.clone(),
             });
         }
     };

@@ -18,9 +18,9 @@ use cairn_proto::{
 use cairn_sim::config::Flavour;
 use cairn_sim::{SimConfig, Swarm};
 use mavlink::MavHeader;
-use std::collections::HashMap;
-use std::net::SocketAddr;
 use std::time::Duration;
+
+pub mod mission;
 
 pub const MISSION: &str = "sitl-test";
 pub const DRONE: &str = "uav-1";
@@ -32,48 +32,9 @@ pub fn drone_id() -> DroneId {
     DroneId::new(DRONE).expect("valid drone id")
 }
 
-/// A rumqttd configuration with one MQTT v4 listener on `127.0.0.1:port`.
-pub fn broker_config(port: u16) -> rumqttd::Config {
-    let listen: SocketAddr = SocketAddr::from(([127, 0, 0, 1], port));
-    let mut v4 = HashMap::new();
-    v4.insert(
-        "v4".to_string(),
-        rumqttd::ServerSettings {
-            name: "v4".into(),
-            listen,
-            tls: None,
-            next_connection_delay_ms: 1,
-            connections: rumqttd::ConnectionSettings {
-                connection_timeout_ms: 5000,
-                max_payload_size: 256 * 1024,
-                max_inflight_count: 200,
-                auth: None,
-                external_auth: None,
-                dynamic_filters: true,
-            },
-        },
-    );
-    rumqttd::Config {
-        id: 0,
-        router: rumqttd::RouterConfig {
-            max_connections: 64,
-            max_outgoing_packet_count: 200,
-            max_segment_size: 10 * 1024 * 1024,
-            max_segment_count: 10,
-            custom_segment: None,
-            initialized_filters: None,
-            shared_subscriptions_strategy: Default::default(),
-        },
-        v4: Some(v4),
-        v5: None,
-        ws: None,
-        cluster: None,
-        console: None,
-        bridge: None,
-        prometheus: None,
-        metrics: None,
-    }
-}
+/// A rumqttd configuration with one MQTT v4 listener on `127.0.0.1:port` (the GCS's
+/// embedded broker settings).
+pub use cairn_gcs::broker::broker_config;
 
 /// Starts an in-process broker on a thread (it runs until the test process exits).
 pub fn spawn_broker(port: u16) {

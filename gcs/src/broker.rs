@@ -1,0 +1,87 @@
+//! The embedded MQTT broker (rumqttd, MQTT 3.1.1) the GCS runs when no external broker is
+//! configured: one listener on loopback (or any address), payloads up to 256 KiB (a clue
+//! report with its thumbnail fits well under it).
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+
+/// A rumqttd configuration with one MQTT v4 listener on `listen`.
+pub fn broker_config_at(listen: SocketAddr) -> rumqttd::Config {
+    let mut v4 = HashMap::new();
+    v4.insert(
+        "v4".to_string(),
+        rumqttd::ServerSettings {
+            name: "v4".into(),
+            listen,
+            tls: None,
+            next_connection_delay_ms: 1,
+            connections: rumqttd::ConnectionSettings {
+                connection_timeout_ms: 5000,
+                max_payload_size: 256 * 1024,
+                max_inflight_count: 200,
+                auth: None,
+                external_auth: None,
+                dynamic_filters: true,
+            },
+        },
+    );
+    rumqttd::Config {
+        id: 0,
+        router: rumqttd::RouterConfig {
+            max_connections: 64,
+            max_outgoing_packet_count: 200,
+            max_segment_size: 10 * 1024 * 1024,
+            max_segment_count: 10,
+            custom_segment: None,
+            initialized_filters: None,
+            shared_subscriptions_strategy: Default::default(),
+        },
+        v4: Some(v4),
+        v5: None,
+        ws: None,
+        cluster: None,
+        console: None,
+        bridge: None,
+        prometheus: None,
+        metrics: None,
+    }
+}
+
+/// [`broker_config_at`] on `127.0.0.1:port`.
+pub fn broker_config(port: u16) -> rumqttd::Config {
+    broker_config_at(SocketAddr::from(([127, 0, 0, 1], port)))
+}
+
+/// Starts the broker on its own thread; it runs until the process exits. Returns once the
+/// listener accepts connections (or after `wait` if it never does, e.g. the port is taken;
+/// the error is logged).
+pub fn spawn(listen: SocketAddr, wait: std::time::Duration) -> bool {
+    std::thread::Builder::new()
+        .name("cairn-broker".into())
+        .spawn(move || {
+            let mut b = rumqttd::Broker::new(broker_config_at(listen));
+            if let Err(e) = b.start() {
+                tracing::error!(error = %e, %listen, "embedded MQTT broker stopped");
+            }
+        })
+        .is_ok()
+        && wait_listening(listen, wait)
+}
+
+fn wait_listening(addr: SocketAddr, wait: std::time::Duration) -> bool {
+    let end = std::time::Instant::now() + wait;
+    let probe = if addr.ip().is_unspecified() {
+        SocketAddr::from(([127, 0, 0, 1], addr.port()))
+    } else {
+        addr
+    };
+    while std::time::Instant::now() < end {
+        if std::net::TcpStream::connect_timeout(&probe, std::time::Duration::from_millis(200))
+            .is_ok()
+        {
+            return true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    false
+}

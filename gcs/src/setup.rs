@@ -1,0 +1,317 @@
+//! A mission as the GCS starts it from a scenario file: only the `[briefing]` and the `map`
+//! it names are read (the `[truth]` section is for the simulator and is never parsed here),
+//! giving the [`MissionContext`] (briefing + map facts, paper Sec. 2.1), the planner's
+//! [`SearchMap`] and the profile's ISRID [`RingDistances`].
+//!
+//! Used by `cairn-gcs serve` and by the `cairn mission` runner, so both fly the same mission.
+
+use std::path::{Path, PathBuf};
+
+use cairn_kb::KnowledgeBase;
+use cairn_proto::{
+    Daylight, DroneId, GeoPoint, GeoPolygon, LatLon, MissionBriefing, MissionId, MissionTime,
+    Subject, Weather,
+};
+use serde::Deserialize;
+
+use crate::context::{FeatureKind, MapFacts, MapFeature, MissionContext, TrailDensity, Vegetation};
+use crate::mission::{MissionConfig, MissionControl, MissionError};
+use crate::planner::{PlannerConfig, RingDistances, SearchMap};
+
+/// Why a mission could not be set up; names the file and the field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}: {field}: {message}")]
+pub struct SetupError {
+    pub file: String,
+    pub field: String,
+    pub message: String,
+}
+
+/// The `[briefing]` of a scenario file (`knowledge_base/scenarios/missions/*.toml`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BriefingSpec {
+    pub mission: MissionId,
+    pub profile: String,
+    #[serde(default)]
+    pub age_years: Option<u8>,
+    pub description: String,
+    pub lkp: LatLon,
+    pub minutes_since_lkp: f64,
+    pub weather: Weather,
+    pub daylight: Daylight,
+    /// Drones `uav-1` .. `uav-N`.
+    pub drones: u8,
+    pub home: LatLon,
+    pub geofence: Vec<LatLon>,
+}
+
+/// The part of a scenario file the GCS may see. Other top-level keys (the hidden `[truth]`)
+/// are skipped unread.
+#[derive(Debug, Clone, Deserialize)]
+struct ScenarioView {
+    id: String,
+    /// Map file, relative to the scenario file.
+    map: String,
+    briefing: BriefingSpec,
+}
+
+/// Everything the GCS needs to start a mission.
+#[derive(Debug, Clone)]
+pub struct MissionSetup {
+    /// Scenario id, e.g. `lost_girl_bear_lake`.
+    pub scenario: String,
+    pub ctx: MissionContext,
+    pub map: SearchMap,
+    pub map_path: PathBuf,
+    pub rings: RingDistances,
+}
+
+impl MissionSetup {
+    /// Reads a scenario's briefing and its map. `drones` overrides the briefing's count.
+    pub fn from_scenario_file(
+        path: &Path,
+        kb: &KnowledgeBase,
+        drones: Option<usize>,
+    ) -> Result<MissionSetup, SetupError> {
+        let file = path.display().to_string();
+        let bad = |field: &str, message: String| SetupError {
+            file: file.clone(),
+            field: field.into(),
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| bad("file", e.to_string()))?;
+        let view: ScenarioView = toml::from_str(&text).map_err(|e| bad("toml", e.to_string()))?;
+        let map_path = path
+            .parent()
+            .unwrap_or_else(|| Path::new("."))
+            .join(&view.map);
+        let map_text = std::fs::read_to_string(&map_path)
+            .map_err(|e| bad("map", format!("{}: {e}", map_path.display())))?;
+        let map = SearchMap::parse(&map_path.display().to_string(), &map_text)
+            .map_err(|e| bad("map", e.to_string()))?;
+        let n = drones.unwrap_or(usize::from(view.briefing.drones));
+        if n == 0 || n > 64 {
+            return Err(bad("briefing.drones", format!("{n} must be in 1..=64")));
+        }
+        let briefing = briefing(&view.briefing, &map, &view.map, n)
+            .map_err(|(f, m)| bad(&format!("briefing.{f}"), m))?;
+        let ctx = MissionContext {
+            briefing,
+            map: map_facts(&map, &map_text),
+            mission_area: None,
+            zones: Vec::new(),
+            operations: Default::default(),
+            subject_facts: Default::default(),
+        };
+        ctx.validate().map_err(|m| bad("briefing", m))?;
+        let rings = rings(&ctx, &map, kb).map_err(|m| bad("briefing.profile", m))?;
+        Ok(MissionSetup {
+            scenario: view.id,
+            ctx,
+            map,
+            map_path,
+            rings,
+        })
+    }
+
+    /// The mission service core on the embedded defaults (built-in knowledge base,
+    /// deterministic reasoner, embedded belief network).
+    pub fn mission_control(
+        &self,
+        planner: PlannerConfig,
+        cfg: MissionConfig,
+        now: MissionTime,
+    ) -> Result<MissionControl, MissionError> {
+        MissionControl::embedded(
+            self.ctx.clone(),
+            self.map.clone(),
+            self.rings,
+            planner,
+            cfg,
+            now,
+        )
+    }
+}
+
+fn briefing(
+    b: &BriefingSpec,
+    map: &SearchMap,
+    map_ref: &str,
+    drones: usize,
+) -> Result<MissionBriefing, (String, String)> {
+    for (f, p) in [("lkp", &b.lkp), ("home", &b.home)] {
+        if !p.is_valid() {
+            return Err((f.into(), "not a WGS84 position".into()));
+        }
+    }
+    let fence = GeoPolygon::new(b.geofence.clone());
+    fence.check().map_err(|m| ("geofence".to_string(), m))?;
+    let ground = |p: &LatLon| map.elevation_at(*p).unwrap_or(0.0);
+    let (home_alt, lkp_alt) = (ground(&b.home), ground(&b.lkp));
+    let drones = (1..=drones)
+        .map(|i| DroneId::new(format!("uav-{i}")))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| ("drones".to_string(), e.to_string()))?;
+    Ok(MissionBriefing {
+        mission: b.mission.clone(),
+        subject: Subject {
+            profile: b.profile.clone(),
+            age_years: b.age_years,
+            description: b.description.clone(),
+        },
+        lkp: GeoPoint::new(b.lkp.lat, b.lkp.lon, lkp_alt, lkp_alt - home_alt),
+        minutes_since_lkp: b.minutes_since_lkp,
+        weather: b.weather,
+        daylight: b.daylight,
+        map_ref: map_ref.to_owned(),
+        home: GeoPoint::new(b.home.lat, b.home.lon, home_alt, 0.0),
+        drones,
+        geofence: Some(fence),
+    })
+}
+
+fn rings(
+    ctx: &MissionContext,
+    map: &SearchMap,
+    kb: &KnowledgeBase,
+) -> Result<RingDistances, String> {
+    let s = &ctx.briefing.subject;
+    let p = kb
+        .profile(&s.profile)
+        .ok_or_else(|| format!("no profile `{}` in the knowledge base", s.profile))?;
+    RingDistances::from_profile(
+        p,
+        map.eco_region.unwrap_or(cairn_kb::EcoRegion::Any),
+        map.terrain.unwrap_or(cairn_kb::Terrain::Any),
+        s.age_years,
+    )
+    .ok_or_else(|| format!("profile `{}` has no distance ring", s.profile))
+}
+
+/// Feature names in file order per `kind` (the planner's map keeps geometry only).
+fn names(map_text: &str, kind: &str) -> Vec<String> {
+    let v: serde_json::Value = serde_json::from_str(map_text).unwrap_or_default();
+    v["features"]
+        .as_array()
+        .map(|fs| {
+            fs.iter()
+                .filter(|f| f["properties"]["kind"] == kind)
+                .enumerate()
+                .map(|(i, f)| {
+                    f["properties"]["name"]
+                        .as_str()
+                        .map_or_else(|| format!("{kind} {}", i + 1), str::to_owned)
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Map facts for Eq. 1 and the features stage 5 plans over, from the map.
+pub fn map_facts(map: &SearchMap, map_text: &str) -> MapFacts {
+    let name = |kind: &str, i: usize, names: &[String]| {
+        names
+            .get(i)
+            .cloned()
+            .unwrap_or_else(|| format!("{kind} {}", i + 1))
+    };
+    let mut features = Vec::new();
+    let lakes = names(map_text, "lake");
+    for (i, l) in map.lakes.iter().enumerate() {
+        features.push(MapFeature {
+            name: name("lake", i, &lakes),
+            kind: FeatureKind::Water,
+            polygon: Some(l.clone()),
+            line: Vec::new(),
+        });
+    }
+    for (kind, fk, lines) in [
+        ("waterway", FeatureKind::Stream, &map.streams),
+        ("trail", FeatureKind::Trail, &map.trails),
+        ("road", FeatureKind::Road, &map.roads),
+    ] {
+        let n = names(map_text, kind);
+        for (i, l) in lines.iter().enumerate() {
+            features.push(MapFeature {
+                name: name(kind, i, &n),
+                kind: fk,
+                polygon: None,
+                line: l.clone(),
+            });
+        }
+    }
+    for (i, s) in map.structures.iter().enumerate() {
+        let kind = if matches!(s.category.as_str(), "trailhead" | "parking") {
+            FeatureKind::Trailhead
+        } else {
+            FeatureKind::Structure
+        };
+        features.push(MapFeature {
+            name: s
+                .name
+                .clone()
+                .unwrap_or_else(|| format!("structure {}", i + 1)),
+            kind,
+            polygon: None,
+            line: vec![s.location],
+        });
+    }
+    let forest = map_text.contains("\"cover\":\"forest\"");
+    let open = map_text.contains("\"cover\":\"open\"") || map_text.contains("\"cover\":\"shrub\"");
+    MapFacts {
+        terrain: map.terrain.map(|t| match t {
+            cairn_kb::Terrain::Mountainous => crate::context::Terrain::Mountainous,
+            _ => crate::context::Terrain::Hilly,
+        }),
+        vegetation: Some(match (forest, open) {
+            (true, true) => Vegetation::Mixed,
+            (true, false) => Vegetation::Dense,
+            _ => Vegetation::Open,
+        }),
+        water_nearby: Some(!map.lakes.is_empty() || !map.streams.is_empty()),
+        trails: Some(match map.trails.len() {
+            0 => TrailDensity::None,
+            1..=3 => TrailDensity::Some,
+            _ => TrailDensity::Many,
+        }),
+        structures: Some(!map.structures.is_empty()),
+        features,
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_lost_girl_scenario_sets_up_without_reading_the_truth() {
+        let kb = KnowledgeBase::embedded().unwrap();
+        let path = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../knowledge_base/scenarios/missions/lost_girl_bear_lake.toml"
+        ));
+        let s = MissionSetup::from_scenario_file(path, &kb, Some(3)).unwrap();
+        assert_eq!(s.ctx.briefing.drones.len(), 3);
+        assert_eq!(s.ctx.briefing.mission.as_str(), "lost-girl-bear-lake");
+        assert!(
+            s.ctx
+                .map
+                .features
+                .iter()
+                .any(|f| f.name == "Bear Lake" && f.kind == FeatureKind::Water)
+        );
+        assert!(s.rings.p95_m > s.rings.p50_m);
+        let mc = s
+            .mission_control(
+                PlannerConfig::default(),
+                MissionConfig::default(),
+                MissionTime::ZERO,
+            )
+            .unwrap();
+        assert_eq!(mc.active_strategy(), cairn_proto::Strategy::Region);
+        let e = MissionSetup::from_scenario_file(path, &kb, Some(0)).unwrap_err();
+        assert_eq!(e.field, "briefing.drones");
+    }
+}

@@ -1,0 +1,792 @@
+//! The mission runner behind `cairn mission`: one process flies a scenario end to end over
+//! real sockets. It starts
+//! 1. the MQTT broker: embedded rumqttd on loopback ([`cairn_gcs::broker`]), or an external
+//!    one;
+//! 2. the simulator: `cairn_sim::runner::spawn` with N PX4-flavour vehicles at the scenario's
+//!    home (MAVLink 2 over loopback UDP), and the camera feed
+//!    ([`cairn_sim::camera_feed`]) that looks at the scenario world from each vehicle's true
+//!    pose and sends detections to that vehicle's agent over UDP;
+//! 3. N onboard agents: the real tokio shell (`cairn_onboard::shell::spawn`), each on its own
+//!    sockets (MAVLink UDP to its vehicle, MQTT to the broker, the detection feed);
+//! 4. once every agent is online, the GCS: [`cairn_gcs::service::MissionService`] with the
+//!    embedded mission core (deterministic reasoner) and its MQTT shell
+//!    ([`cairn_gcs::shell`]), on a mission clock aligned with the simulator's;
+//!
+//! and flies until the person is found or the time limit passes, sampling the belief and the
+//! vehicles' true paths for the [`report`]. Time everywhere is mission time, `speedup` times
+//! faster than the wall clock.
+
+pub mod report;
+pub mod svg;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use cairn_gcs::mission::{EventKind, MissionConfig, TimelineEvent, UnattendedPolicy};
+use cairn_gcs::planner::PlannerConfig;
+use cairn_gcs::service::{MissionClock, MissionService};
+use cairn_gcs::setup::MissionSetup;
+use cairn_kb::KnowledgeBase;
+use cairn_onboard::config::OnboardConfig;
+use cairn_onboard::shell::{self as agent_shell, AgentHandle};
+use cairn_proto::{ClueId, ClueReport, DroneId, GeoPolygon, LatLon, MissionTime, Strategy};
+use cairn_sim::camera_feed::{self, CameraFeed, CameraFeedConfig, FeedRecord, FeedTarget};
+use cairn_sim::config::{Flavour, HomeConfig};
+use cairn_sim::world::{ScenarioFile, World};
+use cairn_sim::{SimConfig, runner};
+use geo::Contains;
+use serde::Serialize;
+
+/// The scenarios `--scenario` knows by name (files under `knowledge_base/scenarios/missions`).
+pub const SCENARIOS: [(&str, &str); 1] = [("lost-girl", "lost_girl_bear_lake.toml")];
+
+/// Resolves `--scenario`: a known name or a path to a scenario TOML.
+pub fn scenario_path(name: &str) -> Result<PathBuf, String> {
+    if let Some((_, file)) = SCENARIOS.iter().find(|(n, _)| *n == name) {
+        return Ok(Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../knowledge_base/scenarios/missions")
+            .join(file));
+    }
+    let p = PathBuf::from(name);
+    if p.is_file() {
+        Ok(p)
+    } else {
+        Err(format!(
+            "--scenario `{name}`: not a known scenario ({}) nor a file",
+            SCENARIOS.map(|s| s.0).join(", ")
+        ))
+    }
+}
+
+/// Where the MQTT broker is.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BrokerChoice {
+    /// Start rumqttd in this process on a free loopback port.
+    Embedded,
+    External {
+        host: String,
+        port: u16,
+    },
+}
+
+impl BrokerChoice {
+    /// Parses `mqtt://host:port`.
+    pub fn parse(url: &str) -> Result<BrokerChoice, String> {
+        let rest = url
+            .strip_prefix("mqtt://")
+            .ok_or_else(|| format!("--broker `{url}`: expected mqtt://HOST:PORT"))?;
+        let (host, port) = rest
+            .rsplit_once(':')
+            .ok_or_else(|| format!("--broker `{url}`: expected mqtt://HOST:PORT"))?;
+        let port: u16 = port
+            .parse()
+            .map_err(|e| format!("--broker `{url}`: port: {e}"))?;
+        if host.is_empty() || port == 0 {
+            return Err(format!("--broker `{url}`: expected mqtt://HOST:PORT"));
+        }
+        Ok(BrokerChoice::External {
+            host: host.to_owned(),
+            port,
+        })
+    }
+}
+
+/// Fault injection: stop one drone's agent mid-mission (as if its process crashed).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KillPlan {
+    /// Index of the drone (0 = `uav-1`).
+    pub drone: usize,
+    /// Mission time at which its agent stops.
+    pub at: MissionTime,
+}
+
+/// Everything `cairn mission` can set.
+#[derive(Debug, Clone)]
+pub struct MissionOptions {
+    pub scenario: PathBuf,
+    /// Mission seconds per wall second, for the simulator, the agents and the GCS alike.
+    pub speedup: f64,
+    /// Overrides the briefing's number of drones.
+    pub drones: Option<usize>,
+    /// Mission time after which the search stops unsuccessful.
+    pub time_limit: Duration,
+    pub policy: UnattendedPolicy,
+    pub broker: BrokerChoice,
+    /// Seed of the simulator (wind, GPS noise) and the camera model's dice.
+    pub seed: u64,
+    /// Agents' journals and flight logs go under here (`agents/<drone>/`).
+    pub work_dir: PathBuf,
+    pub kill: Option<KillPlan>,
+    /// Wall-clock limit for the agents to come online, seconds.
+    pub startup_timeout_s: f64,
+}
+
+impl MissionOptions {
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.speedup.is_finite() && self.speedup >= 0.1 && self.speedup <= 200.0) {
+            return Err(format!("--speedup {}: must be in [0.1, 200]", self.speedup));
+        }
+        if let Some(n) = self.drones
+            && !(1..=32).contains(&n)
+        {
+            return Err(format!("--drones {n}: must be in 1..=32"));
+        }
+        if self.time_limit.is_zero() {
+            return Err("--time-limit-min: must be > 0".into());
+        }
+        if let UnattendedPolicy::ApproveAfter { after_s } = self.policy
+            && !(after_s.is_finite() && after_s >= 0.0)
+        {
+            return Err(format!("--policy approve-after:{after_s}: must be >= 0"));
+        }
+        Ok(())
+    }
+}
+
+/// Parses `--policy`: `approve-after:SECS` or `wait`.
+pub fn parse_policy(s: &str) -> Result<UnattendedPolicy, String> {
+    if s == "wait" {
+        return Ok(UnattendedPolicy::AlwaysWait);
+    }
+    let secs = s
+        .strip_prefix("approve-after:")
+        .ok_or_else(|| format!("--policy `{s}`: expected approve-after:SECS or wait"))?;
+    let after_s: f64 = secs.parse().map_err(|e| format!("--policy `{s}`: {e}"))?;
+    if !(after_s.is_finite() && after_s >= 0.0) {
+        return Err(format!("--policy `{s}`: seconds must be >= 0"));
+    }
+    Ok(UnattendedPolicy::ApproveAfter { after_s })
+}
+
+/// What the runner tells the terminal as it goes.
+#[derive(Debug, Clone)]
+pub enum Progress {
+    /// A step of the start-up, in words.
+    Starting(String),
+    /// Mission time so far and the limit.
+    Tick {
+        now: MissionTime,
+        limit: MissionTime,
+        found: bool,
+        dominant: Strategy,
+    },
+    /// A key timeline event (clue, decision, approval, strategy switch, drone lost, found).
+    Event(TimelineEvent),
+    /// A fault the runner injected.
+    Injected(String),
+}
+
+/// Whether a timeline event is worth a line on the terminal.
+pub fn is_key_event(e: &TimelineEvent) -> bool {
+    matches!(
+        e.kind,
+        EventKind::ClueReceived { .. }
+            | EventKind::ClueDecision { .. }
+            | EventKind::ApprovalRequested { .. }
+            | EventKind::ApprovalDecided { .. }
+            | EventKind::DroneLost { .. }
+            | EventKind::DroneOnline { .. }
+            | EventKind::TaskReassigned { .. }
+            | EventKind::PersonFound { .. }
+            | EventKind::MissionStarted
+    )
+}
+
+/// One sample of a vehicle's true state.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct PathSample {
+    pub t_s: f64,
+    pub lat: f64,
+    pub lon: f64,
+    pub alt_rel_m: f64,
+    pub battery_pct: f64,
+    pub armed: bool,
+}
+
+/// The belief at one time.
+#[derive(Debug, Clone, Serialize)]
+pub struct BeliefSample {
+    pub t_s: f64,
+    pub revision: u64,
+    pub probabilities: BTreeMap<String, f64>,
+    pub active: Strategy,
+}
+
+/// One drone's side of the mission.
+#[derive(Debug, Clone, Serialize)]
+pub struct DroneOutcome {
+    pub drone: DroneId,
+    /// Clue reports the agent published (its flight logs' `/clues` records).
+    pub clue_reports_sent: u64,
+    /// Failsafes the safety envelope triggered (`/envelope/failsafe` records).
+    pub failsafes: Vec<String>,
+    /// Flight-envelope refusals.
+    pub refusals: u64,
+    pub detections_received: u64,
+    pub detections_rejected: u64,
+    /// Whether the runner stopped this agent on purpose.
+    pub killed: bool,
+    pub flight_logs: Vec<PathBuf>,
+}
+
+/// A clue as the GCS received it, joined with the simulator's ground truth.
+#[derive(Debug, Clone, Serialize)]
+pub struct ClueOutcome {
+    pub clue: ClueId,
+    pub drone: DroneId,
+    pub label: String,
+    pub at_s: f64,
+    /// Library id of what the camera saw (`None`: a false positive).
+    pub object: Option<String>,
+    pub person: bool,
+    /// Ground truth: the object belongs to the lost person.
+    pub truly_relevant: Option<bool>,
+    /// Stage 7's decision and stage 3's relevance at the GCS.
+    pub decision: Option<String>,
+    pub relevance: Option<String>,
+}
+
+/// Where the true paths left the geofence or the altitude limit.
+#[derive(Debug, Clone, Serialize)]
+pub struct EnvelopeBreach {
+    pub drone: DroneId,
+    pub t_s: f64,
+    pub what: String,
+}
+
+/// The whole run.
+#[derive(Debug, Clone, Serialize)]
+pub struct MissionOutcome {
+    pub scenario: String,
+    pub mission: String,
+    pub speedup: f64,
+    pub seed: u64,
+    pub drones: Vec<DroneId>,
+    /// Mission time the GCS started at (the swarm was online).
+    pub started_s: f64,
+    pub ended_s: f64,
+    pub time_limit_s: f64,
+    pub wall_s: f64,
+    /// The accepted person clue and when it was found.
+    pub found: Option<(ClueId, f64)>,
+    pub person_location: LatLon,
+    pub timeline: Vec<TimelineEvent>,
+    pub timeline_markdown: String,
+    pub counts: cairn_gcs::mission::MissionCounts,
+    /// Clue-report copies the GCS saw again (store-and-forward re-sends), de-duplicated.
+    pub clue_duplicates: u64,
+    pub clues: Vec<ClueOutcome>,
+    pub belief: Vec<BeliefSample>,
+    pub paths: BTreeMap<String, Vec<PathSample>>,
+    pub per_drone: Vec<DroneOutcome>,
+    pub breaches: Vec<EnvelopeBreach>,
+    pub feed: Vec<FeedRecord>,
+    pub gcs_shell: cairn_gcs::shell::ShellStats,
+    #[serde(skip)]
+    pub geofence: GeoPolygon,
+    #[serde(skip)]
+    pub map: cairn_gcs::planner::SearchMap,
+    #[serde(skip)]
+    pub lkp: LatLon,
+    #[serde(skip)]
+    pub home: LatLon,
+    #[serde(skip)]
+    pub objects: Vec<(String, LatLon, bool)>,
+}
+
+impl MissionOutcome {
+    pub fn succeeded(&self) -> bool {
+        self.found.is_some()
+    }
+}
+
+/// A port offset for the simulator's consecutive UDP ports, unlikely to clash.
+fn sim_port_offset() -> u16 {
+    let p = crate::free_port();
+    2000 + (p % 20000)
+}
+
+fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .map(|a| a.port())
+        .unwrap_or(17600)
+}
+
+/// The largest distance from home to the geofence, metres: the envelope's range limit.
+fn fence_range_m(home: LatLon, fence: &GeoPolygon) -> f64 {
+    fence
+        .exterior
+        .iter()
+        .map(|p| home.distance_m(p))
+        .fold(0.0, f64::max)
+}
+
+struct RunningAgent {
+    drone: DroneId,
+    handle: AgentHandle,
+    task: Option<tokio::task::JoinHandle<Result<(), agent_shell::ShellError>>>,
+    log_dir: PathBuf,
+    killed: bool,
+}
+
+/// Flies the mission. `progress` is called from the runner's task for every update.
+pub async fn fly(
+    opts: MissionOptions,
+    mut progress: impl FnMut(Progress),
+) -> anyhow::Result<MissionOutcome> {
+    opts.validate().map_err(anyhow::Error::msg)?;
+    let wall_start = Instant::now();
+    let kb = KnowledgeBase::embedded()?;
+    // The GCS's view: briefing and map only.
+    let setup = MissionSetup::from_scenario_file(&opts.scenario, &kb, opts.drones)?;
+    // The simulator's view: the same file, with the hidden truth.
+    let (scenario, map_data) = ScenarioFile::load(&opts.scenario, &kb)?;
+    let world = Arc::new(World::with_truth(map_data, &scenario.truth, &kb)?);
+    let drones = setup.ctx.briefing.drones.clone();
+    let n = drones.len();
+    let home = setup.ctx.briefing.home;
+    let fence = setup
+        .ctx
+        .briefing
+        .geofence
+        .clone()
+        .ok_or_else(|| anyhow::anyhow!("the scenario has no geofence"))?;
+    progress(Progress::Starting(format!(
+        "{}: {} drones, speed-up {}x, seed {}",
+        setup.scenario, n, opts.speedup, opts.seed
+    )));
+
+    // 1. Broker.
+    let (mqtt_host, mqtt_port) = match &opts.broker {
+        BrokerChoice::Embedded => {
+            let port = crate::free_port();
+            let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+            if !cairn_gcs::broker::spawn(addr, Duration::from_secs(10)) {
+                anyhow::bail!("the embedded MQTT broker did not start on {addr}");
+            }
+            progress(Progress::Starting(format!(
+                "embedded MQTT broker on {addr}"
+            )));
+            ("127.0.0.1".to_string(), port)
+        }
+        BrokerChoice::External { host, port } => (host.clone(), *port),
+    };
+
+    // 2. Simulator at the scenario's home, and the camera feed.
+    let offset = sim_port_offset();
+    let mut sc = SimConfig {
+        vehicles: n,
+        flavour: Flavour::Px4,
+        home: HomeConfig {
+            lat: home.lat,
+            lon: home.lon,
+            alt_amsl_m: home.alt_amsl_m,
+        },
+        spacing_m: 4.0,
+        speedup: opts.speedup,
+        seed: opts.seed,
+        ..SimConfig::default()
+    };
+    sc.wind.speed_mps = setup.ctx.briefing.weather.wind_speed_m_s;
+    sc.wind.from_deg = setup.ctx.briefing.weather.wind_from_deg;
+    // Sped up, every stream costs `speedup` times more wall-clock work: keep the rates to what
+    // the mission needs (position 4 Hz, the rest about 1 Hz, all in mission time).
+    let t = &mut sc.telemetry;
+    t.global_position_int_hz = 4.0;
+    t.local_position_ned_hz = 1.0;
+    t.attitude_hz = 2.0;
+    t.gps_raw_int_hz = 1.0;
+    t.vfr_hud_hz = 1.0;
+    t.sys_status_hz = 1.0;
+    t.extended_sys_state_hz = 1.0;
+    sc.ports.port_offset = offset;
+    sc.ports.px4_gcs_link = false;
+    let sim = Arc::new(runner::spawn(sc)?);
+    // Timeouts are mission time; sped up, a scheduling hiccup of a loaded machine would look
+    // like a lost link. Scale them so they stay at least this long in wall time (the
+    // operator sets these parameters on a real vehicle too).
+    let slack = |mission_s: f64, wall_s: f64| mission_s.max(wall_s * opts.speedup);
+    let of_loss = slack(1.0, 0.5);
+    sim.with_swarm(|s| {
+        for v in s.vehicles_mut() {
+            v.params.set("COM_OF_LOSS_T", of_loss);
+        }
+    });
+    let endpoints = sim.endpoints().to_vec();
+    let feed_ports: Vec<u16> = (0..n).map(|_| free_udp_port()).collect();
+    let targets = drones
+        .iter()
+        .enumerate()
+        .map(|(i, d)| FeedTarget {
+            vehicle: i,
+            drone: d.clone(),
+            addr: std::net::SocketAddr::from(([127, 0, 0, 1], feed_ports[i])),
+        })
+        .collect();
+    let feed_cfg = CameraFeedConfig {
+        seed: opts.seed,
+        ..CameraFeedConfig::default()
+    };
+    let feed = CameraFeed::new(feed_cfg, world.clone(), targets).map_err(anyhow::Error::msg)?;
+    let sim_for_feed = sim.clone();
+    let feed = camera_feed::spawn(feed, move || (sim_for_feed.now(), sim_for_feed.truths()))?;
+    progress(Progress::Starting(format!(
+        "simulator: {n} PX4 vehicles on UDP {}..{}",
+        endpoints
+            .first()
+            .map_or(0, |e| e.udp_local.map_or(0, |a| a.port())),
+        endpoints
+            .last()
+            .map_or(0, |e| e.udp_local.map_or(0, |a| a.port()))
+    )));
+
+    // 3. Agents, each with a fresh journal (an old one would replay another run's clues).
+    let agents_dir = opts.work_dir.join("agents");
+    if agents_dir.exists() {
+        std::fs::remove_dir_all(&agents_dir)?;
+    }
+    let planner_cfg = PlannerConfig::default();
+    let range = fence_range_m(home.latlon(), &fence) + 200.0;
+    let mut agents = Vec::new();
+    for (i, d) in drones.iter().enumerate() {
+        let dir = opts.work_dir.join("agents").join(d.as_str());
+        let mut cfg = OnboardConfig::new(d.clone(), setup.ctx.briefing.mission.clone());
+        cfg.autopilot.url = match endpoints.get(i).and_then(|e| e.udp_remote) {
+            Some(a) => format!("udpin:127.0.0.1:{}", a.port()),
+            None => anyhow::bail!("vehicle {i} has no UDP endpoint"),
+        };
+        cfg.autopilot.system_id = endpoints.get(i).map_or(1, |e| e.system_id);
+        cfg.gcs.host = mqtt_host.clone();
+        cfg.gcs.port = mqtt_port;
+        cfg.gcs.outbox_dir = dir.join("outbox");
+        cfg.log.dir = dir.join("logs");
+        cfg.clock_speedup = opts.speedup;
+        cfg.autopilot.telemetry_rate_hz = 4.0;
+        cfg.autopilot.heartbeat_timeout_s = slack(3.0, 1.0);
+        cfg.autopilot.command_timeout_s = slack(1.0, 0.5);
+        cfg.gcs.resend_after_s = slack(5.0, 1.0);
+        cfg.gcs.link_loss.continue_s = slack(30.0, 3.0);
+        cfg.safety.inclusion = vec![fence.clone()];
+        cfg.safety.max_range_m = range;
+        cfg.flight.takeoff_alt_m = planner_cfg.altitude_rel_m;
+        cfg.flight.return_alt_m = planner_cfg.altitude_rel_m;
+        cfg.detections.sim_feed = Some(format!("udp:127.0.0.1:{}", feed_ports[i]));
+        cfg.validate()?;
+        let (handle, task) = agent_shell::spawn(cfg)?;
+        agents.push(RunningAgent {
+            drone: d.clone(),
+            handle,
+            task: Some(task),
+            log_dir: dir.join("logs"),
+            killed: false,
+        });
+    }
+    let deadline = Instant::now() + Duration::from_secs_f64(opts.startup_timeout_s);
+    loop {
+        let ready = agents
+            .iter()
+            .filter(|a| {
+                a.handle.status().is_some_and(|s| {
+                    s.mqtt_connected && s.mavlink_link_up && s.vehicle.home.is_some()
+                })
+            })
+            .count();
+        if ready == n {
+            break;
+        }
+        if Instant::now() > deadline {
+            anyhow::bail!(
+                "only {ready} of {n} agents came online (MQTT + MAVLink + home) within {} s",
+                opts.startup_timeout_s
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // Subscriptions follow the CONNACK; give them a moment before the first tasks go out.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    progress(Progress::Starting(format!(
+        "{n} agents online (MQTT {mqtt_host}:{mqtt_port}, detections on UDP {}..)",
+        feed_ports.first().copied().unwrap_or(0)
+    )));
+
+    // 4. GCS, on the simulator's clock.
+    let start = sim.now();
+    let mission_cfg = MissionConfig {
+        unattended: opts.policy,
+        drone_timeout_s: slack(30.0, 3.0),
+        ..MissionConfig::default()
+    };
+    let mc = setup.mission_control(planner_cfg, mission_cfg, start)?;
+    let service = MissionService::new(mc, MissionClock::new(opts.speedup, start));
+    let shell = cairn_gcs::shell::spawn(
+        service.clone(),
+        cairn_gcs::shell::MqttConfig {
+            host: mqtt_host.clone(),
+            port: mqtt_port,
+            client_id: format!("cairn-gcs-{}", std::process::id()),
+            ..Default::default()
+        },
+    )
+    .map_err(anyhow::Error::msg)?;
+
+    // 5. Fly.
+    let limit = start + opts.time_limit;
+    let fence_geo = fence.to_geo();
+    let max_alt = cairn_onboard::safety::SafetyConfig::default().max_alt_rel_m;
+    let mut paths: BTreeMap<String, Vec<PathSample>> = BTreeMap::new();
+    let mut belief = Vec::new();
+    let mut breaches = Vec::new();
+    let mut shown = 0usize;
+    let mut last_rev = None;
+    let mut last_path = MissionTime::ZERO;
+    let mut found_at: Option<MissionTime> = None;
+    loop {
+        let now = sim.now();
+        if let Some(k) = opts.kill
+            && now >= k.at
+            && let Some(a) = agents.get_mut(k.drone)
+            && !a.killed
+        {
+            // A crash: the task dies with no goodbye; the GCS must notice the silence.
+            if let Some(t) = a.task.take() {
+                t.abort();
+            }
+            a.killed = true;
+            progress(Progress::Injected(format!(
+                "{}: agent killed at {:.0} s",
+                a.drone,
+                now.as_secs_f64()
+            )));
+        }
+        let (events, rev, dist, active, found) = service.read(|mc| {
+            (
+                mc.timeline()[shown.min(mc.timeline().len())..].to_vec(),
+                mc.belief().revision(),
+                *mc.belief().distribution(),
+                mc.active_strategy(),
+                mc.found().cloned(),
+            )
+        });
+        shown += events.len();
+        for e in events {
+            if is_key_event(&e) {
+                progress(Progress::Event(e));
+            }
+        }
+        if last_rev != Some(rev) {
+            last_rev = Some(rev);
+            belief.push(BeliefSample {
+                t_s: now.as_secs_f64(),
+                revision: rev,
+                probabilities: dist
+                    .iter()
+                    .map(|(s, v)| (s.as_str().to_string(), v))
+                    .collect(),
+                active,
+            });
+        }
+        if now.since(last_path) >= Duration::from_secs(2) || last_path == MissionTime::ZERO {
+            last_path = now;
+            for (i, t) in sim.truths().iter().enumerate() {
+                let Some(d) = drones.get(i) else { continue };
+                let p = t.position;
+                paths.entry(d.to_string()).or_default().push(PathSample {
+                    t_s: now.as_secs_f64(),
+                    lat: p.lat,
+                    lon: p.lon,
+                    alt_rel_m: p.alt_rel_m,
+                    battery_pct: t.battery_pct,
+                    armed: t.armed,
+                });
+                if t.armed && !fence_geo.contains(&p.latlon().to_geo()) {
+                    breaches.push(EnvelopeBreach {
+                        drone: d.clone(),
+                        t_s: now.as_secs_f64(),
+                        what: format!("outside the geofence at {:.6},{:.6}", p.lat, p.lon),
+                    });
+                }
+                if p.alt_rel_m > max_alt + 5.0 {
+                    breaches.push(EnvelopeBreach {
+                        drone: d.clone(),
+                        t_s: now.as_secs_f64(),
+                        what: format!("{:.0} m above home (limit {max_alt:.0} m)", p.alt_rel_m),
+                    });
+                }
+            }
+        }
+        progress(Progress::Tick {
+            now,
+            limit,
+            found: found.is_some(),
+            dominant: dist.argmax(),
+        });
+        if found.is_some() && found_at.is_none() {
+            found_at = Some(now);
+        }
+        // After a find, let acknowledgements and the last reports settle (5 s mission time).
+        if let Some(f) = found_at
+            && now.since(f) >= Duration::from_secs(5)
+        {
+            break;
+        }
+        if now >= limit {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let ended = sim.now();
+    // Every reliable record acknowledged (or 10 s wall), so nothing reported is cut off.
+    let drain_until = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < drain_until
+        && agents
+            .iter()
+            .filter(|a| !a.killed)
+            .any(|a| a.handle.status().is_some_and(|s| s.outbox_len > 0))
+    {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+
+    // 6. Wind down: agents first (they close their flight logs), then the GCS and the sim.
+    let mut agent_status = Vec::new();
+    for a in &mut agents {
+        agent_status.push(a.handle.status());
+        if !a.killed {
+            a.handle.shutdown();
+        }
+    }
+    for a in &mut agents {
+        if let Some(t) = a.task.take() {
+            let _ = tokio::time::timeout(Duration::from_secs(5), t).await;
+        }
+    }
+    let gcs_shell = shell.stats();
+    shell.shutdown().await;
+    let feed_records = feed.records();
+    feed.stop();
+    drop(sim);
+
+    // 7. Outcome.
+    let (timeline, timeline_markdown, counts, received) = service.read(|mc| {
+        (
+            mc.timeline().to_vec(),
+            mc.timeline_markdown(),
+            mc.counts(),
+            mc.clues().clone(),
+        )
+    });
+    let clue_duplicates = timeline
+        .iter()
+        .filter(|e| matches!(e.kind, EventKind::Duplicate { .. }))
+        .count() as u64;
+    let found = timeline.iter().find_map(|e| match &e.kind {
+        EventKind::PersonFound { clue, .. } => Some((clue.clone(), e.at.as_secs_f64())),
+        _ => None,
+    });
+    let clues = clue_outcomes(&received, &timeline, &feed_records);
+    let mut per_drone = Vec::new();
+    for (a, st) in agents.iter().zip(agent_status) {
+        per_drone.push(drone_outcome(a, st));
+    }
+    let objects = world
+        .objects()
+        .iter()
+        .map(|o| {
+            (
+                o.clue_id.clone(),
+                o.position,
+                matches!(o.kind, cairn_sim::world::WorldObjectKind::Person),
+            )
+        })
+        .collect();
+    Ok(MissionOutcome {
+        scenario: setup.scenario.clone(),
+        mission: setup.ctx.briefing.mission.to_string(),
+        speedup: opts.speedup,
+        seed: opts.seed,
+        drones,
+        started_s: start.as_secs_f64(),
+        ended_s: ended.as_secs_f64(),
+        time_limit_s: opts.time_limit.as_secs_f64(),
+        wall_s: wall_start.elapsed().as_secs_f64(),
+        found,
+        person_location: scenario.truth.final_location,
+        timeline,
+        timeline_markdown,
+        counts,
+        clue_duplicates,
+        clues,
+        belief,
+        paths,
+        per_drone,
+        breaches,
+        feed: feed_records,
+        gcs_shell,
+        geofence: fence,
+        map: setup.map.clone(),
+        lkp: setup.ctx.briefing.lkp.latlon(),
+        home: home.latlon(),
+        objects,
+    })
+}
+
+fn clue_outcomes(
+    received: &BTreeMap<ClueId, ClueReport>,
+    timeline: &[TimelineEvent],
+    feed: &[FeedRecord],
+) -> Vec<ClueOutcome> {
+    received
+        .values()
+        .map(|c| {
+            let truth = feed.iter().find(|r| r.clue == c.clue);
+            let decision = timeline.iter().find_map(|e| match &e.kind {
+                EventKind::ClueDecision {
+                    clue,
+                    decision,
+                    relevance,
+                    ..
+                } if clue == &c.clue => Some((format!("{decision:?}"), relevance.to_string())),
+                _ => None,
+            });
+            ClueOutcome {
+                clue: c.clue.clone(),
+                drone: c.drone.clone(),
+                label: c.label.clone(),
+                at_s: c.detected_at.as_secs_f64(),
+                object: truth.and_then(|t| t.object.clone()),
+                person: truth.is_some_and(|t| t.person),
+                truly_relevant: truth.and_then(|t| t.relevant),
+                decision: decision.as_ref().map(|d| d.0.clone()),
+                relevance: decision.map(|d| d.1),
+            }
+        })
+        .collect()
+}
+
+fn drone_outcome(a: &RunningAgent, st: Option<agent_shell::AgentStatus>) -> DroneOutcome {
+    let mut logs: Vec<PathBuf> = std::fs::read_dir(&a.log_dir)
+        .map(|d| d.filter_map(|e| e.ok()).map(|e| e.path()).collect())
+        .unwrap_or_default();
+    logs.sort();
+    let (mut sent, mut failsafes, mut refusals) = (0, Vec::new(), 0);
+    for p in &logs {
+        // A killed agent's last file has no footer; read what the stream holds.
+        if let Ok(s) = cairn_onboard::flight_log::summarize(p) {
+            sent += s.per_topic.get("/clues").copied().unwrap_or(0);
+            failsafes.extend(s.failsafes);
+            refusals += s.refusals.len() as u64;
+        }
+    }
+    DroneOutcome {
+        drone: a.drone.clone(),
+        clue_reports_sent: sent,
+        failsafes,
+        refusals,
+        detections_received: st.as_ref().map_or(0, |s| s.detections.received),
+        detections_rejected: st.as_ref().map_or(0, |s| s.detections.rejected),
+        killed: a.killed,
+        flight_logs: logs,
+    }
+}

@@ -1,0 +1,262 @@
+//! The paper's lost-girl mission end to end over real sockets (`cairn mission` in process):
+//! embedded rumqttd, the GCS service and MQTT shell, the simulator's PX4 vehicles over UDP,
+//! the camera feed over UDP, and one onboard agent shell per drone, sped up. Assertions are
+//! on mission time and on what the components recorded, never on wall-clock time.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a panic is a test failure
+
+use std::time::Duration;
+
+use cairn_gcs::mission::{EventKind, UnattendedPolicy};
+use cairn_proto::{MissionTime, Strategy, Verdict};
+use cairn_tests::mission::{self, BrokerChoice, KillPlan, MissionOptions, MissionOutcome};
+
+const SPEEDUP: f64 = 20.0;
+
+fn options(dir: &std::path::Path) -> MissionOptions {
+    MissionOptions {
+        scenario: mission::scenario_path("lost-girl").unwrap(),
+        speedup: SPEEDUP,
+        drones: None,
+        time_limit: Duration::from_secs(60 * 60),
+        policy: UnattendedPolicy::ApproveAfter { after_s: 30.0 },
+        broker: BrokerChoice::Embedded,
+        seed: 1,
+        work_dir: dir.to_path_buf(),
+        kill: None,
+        startup_timeout_s: 90.0,
+    }
+}
+
+/// Socket missions run one at a time (CI has 2 cores).
+fn fly(opts: MissionOptions) -> MissionOutcome {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .try_init();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let o = rt
+        .block_on(mission::fly(opts, |_| {}))
+        .expect("the mission runs");
+    // Keep the evidence next to the test's temp dir for a failing run.
+    eprintln!(
+        "found {:?} after {:.0} mission s ({:.0} s wall); counts {:?}",
+        o.found,
+        o.ended_s - o.started_s,
+        o.wall_s,
+        o.counts
+    );
+    o
+}
+
+fn decisions_for<'a>(o: &'a MissionOutcome, object: &str) -> Vec<&'a str> {
+    o.clues
+        .iter()
+        .filter(|c| c.object.as_deref() == Some(object))
+        .map(|c| c.decision.as_deref().unwrap_or("none"))
+        .collect()
+}
+
+/// Every clue report the agents published reached the GCS exactly once: the GCS's distinct
+/// clues equal the reports sent, and re-sent copies were counted as duplicates, not clues.
+fn assert_exactly_once(o: &MissionOutcome, only_live: bool) {
+    let sent: u64 = o
+        .per_drone
+        .iter()
+        .filter(|d| !(only_live && d.killed))
+        .map(|d| d.clue_reports_sent)
+        .sum();
+    let received = o
+        .clues
+        .iter()
+        .filter(|c| !(only_live && o.per_drone.iter().any(|d| d.killed && d.drone == c.drone)))
+        .count() as u64;
+    assert!(sent > 0, "no clue was reported at all");
+    assert_eq!(sent, received, "clue reports sent vs distinct at the GCS");
+    assert_eq!(o.counts.clues, o.clues.len() as u64);
+    for c in &o.clues {
+        assert!(
+            o.feed.iter().any(|r| r.clue == c.clue),
+            "clue {} at the GCS was never detected by the camera model",
+            c.clue
+        );
+    }
+}
+
+fn assert_safe(o: &MissionOutcome) {
+    assert!(
+        o.breaches.is_empty(),
+        "true-path breaches: {:?}",
+        o.breaches
+    );
+    for d in &o.per_drone {
+        assert!(
+            d.failsafes.is_empty(),
+            "{} failsafes: {:?}",
+            d.drone,
+            d.failsafes
+        );
+        assert_eq!(d.detections_rejected, 0, "{}: detections refused", d.drone);
+    }
+}
+
+#[test]
+fn lost_girl_is_found_over_real_sockets() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = fly(options(dir.path()));
+    mission::report::write(&o, &dir.path().join("report")).unwrap();
+
+    // 1. Found, by a camera detection of the person (ground truth), within the limit.
+    let (clue, _) = o.found.clone().expect("the person is found");
+    let c = o.clues.iter().find(|c| c.clue == clue).unwrap();
+    assert!(
+        c.person,
+        "the accepted person clue is really the person: {c:?}"
+    );
+
+    // 2. Region → Waterways happened through an approval answered by the unattended policy.
+    let switch = o.timeline.iter().find_map(|e| match &e.kind {
+        EventKind::ClueDecision {
+            clue,
+            strategy,
+            decision,
+            ..
+        } if *strategy == Strategy::Waterways
+            && matches!(
+                decision,
+                cairn_gcs::guardrails::DecisionKind::AskHuman
+                    | cairn_gcs::guardrails::DecisionKind::Queue
+            ) =>
+        {
+            Some(clue.clone())
+        }
+        _ => None,
+    });
+    let switch_clue = switch.expect("a clue asked the human to switch to Waterways");
+    let approval = o
+        .timeline
+        .iter()
+        .find_map(|e| match &e.kind {
+            EventKind::ApprovalRequested { approval, clue }
+                if clue.as_ref() == Some(&switch_clue) =>
+            {
+                Some(approval.clone())
+            }
+            _ => None,
+        })
+        .expect("an approval was requested for it");
+    let decided = o
+        .timeline
+        .iter()
+        .find(
+            |e| matches!(&e.kind, EventKind::ApprovalDecided { approval: a, .. } if *a == approval),
+        )
+        .expect("the approval was decided");
+    match &decided.kind {
+        EventKind::ApprovalDecided {
+            verdict, operator, ..
+        } => {
+            assert_eq!(*verdict, Verdict::Approve);
+            assert_eq!(
+                operator, "unattended-policy",
+                "recorded as the policy's decision"
+            );
+        }
+        _ => unreachable!(),
+    }
+    assert!(
+        decided.rationale.contains("unattended"),
+        "{}",
+        decided.rationale
+    );
+    let t = decided.at.as_secs_f64();
+    let before = o.belief.iter().rev().find(|b| b.t_s < t - 1e-3);
+    let after = o.belief.iter().find(|b| b.t_s >= t);
+    assert_eq!(
+        before.map(|b| b.active),
+        Some(Strategy::Region),
+        "{:?}",
+        o.belief
+    );
+    assert_eq!(
+        after.map(|b| b.active),
+        Some(Strategy::Waterways),
+        "{:?}",
+        o.belief
+    );
+    assert!(o.counts.unattended_decisions >= 1);
+
+    // 3. The doll relevant; spectacles, boots, bicycle not (each one the drones saw).
+    let doll = decisions_for(&o, "doll");
+    assert!(
+        !doll.is_empty(),
+        "the doll was seen and reported: {:?}",
+        o.clues
+    );
+    assert!(doll.iter().all(|d| *d != "Ignore"), "doll: {doll:?}");
+    let mut judged = 0;
+    for irrelevant in ["spectacles", "old_adult_boots", "bicycle_adult"] {
+        let d = decisions_for(&o, irrelevant);
+        assert!(d.iter().all(|d| *d == "Ignore"), "{irrelevant}: {d:?}");
+        judged += usize::from(!d.is_empty());
+    }
+    assert!(
+        judged >= 1,
+        "none of the irrelevant clues was seen: {:?}",
+        o.clues
+    );
+
+    // 4. Safety envelope: nothing outside the fence or above the ceiling, no failsafe.
+    assert_safe(&o);
+
+    // 5. Every clue reported reached the GCS exactly once.
+    assert_exactly_once(&o, false);
+    assert_eq!(
+        o.gcs_shell.rejected, 0,
+        "{:?}",
+        o.gcs_shell.recent_rejections
+    );
+}
+
+#[test]
+fn a_killed_drone_is_marked_lost_its_tasks_move_and_the_girl_is_still_found() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut opts = options(dir.path());
+    // uav-2 crashes (its agent task dies without a goodbye) two minutes into the search.
+    opts.kill = Some(KillPlan {
+        drone: 1,
+        at: MissionTime::from_secs_f64(150.0),
+    });
+    let o = fly(opts);
+    let lost = o
+        .timeline
+        .iter()
+        .find(|e| matches!(&e.kind, EventKind::DroneLost { drone } if drone.as_str() == "uav-2"))
+        .expect("uav-2 is marked lost");
+    assert!(lost.at.as_secs_f64() >= 150.0);
+    let moved: Vec<_> = o
+        .timeline
+        .iter()
+        .filter(|e| matches!(&e.kind, EventKind::TaskReassigned { from, .. } if from.as_str() == "uav-2"))
+        .collect();
+    assert!(!moved.is_empty(), "uav-2's task went back to the queue");
+    // Something was assigned after the loss, to other drones only.
+    let later: Vec<_> = o
+        .timeline
+        .iter()
+        .filter(|e| e.at >= lost.at)
+        .filter_map(|e| match &e.kind {
+            EventKind::TaskAssigned { drone, .. } => Some(drone.as_str().to_owned()),
+            _ => None,
+        })
+        .collect();
+    assert!(!later.is_empty(), "tasks were reassigned after the loss");
+    assert!(later.iter().all(|d| d != "uav-2"), "{later:?}");
+    assert!(o.found.is_some(), "the mission still succeeds");
+    assert_exactly_once(&o, true);
+}
