@@ -58,6 +58,9 @@ pub struct OnboardConfig {
     /// `[detections]`: simulated detections over UDP (SITL); off by default.
     #[serde(default)]
     pub detections: crate::detections::DetectionsConfig,
+    /// `[perception]`: the onboard detector, geolocation and clue tracking; off by default.
+    #[serde(default)]
+    pub perception: crate::perception::PerceptionConfig,
     /// Mission-clock speed relative to the monotonic clock (1.0 in flight). Only for a
     /// sped-up simulator, which must run at the same factor.
     #[serde(default = "one")]
@@ -247,6 +250,7 @@ impl OnboardConfig {
             log: LogConfig::default(),
             planner: LocalPlannerConfig::default(),
             detections: Default::default(),
+            perception: Default::default(),
             clock_speedup: 1.0,
         }
     }
@@ -311,6 +315,9 @@ impl OnboardConfig {
         positive("flight.return_alt_m", f.return_alt_m)?;
         self.detections
             .validate()
+            .map_err(|(field, reason)| ConfigError::Field { field, reason })?;
+        self.perception
+            .validate_field()
             .map_err(|(field, reason)| ConfigError::Field { field, reason })?;
         self.planner
             .validate("planner")

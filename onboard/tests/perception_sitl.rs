@@ -250,7 +250,7 @@ fn flying_past_the_person_gives_one_located_report() {
         MissionTime::ZERO,
         cairn_proto::Message::ClueReport(r.clone()),
     );
-    let bytes = cairn_proto::encode(&env).unwrap();
+    let bytes = cairn_proto::encode(&env);
     assert!(cairn_proto::decode(&bytes).is_ok());
 }
 

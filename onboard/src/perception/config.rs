@@ -130,6 +130,14 @@ impl Default for PerceptionConfig {
 }
 
 impl PerceptionConfig {
+    /// [`Self::validate`] split into (field, reason), as `OnboardConfig::validate` reports it.
+    pub fn validate_field(&self) -> Result<(), (String, String)> {
+        self.validate().map_err(|e| match e.split_once(": ") {
+            Some((f, r)) => (f.to_owned(), r.to_owned()),
+            None => ("perception".to_owned(), e),
+        })
+    }
+
     /// Checks every field; the error names it (`perception.<field>`).
     pub fn validate(&self) -> Result<(), String> {
         if self.enabled && self.model_path.is_none() {

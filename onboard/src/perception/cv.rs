@@ -1,6 +1,7 @@
 //! OpenCV glue (the `opencv` feature): `Mat` ↔ [`Image`], `imgproc` letterbox, `imgcodecs`
 //! decoding.
 
+use opencv::boxed_ref::BoxedRef;
 use opencv::core::{self, Mat, Scalar, Size};
 use opencv::prelude::*;
 use opencv::{imgcodecs, imgproc};
@@ -33,7 +34,7 @@ pub fn mat_to_image(m: &Mat) -> Result<Image, PerceptionError> {
 /// Runs `f` on a borrowed `CV_8UC3` view of the image (no copy).
 fn with_mat<T>(
     img: &Image,
-    f: impl FnOnce(&Mat) -> Result<T, opencv::Error>,
+    f: impl FnOnce(&BoxedRef<'_, Mat>) -> Result<T, opencv::Error>,
 ) -> Result<T, PerceptionError> {
     let flat = Mat::new_rows_cols_with_data(img.height() as i32, img.width() as i32 * 3, img.data())
         .map_err(cv_err)?;
@@ -44,9 +45,13 @@ fn with_mat<T>(
 /// Letterbox with `imgproc::resize` (INTER_LINEAR) and `copyMakeBorder`, as Ultralytics does.
 pub fn letterbox(img: &Image, lb: &Letterbox) -> Result<Image, PerceptionError> {
     let out = with_mat(img, |src| {
-        let mut resized = Mat::default();
-        let src_size = (img.width(), img.height());
-        let r: &Mat = if src_size != lb.resized {
+        let (left, top) = (lb.pad.0 as i32, lb.pad.1 as i32);
+        let right = lb.size as i32 - lb.resized.0 as i32 - left;
+        let bottom = lb.size as i32 - lb.resized.1 as i32 - top;
+        let grey = Scalar::all(PAD_VALUE as f64);
+        let mut out = Mat::default();
+        if (img.width(), img.height()) != lb.resized {
+            let mut resized = Mat::default();
             imgproc::resize(
                 src,
                 &mut resized,
@@ -55,24 +60,28 @@ pub fn letterbox(img: &Image, lb: &Letterbox) -> Result<Image, PerceptionError> 
                 0.0,
                 imgproc::INTER_LINEAR,
             )?;
-            &resized
+            core::copy_make_border(
+                &resized,
+                &mut out,
+                top,
+                bottom,
+                left,
+                right,
+                core::BORDER_CONSTANT,
+                grey,
+            )?;
         } else {
-            src
-        };
-        let (left, top) = (lb.pad.0 as i32, lb.pad.1 as i32);
-        let right = lb.size as i32 - lb.resized.0 as i32 - left;
-        let bottom = lb.size as i32 - lb.resized.1 as i32 - top;
-        let mut out = Mat::default();
-        core::copy_make_border(
-            r,
-            &mut out,
-            top,
-            bottom,
-            left,
-            right,
-            core::BORDER_CONSTANT,
-            Scalar::all(PAD_VALUE as f64),
-        )?;
+            core::copy_make_border(
+                src,
+                &mut out,
+                top,
+                bottom,
+                left,
+                right,
+                core::BORDER_CONSTANT,
+                grey,
+            )?;
+        }
         Ok(out)
     })?;
     mat_to_image(&out)

@@ -136,7 +136,7 @@ impl VideoSource {
                 format!("/dev/video{i}"),
             ),
             VideoInput::File(p) => (
-                videoio::VideoCapture::from_file(&p.to_string_lossy(), videoio::CAP_ANY)
+                videoio::VideoCapture::from_file(p.as_os_str(), videoio::CAP_ANY)
                     .map_err(err)?,
                 p.display().to_string(),
             ),
