@@ -8,16 +8,19 @@
 //! - [`model`]: [`World`], the map indexed for fast queries (elevation, canopy, water, nearest
 //!   trail) plus the objects placed in it.
 //! - [`camera`]: [`CameraModel`], which objects a drone's camera sees and with what confidence.
+//! - [`render`]: [`Renderer`], the simulated camera image at a drone's pose (for the real detector).
 //! - [`generator`]: [`generator::generate`], seeded random missions after the paper's method.
 
 pub mod camera;
 pub mod generator;
 pub mod map;
 pub mod model;
+pub mod render;
 pub mod scenario;
 
 pub use camera::{CameraModel, CameraPose, CameraSpec, Detection, DetectionSource, InView};
 pub use generator::{GeneratedMission, GeneratorConfig, MissionGenerator};
 pub use map::{Cover, ElevationGrid, MapData, MapError, MapFeature, StructureCategory};
 pub use model::{World, WorldError, WorldObject, WorldObjectKind};
+pub use render::{Renderer, Sprite};
 pub use scenario::{ClueTruth, GroundTruth, ScenarioError, ScenarioFile, TrajectoryPoint};
