@@ -10,6 +10,7 @@
 //! | [`guardrails`] | Sec. 4.1, stage 7 | belief entropy (Table 2), cost-benefit, the [`guardrails::Decision`] |
 //! | [`scenario`] | Sec. 4.1 | clue reports for the knowledge base's scenarios (tests, examples, replays) |
 //! | [`service`] | — | the running mission shared by the MQTT shell and the oversight HTTP API |
+//! | [`oversight`] | Sec. 4.1 (human on the loop) | the HTTP API, sign-in, audit log and operator console |
 //! | [`setup`] | Sec. 2.1 | a mission from a scenario file's briefing and map |
 //! | [`shell`] | — | the MQTT shell (rumqttc) around the service |
 //! | [`broker`] | — | the embedded MQTT broker (rumqttd) |
@@ -24,6 +25,7 @@ pub mod broker;
 pub mod context;
 pub mod guardrails;
 pub mod mission;
+pub mod oversight;
 pub mod pipeline;
 pub mod planner;
 pub mod reasoner;

@@ -21,13 +21,13 @@ use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use cairn_proto::topics::{self, Channel};
 use cairn_proto::{
     Ack, Alert, ApprovalId, ApprovalRequest, ApprovalSubject, ClueId, ClueReport, DroneId,
-    Envelope, GeoPolygon, Message, MessageId, MissionTime, NodeId, OperatorDecision, Severity,
-    Strategy, StrategyDistribution, SweepPattern, TaskAssignment, TaskId, TaskKind, TaskState,
-    Verdict,
+    Envelope, GeoPolygon, LatLon, Message, MessageId, MissionCommand, MissionTime, NodeId,
+    OperatorDecision, Severity, Strategy, StrategyDistribution, SweepPattern, TaskAssignment,
+    TaskId, TaskKind, TaskState, Telemetry, Verdict,
 };
 use serde::{Deserialize, Serialize};
 
-use crate::belief::{Belief, CoverageOutcome};
+use crate::belief::{Belief, BeliefModel, CoverageOutcome};
 use crate::context::MissionContext;
 use crate::guardrails::DecisionKind;
 use crate::pipeline::types::{PlannedTask, TaskAction};
@@ -85,6 +85,9 @@ pub enum MissionError {
     Setup(String),
     #[error("unknown approval {0}")]
     UnknownApproval(ApprovalId),
+    /// An operator action that cannot be carried out; the text says why.
+    #[error("refused: {0}")]
+    Refused(String),
 }
 
 impl MissionConfig {
@@ -185,7 +188,67 @@ pub enum EventKind {
         clue: ClueId,
         drone: DroneId,
     },
+    /// An operator's action beyond approvals (console or HTTP API).
+    OperatorAction {
+        operator: String,
+        action: OperatorAction,
+    },
 }
+
+/// What an operator can do beyond deciding approvals (paper Sec. 4.1: the human on the loop).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "action", rename_all = "snake_case", deny_unknown_fields)]
+pub enum OperatorAction {
+    /// Eq. 2 with the operator's γ > 0 on one strategy.
+    Boost {
+        strategy: Strategy,
+        gamma: f64,
+    },
+    /// Eq. 2 with γ = −`gamma`, 0 < `gamma` < 1, on one strategy.
+    Reduce {
+        strategy: Strategy,
+        gamma: f64,
+    },
+    /// Eq. 1 again from the current evidence; clue, coverage and operator updates dropped.
+    ResetBelief,
+    /// Send a drone home now; the planner gives its task to another drone.
+    Recall {
+        drone: DroneId,
+    },
+    /// Give a recalled drone back to the planner.
+    Release {
+        drone: DroneId,
+    },
+    /// Every drone holds; new assignments wait until [`OperatorAction::Resume`].
+    Pause,
+    Resume,
+    /// A queued (pending or deferred) task to a chosen drone, at once.
+    Dispatch {
+        task: TaskId,
+        drone: DroneId,
+    },
+}
+
+/// A drone as the operator sees it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DroneView {
+    pub drone: DroneId,
+    pub online: bool,
+    /// Recalled by an operator: the planner gives it no tasks.
+    pub recalled: bool,
+    pub battery_pct: f64,
+    pub last_heard: MissionTime,
+    /// The latest telemetry, if any arrived.
+    pub telemetry: Option<Telemetry>,
+    /// Positions flown, oldest first (thinned to one every few metres, bounded).
+    pub track: Vec<LatLon>,
+    /// The task the planner has it on.
+    pub task: Option<TaskId>,
+}
+
+/// Track points kept per drone, and the spacing below which a new point is dropped.
+const TRACK_POINTS: usize = 600;
+const TRACK_SPACING_M: f64 = 10.0;
 
 /// One entry of the mission timeline.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -251,6 +314,16 @@ pub struct MissionControl {
     last_coverage: MissionTime,
     last_belief_revision: Option<u64>,
     now: MissionTime,
+    /// Stage 2-7 traces by clue (the console's clue inspector).
+    assessments: BTreeMap<ClueId, Assessment>,
+    telemetry: HashMap<DroneId, Telemetry>,
+    tracks: HashMap<DroneId, VecDeque<LatLon>>,
+    recalled: HashSet<DroneId>,
+    paused: bool,
+    /// Assignments planned while paused, sent on resume.
+    held: Vec<TaskAssignment>,
+    /// For an operator's belief reset (Eq. 1 again); set by [`MissionControl::embedded`].
+    model: Option<BeliefModel>,
 }
 
 impl std::fmt::Debug for MissionControl {
@@ -312,6 +385,13 @@ impl MissionControl {
             last_coverage: now,
             last_belief_revision: None,
             now,
+            assessments: BTreeMap::new(),
+            telemetry: HashMap::new(),
+            tracks: HashMap::new(),
+            recalled: HashSet::new(),
+            paused: false,
+            held: Vec::new(),
+            model: None,
         };
         let rationale = format!(
             "briefing for {} ({}), {} drones; initial belief dominant {} (Eq. 1)",
@@ -354,7 +434,191 @@ impl MissionControl {
         let belief = Belief::initial(&model, evidence, now).map_err(|e| setup(e.to_string()))?;
         let planner = GlobalPlanner::new(map, &ctx.briefing, rings, planner)
             .map_err(|e| setup(e.to_string()))?;
-        MissionControl::new(ctx, pipeline, belief, planner, cfg, now)
+        let mut mc = MissionControl::new(ctx, pipeline, belief, planner, cfg, now)?;
+        mc.set_belief_model(model);
+        Ok(mc)
+    }
+
+    /// The network an operator's belief reset re-queries (Eq. 1).
+    pub fn set_belief_model(&mut self, model: BeliefModel) {
+        self.model = Some(model);
+    }
+
+    /// The stage 2-7 trace of a clue, if it was assessed.
+    pub fn assessment(&self, clue: &ClueId) -> Option<&Assessment> {
+        self.assessments.get(clue)
+    }
+
+    /// Whether an operator paused the swarm.
+    pub fn paused(&self) -> bool {
+        self.paused
+    }
+
+    /// Every briefed drone, by id.
+    pub fn drones(&self) -> Vec<DroneView> {
+        let mut out: Vec<DroneView> = self
+            .drones
+            .iter()
+            .map(|(id, d)| DroneView {
+                drone: id.clone(),
+                online: d.online,
+                recalled: self.recalled.contains(id),
+                battery_pct: d.battery_pct,
+                last_heard: d.last_heard,
+                telemetry: self.telemetry.get(id).cloned(),
+                track: self
+                    .tracks
+                    .get(id)
+                    .map(|t| t.iter().copied().collect())
+                    .unwrap_or_default(),
+                task: self.planner.current_task(id).cloned(),
+            })
+            .collect();
+        out.sort_by(|a, b| a.drone.cmp(&b.drone));
+        out
+    }
+
+    /// An operator's action (console, HTTP API), recorded in the timeline with who and when.
+    /// Returns what was done, in words.
+    pub fn operator_action(
+        &mut self,
+        action: OperatorAction,
+        operator: &str,
+        note: Option<String>,
+        now: MissionTime,
+    ) -> Result<String, MissionError> {
+        self.now = self.now.max(now);
+        let refused = |m: String| Err(MissionError::Refused(m));
+        if operator.trim().is_empty() {
+            return refused("operator: must not be empty".into());
+        }
+        let known = |mc: &Self, d: &DroneId| mc.drones.contains_key(d);
+        let summary = match &action {
+            OperatorAction::Boost { strategy, gamma } => {
+                if !(gamma.is_finite() && *gamma > 0.0 && *gamma <= 10.0) {
+                    return refused(format!("boost gamma {gamma}: must be in (0, 10]"));
+                }
+                self.belief
+                    .operator_adjust(*strategy, *gamma, operator, note.clone(), self.now)
+                    .map_err(|e| MissionError::Refused(e.to_string()))?;
+                format!("boosted {strategy} with γ = {gamma} (Eq. 2)")
+            }
+            OperatorAction::Reduce { strategy, gamma } => {
+                if !(gamma.is_finite() && *gamma > 0.0 && *gamma < 1.0) {
+                    return refused(format!("reduce gamma {gamma}: must be in (0, 1)"));
+                }
+                self.belief
+                    .operator_adjust(*strategy, -gamma, operator, note.clone(), self.now)
+                    .map_err(|e| MissionError::Refused(e.to_string()))?;
+                format!("reduced {strategy} with γ = -{gamma} (Eq. 2)")
+            }
+            OperatorAction::ResetBelief => {
+                let Some(model) = &self.model else {
+                    return refused("no belief model to reset from".into());
+                };
+                self.belief
+                    .reset(model, operator, self.now)
+                    .map_err(|e| MissionError::Refused(e.to_string()))?;
+                "belief reset to the Eq. 1 prior".to_string()
+            }
+            OperatorAction::Recall { drone } => {
+                if !known(self, drone) {
+                    return refused(format!("no drone {drone}"));
+                }
+                if !self.recalled.insert(drone.clone()) {
+                    return refused(format!("{drone} is already recalled"));
+                }
+                self.planner
+                    .handle(PlannerInput::DroneOffline(drone.clone()), self.now);
+                self.next_task += 1;
+                let task = TaskId::new(format!("op{}", self.next_task))
+                    .unwrap_or_else(|_| TaskId::from_counter(self.next_task));
+                let t = TaskAssignment {
+                    task,
+                    drone: drone.clone(),
+                    kind: TaskKind::ReturnHome,
+                    priority: 9,
+                    strategy: None,
+                    rationale: format!("recalled by {operator}"),
+                    preempt: true,
+                };
+                self.send(Some(drone), Channel::Tasks, Message::TaskAssignment(t));
+                format!("recalled {drone}: return home; its task goes back to the queue")
+            }
+            OperatorAction::Release { drone } => {
+                if !self.recalled.remove(drone) {
+                    return refused(format!("{drone} is not recalled"));
+                }
+                if self.drones.get(drone).is_some_and(|d| d.online) {
+                    self.planner
+                        .handle(PlannerInput::DroneOnline(drone.clone()), self.now);
+                }
+                format!("released {drone} to the planner")
+            }
+            OperatorAction::Pause => {
+                if self.paused {
+                    return refused("the swarm is already paused".into());
+                }
+                self.paused = true;
+                self.command_all(MissionCommand::Pause);
+                "swarm paused: every drone holds".to_string()
+            }
+            OperatorAction::Resume => {
+                if !self.paused {
+                    return refused("the swarm is not paused".into());
+                }
+                self.paused = false;
+                self.command_all(MissionCommand::Resume);
+                for t in std::mem::take(&mut self.held) {
+                    let drone = t.drone.clone();
+                    self.send(Some(&drone), Channel::Tasks, Message::TaskAssignment(t));
+                }
+                "swarm resumed".to_string()
+            }
+            OperatorAction::Dispatch { task, drone } => {
+                if self.recalled.contains(drone) {
+                    return refused(format!("{drone} is recalled"));
+                }
+                self.planner
+                    .dispatch(task, drone, self.now)
+                    .map_err(|e| MissionError::Refused(e.to_string()))?;
+                format!("dispatched {task} to {drone}")
+            }
+        };
+        let rationale = match &note {
+            Some(n) if !n.trim().is_empty() => format!("{summary} ({n})"),
+            _ => summary.clone(),
+        };
+        self.event(
+            EventKind::OperatorAction {
+                operator: operator.to_string(),
+                action,
+            },
+            rationale,
+        );
+        self.after_change();
+        Ok(summary)
+    }
+
+    fn command_all(&mut self, c: MissionCommand) {
+        let drones: Vec<DroneId> = self.ctx.briefing.drones.clone();
+        for d in drones {
+            self.send(Some(&d), Channel::Commands, Message::MissionCommand(c));
+        }
+    }
+
+    fn record_track(&mut self, drone: &DroneId, t: &Telemetry) {
+        let p = t.position.latlon();
+        let track = self.tracks.entry(drone.clone()).or_default();
+        if track
+            .back()
+            .is_none_or(|last| last.distance_m(&p) >= TRACK_SPACING_M)
+        {
+            track.push_back(p);
+            if track.len() > TRACK_POINTS {
+                track.pop_front();
+            }
+        }
     }
 
     pub fn belief(&self) -> &Belief {
@@ -446,6 +710,10 @@ impl MissionControl {
             Message::Telemetry(t) => {
                 if let Some(d) = self.drones.get_mut(&drone) {
                     d.battery_pct = t.battery_pct;
+                }
+                if self.drones.contains_key(&drone) {
+                    self.record_track(&drone, &t);
+                    self.telemetry.insert(drone.clone(), t.clone());
                 }
                 self.mark_online(&drone);
                 self.planner.handle(
@@ -682,6 +950,7 @@ impl MissionControl {
             }
         };
         let kind = a.decision.kind;
+        self.assessments.insert(c.clue.clone(), a.clone());
         self.event(
             EventKind::ClueDecision {
                 clue: c.clue.clone(),
@@ -847,8 +1116,10 @@ impl MissionControl {
                 },
                 "heard again".into(),
             );
-            self.planner
-                .handle(PlannerInput::DroneOnline(drone.clone()), self.now);
+            if !self.recalled.contains(drone) {
+                self.planner
+                    .handle(PlannerInput::DroneOnline(drone.clone()), self.now);
+            }
         }
     }
 
@@ -947,6 +1218,10 @@ impl MissionControl {
                 },
                 t.rationale.clone(),
             );
+            if self.paused {
+                self.held.push(t);
+                continue;
+            }
             let drone = t.drone.clone();
             self.send(Some(&drone), Channel::Tasks, Message::TaskAssignment(t));
         }

@@ -161,6 +161,9 @@ pub enum PlannerError {
     Config(String),
     #[error("invalid briefing: {0}")]
     Briefing(String),
+    /// An operator's dispatch could not be done (unknown task, busy or offline drone).
+    #[error("dispatch: {0}")]
+    Dispatch(String),
 }
 
 /// What the planner is told.
@@ -224,6 +227,23 @@ pub enum QueueState {
     /// Its strategy currently has no drones (belief too low): deferred.
     Deferred,
     AwaitingHuman(ApprovalId),
+}
+
+/// Any task with its geometry and phase, for the operator's map.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TaskView {
+    pub task: TaskId,
+    pub strategy: Strategy,
+    pub kind: TaskKind,
+    /// `pending`, `deferred`, `awaiting_human`, `assigned`, `completed` or `dropped`.
+    pub phase: &'static str,
+    pub drone: Option<DroneId>,
+    pub approval: Option<ApprovalId>,
+    /// Fraction flown, [0, 1].
+    pub progress: f64,
+    /// Built by the planner from a strategy (false: from a clue's plan or the operator).
+    pub planned: bool,
+    pub rationale: String,
 }
 
 /// A task not yet flying, for the operator's view.
@@ -915,6 +935,85 @@ impl GlobalPlanner {
             .filter(|t| t.planned && t.c.strategy == s)
             .map(|t| t.c.kind.clone())
             .collect()
+    }
+
+    /// Every task with its geometry and phase (the operator's map).
+    pub fn tasks(&self) -> Vec<TaskView> {
+        let q = self.quotas();
+        self.tasks
+            .iter()
+            .map(|t| {
+                let (phase, drone, approval) = match &t.phase {
+                    Phase::Pending if t.planned && q[t.c.strategy.index()] == 0 => {
+                        ("deferred", None, None)
+                    }
+                    Phase::Pending => ("pending", None, None),
+                    Phase::Awaiting(a) => ("awaiting_human", None, Some(a.clone())),
+                    Phase::Assigned(d) => ("assigned", Some(d.clone()), None),
+                    Phase::Completed => ("completed", None, None),
+                    Phase::Dropped => ("dropped", None, None),
+                };
+                TaskView {
+                    task: t.id.clone(),
+                    strategy: t.c.strategy,
+                    kind: t.c.kind.clone(),
+                    phase,
+                    drone,
+                    approval,
+                    progress: t.progress,
+                    planned: t.planned,
+                    rationale: t.c.rationale.clone(),
+                }
+            })
+            .collect()
+    }
+
+    /// The operator sends a queued (pending or deferred) task to a chosen drone now; the
+    /// drone's current task, if any, goes back to the queue. The assignment is preemptive.
+    pub fn dispatch(
+        &mut self,
+        task: &TaskId,
+        drone: &DroneId,
+        now: MissionTime,
+    ) -> Result<TaskAssignment, PlannerError> {
+        self.now = now;
+        let i = self
+            .tasks
+            .iter()
+            .position(|t| &t.id == task)
+            .ok_or_else(|| PlannerError::Dispatch(format!("no task {task}")))?;
+        if self.tasks[i].phase != Phase::Pending {
+            return Err(PlannerError::Dispatch(format!(
+                "task {task} is not queued ({:?})",
+                self.tasks[i].phase
+            )));
+        }
+        let k = self
+            .drones
+            .iter()
+            .position(|d| &d.id == drone)
+            .ok_or_else(|| PlannerError::Dispatch(format!("no drone {drone}")))?;
+        if !self.drones[k].online {
+            return Err(PlannerError::Dispatch(format!(
+                "drone {drone} is offline or recalled"
+            )));
+        }
+        if let Some(old) = self.drones[k].task.take() {
+            let t = &mut self.tasks[old];
+            t.phase = Phase::Pending;
+            t.resumed = true;
+            self.cancellations.push_back(Cancellation {
+                task: t.id.clone(),
+                drone: drone.clone(),
+                reason: format!("operator dispatched {task} to {drone}"),
+            });
+        }
+        self.drones[k].returning = false;
+        self.assign(k, i, true);
+        self.assignments
+            .back()
+            .cloned()
+            .ok_or_else(|| PlannerError::Dispatch("assignment not queued".into()))
     }
 
     /// The task a drone is flying, if any.

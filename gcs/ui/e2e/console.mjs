@@ -49,7 +49,8 @@ async function open(url) {
 }
 
 async function pendingSwitch(page) {
-  const card = page.locator('[data-testid=approval]').first();
+  // Other clues may also wait for the human; this test is about the strategy switch.
+  const card = page.locator('[data-testid=approval]').filter({ hasText: /region\s*→\s*waterways/i }).first();
   await card.waitFor({ state: 'visible', timeout: 60_000 });
   const title = await card.locator('[data-testid=approval-title]').textContent();
   check(/region\s*→\s*waterways/i.test(title), `pending approval is Region → Waterways ("${title.trim()}")`);
@@ -75,7 +76,8 @@ async function signIn(page) {
     method: 'POST', headers: { 'content-type': 'application/json' }, body: JSON.stringify({ verdict: 'approve' }),
   })).status, id);
   check(unauth === 401 || unauth === 403, `an unauthenticated decision is refused (HTTP ${unauth})`);
-  check((await json(page, './api/approvals')).length === 1, 'the approval is still pending after the refused request');
+  const still = await json(page, './api/approvals');
+  check(still.some((a) => a.approval === id), `the approval is still pending after the refused request (${JSON.stringify(still.map((a) => a.request.question))})`);
   await page.screenshot({ path: path.join(shots, 'console-approval.png') });
 
   await signIn(page);
@@ -83,11 +85,11 @@ async function signIn(page) {
   const before = await waterways(page);
   const revBefore = Number(await page.locator('[data-testid=belief-revision]').textContent());
   await tab(page, 'approvals');
-  await page.fill('[data-testid=approval-note]', 'hat matches the description');
-  await page.click('[data-testid=approve-btn]');
+  await card.locator('[data-testid=approval-note]').fill('hat matches the description');
+  await card.locator('[data-testid=approve-btn]').click();
   await page.locator('[data-testid=message]').filter({ hasText: 'Decision recorded' }).waitFor();
-  await page.locator('[data-testid=no-approvals]').waitFor();
-  check(true, 'approved; no decision waiting');
+  await page.locator(`[data-testid=approval][data-approval="${id}"]`).waitFor({ state: 'detached' });
+  check(!(await json(page, './api/approvals')).some((a) => a.approval === id), 'approved; the switch no longer waits');
 
   await tab(page, 'belief');
   await page.waitForFunction((b) => {
@@ -148,15 +150,15 @@ async function signIn(page) {
 {
   const page = await open(rejectUrl);
   await signIn(page);
-  const { id } = await pendingSwitch(page);
+  const { card, id } = await pendingSwitch(page);
+  const hatId = (await json(page, './api/approvals')).find((a) => a.approval === id).clue.clue;
   const b0 = await json(page, './api/belief');
-  await page.click('[data-testid=reject-btn]');
-  await page.locator('[data-testid=no-approvals]').waitFor();
+  await card.locator('[data-testid=reject-btn]').click();
+  await page.locator(`[data-testid=approval][data-approval="${id}"]`).waitFor({ state: 'detached' });
   await page.waitForTimeout(1000);
   const b1 = await json(page, './api/belief');
-  const hat = (await json(page, './api/approvals')).length === 0
-    ? (await json(page, './api/state')).clues.find((c) => c.decision === 'ask_human') : null;
-  check(hat, 'the rejected clue is the one that asked the human');
+  const hat = (await json(page, './api/state')).clues.find((c) => c.clue === hatId);
+  check(hat && hat.decision === 'ask_human', 'the rejected clue is the one that asked the human');
   const detail = await json(page, `./api/clues/${encodeURIComponent(hat.clue)}`);
   check(detail.belief_updates.length === 0, 'a rejected clue does not update the belief (no update from it)');
   check(Math.abs(b1.distribution.waterways - b0.distribution.waterways) < 0.02 || b1.distribution.waterways <= b0.distribution.waterways,

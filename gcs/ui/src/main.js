@@ -167,7 +167,9 @@ function drawTasks() {
     const c = COLORS[t.strategy] || '#000';
     const live = t.phase === 'assigned';
     const done = t.phase === 'completed';
-    const style = { color: c, weight: live ? 3 : 1.5, opacity: live ? 1 : 0.6, dashArray: t.phase === 'awaiting_human' ? '3 5' : null,
+    // Flying and awaiting tasks stand out; the rest of the plan stays in the background.
+    const quiet = t.phase === 'pending' || t.phase === 'deferred';
+    const style = { color: c, weight: live ? 3 : (quiet ? 0.6 : 1.5), opacity: live ? 1 : (quiet ? 0.35 : 0.7), dashArray: t.phase === 'awaiting_human' ? '3 5' : null,
       fillColor: c, fillOpacity: done ? 0.35 : (t.progress > 0 ? 0.1 + 0.3 * t.progress : 0.04) };
     let l = null;
     if (g.poly) l = L.polygon(g.poly, style);
@@ -193,7 +195,8 @@ function drawDrones() {
     const p = d.telemetry?.position;
     if (!p) continue;
     const m = L.marker([p.lat, p.lon], { icon: droneIcon(d), zIndexOffset: 1000 });
-    m.bindTooltip(`${esc(d.drone)} · ${esc(d.telemetry.mission_state)} · ${d.battery_pct.toFixed(0)} %${d.task ? ` · task ${esc(d.task)}` : ''}`, { permanent: true, direction: 'right', offset: [12, 0], className: 'drone-label' });
+    m.bindTooltip(esc(d.drone), { permanent: true, direction: 'right', offset: [12, 0], className: 'drone-label' });
+    m.bindPopup(`${esc(d.drone)} · ${esc(d.telemetry.mission_state)} · ${d.battery_pct.toFixed(0)} %${d.task ? ` · task ${esc(d.task)}` : ''}`);
     m.addTo(dronesLayer);
   }
 }

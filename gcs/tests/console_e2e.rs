@@ -1,0 +1,187 @@
+//! The operator console end to end in headless Chromium: two `cairn-gcs console` replays of
+//! the lost-girl scenario (policy: wait for a human) and the Playwright script
+//! gcs/ui/e2e/console.mjs, which signs in, approves (run 1) or rejects (run 2) the
+//! Region → Waterways switch and checks the belief, and saves screenshots.
+//!
+//! Needs Chromium (/usr/bin/chromium or CAIRN_CHROMIUM), Node, gcs/ui/node_modules (npm ci)
+//! and gcs/ui/dist (npx vite build); see .ci/setup.d/ui.sh. Without them the test prints
+//! why it skipped, unless CAIRN_REQUIRE_EXTERNAL=1, when it fails.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn ui() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("ui")
+}
+
+/// Why the test cannot run here, if it cannot.
+fn missing() -> Option<String> {
+    let chromium = std::env::var("CAIRN_CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
+    if !Path::new(&chromium).exists() {
+        return Some(format!(
+            "no Chromium at {chromium} (apt-get install chromium)"
+        ));
+    }
+    if Command::new("node").arg("--version").output().is_err() {
+        return Some("no node in PATH".into());
+    }
+    if !ui().join("node_modules/playwright-core").is_dir() {
+        return Some("gcs/ui/node_modules/playwright-core missing (cd gcs/ui && npm ci)".into());
+    }
+    if !ui().join("dist/index.html").is_file() {
+        return Some("gcs/ui/dist missing (cd gcs/ui && npx vite build)".into());
+    }
+    None
+}
+
+struct Console {
+    child: Child,
+    url: String,
+}
+
+impl Drop for Console {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn start(config: &Path, audit: &Path) -> Console {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cairn-gcs"))
+        .arg("--config")
+        .arg(config)
+        .args([
+            "console",
+            "--scenario",
+            "lost-girl",
+            "--policy",
+            "wait",
+            "--replay",
+            "--speedup",
+            "30",
+            "--first-clue-s",
+            "20",
+            "--clue-interval-s",
+            "20",
+            // Up to the red hat: the person clue after it would race the operator.
+            "--clues",
+            "6",
+            "--bind",
+            "127.0.0.1:0",
+        ])
+        .arg("--static-dir")
+        .arg(ui().join("dist"))
+        .arg("--audit-log")
+        .arg(audit)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let out = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            if let Some(u) = line.strip_prefix("console: listening on ") {
+                let _ = tx.send(u.trim().to_string());
+            }
+        }
+    });
+    let url = rx
+        .recv_timeout(Duration::from_secs(60))
+        .expect("the console prints its address");
+    Console { child, url }
+}
+
+#[test]
+fn console_in_headless_chromium() {
+    if let Some(why) = missing() {
+        if std::env::var("CAIRN_REQUIRE_EXTERNAL").as_deref() == Ok("1") {
+            panic!("CAIRN_REQUIRE_EXTERNAL=1 but {why}");
+        }
+        println!("skipped: {why}");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let password = "field laptop 7";
+    let hash = cairn_gcs::oversight::auth::hash_password(password).unwrap();
+    let config = dir.path().join("gcs.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[oversight]\n\n[[oversight.operators]]\nname = \"ana\"\npassword_hash = \"{hash}\"\n"
+        ),
+    )
+    .unwrap();
+    let (audit1, audit2) = (
+        dir.path().join("audit1.jsonl"),
+        dir.path().join("audit2.jsonl"),
+    );
+    let approve = start(&config, &audit1);
+    let reject = start(&config, &audit2);
+    let shots = std::env::var("CAIRN_SCREENSHOTS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| Path::new(env!("CARGO_TARGET_TMPDIR")).join("console-screenshots"));
+    let t0 = Instant::now();
+    let out = Command::new("node")
+        .arg(ui().join("e2e/console.mjs"))
+        .current_dir(ui())
+        .env("CAIRN_URL_APPROVE", &approve.url)
+        .env("CAIRN_URL_REJECT", &reject.url)
+        .env("CAIRN_OPERATOR", "ana")
+        .env("CAIRN_PASSWORD", password)
+        .env("CAIRN_SCREENSHOTS", &shots)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    println!("{stdout}");
+    eprintln!("{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "the browser test failed after {:?}",
+        t0.elapsed()
+    );
+    for s in [
+        "console-main.png",
+        "console-approval.png",
+        "console-belief.png",
+        "console-inspector.png",
+        "console-log.png",
+    ] {
+        let p = shots.join(s);
+        assert!(
+            std::fs::metadata(&p)
+                .map(|m| m.len() > 10_000)
+                .unwrap_or(false),
+            "screenshot {}",
+            p.display()
+        );
+    }
+    // The server side recorded who decided, in each run's audit log.
+    let entries = |p: &Path| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(p)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let verdict = |p: &Path| {
+        entries(p)
+            .into_iter()
+            .find(|e| {
+                e["event"] == "decision" && e["outcome"] == "applied" && e["operator"] == "ana"
+            })
+            .map(|e| {
+                e["detail"]["verdict"]["verdict"]
+                    .as_str()
+                    .unwrap_or("")
+                    .to_string()
+            })
+    };
+    assert_eq!(verdict(&audit1).as_deref(), Some("approve"));
+    assert_eq!(verdict(&audit2).as_deref(), Some("reject"));
+    println!("screenshots: {}", shots.display());
+}
