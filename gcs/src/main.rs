@@ -18,6 +18,7 @@ use cairn_gcs::pipeline::{
     AssessInput, Assessment, DroneState, OutputSource, Pipeline, PipelineConfig,
 };
 use cairn_gcs::reasoner::Reasoner;
+use cairn_gcs::reasoner::local::LocalReasoner;
 use cairn_gcs::reasoner::openai::{OpenAiConfig, OpenAiReasoner};
 use cairn_kb::{KnowledgeBase, LocationType};
 use cairn_proto::{ClueReport, MissionTime, Strategy};
@@ -31,7 +32,7 @@ use serde::{Deserialize, Serialize};
     about = "CAIRN ground control station reasoning"
 )]
 struct Cli {
-    /// TOML config with `[belief]`, `[pipeline]` and `[openai]` sections (all optional).
+    /// TOML config: `[belief]`, `[pipeline]`, `[openai]`, `[local]`, ... (all optional).
     #[arg(long, global = true)]
     config: Option<PathBuf>,
     /// Knowledge-base folder; default: the one compiled into the binary.
@@ -60,7 +61,8 @@ enum Cmd {
         /// A belief saved as JSON; default: the initial belief of the briefing.
         #[arg(long)]
         belief: Option<PathBuf>,
-        /// `deterministic`, `openai:URL` or `local:PATH` (GGUF).
+        /// `deterministic`, `openai:URL`, `local:PATH` (a GGUF file) or `local` (`[local]
+        /// model_path`, else $CAIRN_SMOLLM2_GGUF).
         #[arg(long, default_value = "deterministic")]
         reasoner: String,
         /// The strategy being executed; default: the belief's dominant one.
@@ -138,6 +140,7 @@ struct GcsConfig {
     pipeline: PipelineConfig,
     openai: OpenAiConfig,
     oversight: cairn_gcs::oversight::OversightConfig,
+    local: cairn_gcs::reasoner::local::LocalConfig,
 }
 
 fn load_config(path: Option<&Path>) -> Result<GcsConfig> {
@@ -152,6 +155,7 @@ fn load_config(path: Option<&Path>) -> Result<GcsConfig> {
     cfg.belief.validate()?;
     cfg.pipeline.validate().map_err(anyhow::Error::msg)?;
     cfg.oversight.validate()?;
+    cfg.local.validate().map_err(anyhow::Error::msg)?;
     Ok(cfg)
 }
 
@@ -189,12 +193,17 @@ fn backend(spec: &str, cfg: &GcsConfig) -> Result<Box<dyn Reasoner>> {
             OpenAiReasoner::new(oc).map_err(anyhow::Error::msg)?,
         ));
     }
-    if let Some(path) = spec.strip_prefix("local:") {
-        bail!(
-            "local GGUF backend ({path}) is not available in this build: it is not implemented yet (see the crate README)"
-        );
+    // `local` alone: `[local] model_path`, else $CAIRN_SMOLLM2_GGUF.
+    if spec == "local" {
+        return Ok(Box::new(LocalReasoner::new(cfg.local.clone())?));
     }
-    bail!("--reasoner `{spec}`: expected deterministic, openai:URL or local:PATH")
+    if let Some(path) = spec.strip_prefix("local:") {
+        return Ok(Box::new(LocalReasoner::load(
+            Path::new(path),
+            cfg.local.clone(),
+        )?));
+    }
+    bail!("--reasoner `{spec}`: expected deterministic, openai:URL, local or local:PATH")
 }
 
 fn main() -> Result<()> {

@@ -316,10 +316,34 @@ impl Pipeline {
         }
     }
 
-    fn retrieve(&self, stage: Stage, query: &str) -> Vec<RetrievedEntry> {
-        self.retriever
-            .search(query, stage, tag_prefixes(stage), self.config.retrieval_k)
-            .into_iter()
+    /// Guidance for `stage` from the clue's query, scored once per clue by
+    /// [`Retriever::prepare`] (one embedding per clue, not one per stage). With `favour`, the
+    /// entries that argue for that strategy move ahead among the top 2k hits (stage 5 plans
+    /// for the strategy stage 4 chose; a re-rank costs no second embedding).
+    fn retrieve(
+        &self,
+        stage: Stage,
+        query: &cairn_kb::Query,
+        favour: Option<Strategy>,
+    ) -> Vec<RetrievedEntry> {
+        let k = self.config.retrieval_k;
+        let mut hits = self.retriever.search_prepared(
+            query,
+            stage,
+            tag_prefixes(stage),
+            if favour.is_some() { 2 * k } else { k },
+        );
+        if let Some(s) = favour {
+            // Stable: ties keep the retriever's order.
+            hits.sort_by_key(|h| {
+                !self
+                    .kb
+                    .entry(&h.entry_id)
+                    .is_some_and(|e| e.strategies.contains(&s))
+            });
+            hits.truncate(k);
+        }
+        hits.into_iter()
             .filter_map(|h| {
                 let e = self.kb.entry(&h.entry_id)?;
                 Some(RetrievedEntry {
@@ -377,6 +401,13 @@ impl Pipeline {
                 .and_then(|v| v.as_str().map(str::to_owned))
                 .unwrap_or_default()
         });
+        // One query per clue: label, attributes, profile, the person's description and the
+        // place it was found; every stage searches it with its own tag filter.
+        let query = self.retriever.prepare(&format!(
+            "{query_base} {} {}",
+            ctx.briefing.subject.description,
+            location.clone().unwrap_or_default().replace('_', " ")
+        ));
         let mut vars = PromptVars::new()
             .trusted(
                 "profile",
@@ -431,7 +462,7 @@ impl Pipeline {
             });
             None
         } else {
-            retrieved2 = self.retrieve(Stage::Reclassify, &query_base);
+            retrieved2 = self.retrieve(Stage::Reclassify, &query, None);
             let retrieved = &retrieved2;
             facts.retrieved = retrieved;
             let image = clue
@@ -465,10 +496,7 @@ impl Pipeline {
         facts.reclassified = reclassified.as_ref();
 
         // Stage 3: relevance.
-        let retrieved = self.retrieve(
-            Stage::Relevance,
-            &format!("{query_base} {}", ctx.briefing.subject.description),
-        );
+        let retrieved = self.retrieve(Stage::Relevance, &query, None);
         facts.retrieved = &retrieved;
         let relevance: RelevanceOutput = self.run_stage(
             &facts,
@@ -486,13 +514,7 @@ impl Pipeline {
         facts.relevance = Some(&relevance);
 
         // Stage 4: tactics and C_interp.
-        let retrieved = self.retrieve(
-            Stage::Tactics,
-            &format!(
-                "{query_base} {}",
-                location.clone().unwrap_or_default().replace('_', " ")
-            ),
-        );
+        let retrieved = self.retrieve(Stage::Tactics, &query, None);
         facts.retrieved = &retrieved;
         let tactics: TacticsOutput = self.run_stage(
             &facts,
@@ -514,14 +536,7 @@ impl Pipeline {
         facts.tactics = Some(&tactics);
 
         // Stage 5: plan.
-        let retrieved = self.retrieve(
-            Stage::Plan,
-            &format!(
-                "{query_base} {} {}",
-                tactics.strategy,
-                location.unwrap_or_default().replace('_', " ")
-            ),
-        );
+        let retrieved = self.retrieve(Stage::Plan, &query, Some(tactics.strategy));
         facts.retrieved = &retrieved;
         let plan: PlanOutput = self.run_stage(
             &facts,
@@ -558,12 +573,7 @@ impl Pipeline {
                 Stage::AdvocateRegulatory,
             ]
             .into_iter()
-            .map(|s| {
-                (
-                    s,
-                    self.retrieve(s, &format!("{query_base} {}", plan.rationale)),
-                )
-            })
+            .map(|s| (s, self.retrieve(s, &query, None)))
             .collect();
             // The three personas are independent: ask them concurrently.
             let results: Vec<(Option<types::AdvocateOpinion>, Counts, Vec<StageTrace>)> =

@@ -1,8 +1,10 @@
 //! Reasoner backends behind one trait: the deterministic reasoner (default, no model), an
-//! OpenAI-compatible HTTP client ([`openai`]). A backend turns a stage request (the
+//! OpenAI-compatible HTTP client ([`openai`]) and a local GGUF model run in-process with
+//! schema-constrained decoding ([`local`]). A backend turns a stage request (the
 //! rendered prompt, the output schema, the typed facts) into raw text; the pipeline parses,
 //! repairs, validates and, when it must, regenerates or falls back.
 
+pub mod local;
 pub mod openai;
 
 use cairn_kb::Stage;
