@@ -43,5 +43,9 @@ PY
 fi
 
 CAIRN_SMOLLM2_GGUF="$llm_gguf"
-export CAIRN_SMOLLM2_GGUF
+# candle's quantized CPU kernels use SIMD only when built with target features (CI builds for
+# baseline x86-64); dequantized f32 weights (about 0.6 GB) go through gemm, which picks AVX2/FMA
+# at run time. The local_llm test and bench were run this way.
+CANDLE_DEQUANTIZE_ALL=1
+export CAIRN_SMOLLM2_GGUF CANDLE_DEQUANTIZE_ALL
 echo "llm.sh: CAIRN_SMOLLM2_GGUF=$CAIRN_SMOLLM2_GGUF"
