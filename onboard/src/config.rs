@@ -364,7 +364,9 @@ mod tests {
         let bad = EXAMPLE.replace("drone = \"uav-1\"", "drone = \"UAV 1\"");
         let e = OnboardConfig::from_toml(&bad).unwrap_err();
         assert!(e.to_string().contains("drone"), "{e}");
-        let bad = format!("{EXAMPLE}\nunknown_key = 1\n");
+        // At the top, before any table (appended, it would land in the last section, which
+        // may be a free-form map such as `planner.label_values`).
+        let bad = format!("unknown_key = 1\n{EXAMPLE}");
         assert!(OnboardConfig::from_toml(&bad).is_err());
     }
 
