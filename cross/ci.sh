@@ -6,6 +6,9 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$ROOT"
 TARGET=aarch64-unknown-linux-gnu
+# The host side (simulator, broker, test harness) reuses the caller's target dir, which the
+# host test run already filled.
+HOST_TARGET_DIR="${CAIRN_HOST_TARGET_DIR:-${CARGO_TARGET_DIR:-$ROOT/target}}"
 export CARGO_TARGET_DIR="${CAIRN_CROSS_TARGET_DIR:-$ROOT/target-cross}"
 QEMU="qemu-aarch64 -L /usr/aarch64-linux-gnu -E LD_LIBRARY_PATH=/usr/aarch64-linux-gnu/lib"
 
@@ -39,6 +42,5 @@ $QEMU "$bin" --version
 
 echo "--- SITL flight: aarch64 agent under qemu vs x86-64 cairn-sim"
 # The host test starts the sim and a broker, runs CAIRN_ONBOARD_CMD, and reports VmRSS.
-# Host build: the workspace's own target dir, which the host test run already filled.
-CAIRN_ONBOARD_CMD="$QEMU $bin" CARGO_TARGET_DIR="${CAIRN_HOST_TARGET_DIR:-$ROOT/target}" \
+CAIRN_ONBOARD_CMD="$QEMU $bin" CARGO_TARGET_DIR="$HOST_TARGET_DIR" \
   cargo test --locked -p cairn-onboard --test resident_memory -- --nocapture
