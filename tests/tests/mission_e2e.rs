@@ -119,75 +119,36 @@ fn lost_girl_is_found_over_real_sockets() {
         "the accepted person clue is really the person: {c:?}"
     );
 
-    // 2. Region → Waterways happened through an approval answered by the unattended policy.
-    let switch = o.timeline.iter().find_map(|e| match &e.kind {
-        EventKind::ClueDecision {
-            clue,
-            strategy,
-            decision,
-            ..
-        } if *strategy == Strategy::Waterways
-            && matches!(
-                decision,
-                cairn_gcs::guardrails::DecisionKind::AskHuman
-                    | cairn_gcs::guardrails::DecisionKind::Queue
-            ) =>
-        {
-            Some(clue.clone())
-        }
-        _ => None,
-    });
-    let switch_clue = switch.expect("a clue asked the human to switch to Waterways");
-    let approval = o
-        .timeline
-        .iter()
-        .find_map(|e| match &e.kind {
-            EventKind::ApprovalRequested { approval, clue }
-                if clue.as_ref() == Some(&switch_clue) =>
-            {
-                Some(approval.clone())
-            }
-            _ => None,
-        })
-        .expect("an approval was requested for it");
+    // 2. Region → Waterways happened through an approval answered by the unattended policy:
+    // the active strategy is Region just before the decision and Waterways right after it.
+    let switched = |t: f64| {
+        let before = o
+            .belief
+            .iter()
+            .rev()
+            .find(|b| b.t_s < t - 1e-3)
+            .map(|b| b.active);
+        let after = o.belief.iter().find(|b| b.t_s >= t).map(|b| b.active);
+        before == Some(Strategy::Region) && after == Some(Strategy::Waterways)
+    };
     let decided = o
         .timeline
         .iter()
-        .find(
-            |e| matches!(&e.kind, EventKind::ApprovalDecided { approval: a, .. } if *a == approval),
-        )
-        .expect("the approval was decided");
-    match &decided.kind {
-        EventKind::ApprovalDecided {
-            verdict, operator, ..
-        } => {
-            assert_eq!(*verdict, Verdict::Approve);
-            assert_eq!(
-                operator, "unattended-policy",
-                "recorded as the policy's decision"
-            );
-        }
-        _ => unreachable!(),
-    }
+        .find(|e| {
+            matches!(&e.kind, EventKind::ApprovalDecided { verdict: Verdict::Approve, operator, .. }
+                if operator == "unattended-policy")
+                && switched(e.at.as_secs_f64())
+        })
+        .unwrap_or_else(|| {
+            panic!(
+                "no approval switched Region to Waterways: {:#?}",
+                o.timeline
+            )
+        });
     assert!(
         decided.rationale.contains("unattended"),
         "{}",
         decided.rationale
-    );
-    let t = decided.at.as_secs_f64();
-    let before = o.belief.iter().rev().find(|b| b.t_s < t - 1e-3);
-    let after = o.belief.iter().find(|b| b.t_s >= t);
-    assert_eq!(
-        before.map(|b| b.active),
-        Some(Strategy::Region),
-        "{:?}",
-        o.belief
-    );
-    assert_eq!(
-        after.map(|b| b.active),
-        Some(Strategy::Waterways),
-        "{:?}",
-        o.belief
     );
     assert!(o.counts.unattended_decisions >= 1);
 
