@@ -38,7 +38,11 @@ fn model_dir() -> Option<PathBuf> {
 fn stages(c: &mut Criterion) {
     let frame = camera_frame();
     let mut tensor = Vec::new();
-    let path = if cfg!(feature = "opencv") { "opencv" } else { "rust" };
+    let path = if cfg!(feature = "opencv") {
+        "opencv"
+    } else {
+        "rust"
+    };
     c.bench_function(&format!("preprocess/1280x720/{path}"), |b| {
         b.iter(|| letterbox::preprocess(black_box(&frame), 640, &mut tensor).unwrap())
     });
@@ -115,7 +119,9 @@ fn stages(c: &mut Criterion) {
     }
     let lb = Letterbox::new(1280, 720, 640);
     c.bench_function("postprocess/synthetic", |b| {
-        b.iter(|| decode::postprocess(black_box(&t), &[1, 6, anchors as i64], &params, &lb).unwrap())
+        b.iter(|| {
+            decode::postprocess(black_box(&t), &[1, 6, anchors as i64], &params, &lb).unwrap()
+        })
     });
 }
 

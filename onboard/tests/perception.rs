@@ -25,7 +25,10 @@ fn assets() -> Option<PathBuf> {
     let dir = PathBuf::from(models).join("perception");
     for f in ["best_fp16.onnx", "astronaut.png", "coffee.png"] {
         if !dir.join(f).is_file() {
-            return skip(format!("{} is missing (run .ci/setup)", dir.join(f).display()));
+            return skip(format!(
+                "{} is missing (run .ci/setup)",
+                dir.join(f).display()
+            ));
         }
     }
     if std::env::var_os("ORT_DYLIB_PATH").is_none() {
@@ -109,17 +112,18 @@ mod real_model {
             .unwrap();
         assert_eq!(classes.class(best.class).unwrap().label, "person");
         let iou = best.rect.iou(&ASTRONAUT);
-        assert!(iou > 0.7, "box {:?} overlaps the astronaut by IoU {iou}", best.rect);
+        assert!(
+            iou > 0.7,
+            "box {:?} overlaps the astronaut by IoU {iou}",
+            best.rect
+        );
 
         let coffee = Image::load(&dir.join("coffee.png")).unwrap();
         let lb_c = det.preprocess(&coffee).unwrap();
         let out_c = det.infer().unwrap();
         let none = det.postprocess(&out_c, &lb_c).unwrap();
         let max_c = det.max_score(&out_c);
-        assert!(
-            none.is_empty(),
-            "coffee.png: {none:?} (max score {max_c})"
-        );
+        assert!(none.is_empty(), "coffee.png: {none:?} (max score {max_c})");
         assert!(max_c < classes.score_threshold);
         eprintln!(
             "astronaut: {} box(es), best {:?} score {:.3} IoU {iou:.3}; coffee max score {max_c:.3}",
@@ -169,7 +173,11 @@ mod real_model {
                     assert!((pv - rv).abs() <= 1.0, "{k}: python {pv} rust {rv}");
                 }
                 let ps = p["score"].as_f64().unwrap();
-                assert!((ps - r.score as f64).abs() < 0.01, "score {ps} vs {}", r.score);
+                assert!(
+                    (ps - r.score as f64).abs() < 0.01,
+                    "score {ps} vs {}",
+                    r.score
+                );
             }
         }
         let py_max = images[1]["max_score"].as_f64().unwrap();
@@ -191,7 +199,7 @@ mod real_model {
     }
 
     fn field_varint(field: u32, v: u64, out: &mut Vec<u8>) {
-        varint(((field as u64) << 3) | 0, out);
+        varint((field as u64) << 3, out); // wire type 0: varint
         varint(v, out);
     }
 
@@ -272,7 +280,11 @@ mod real_model {
         let cases: [(&str, Option<&[i64]>, &str); 3] = [
             ("identity.onnx", None, "not a YOLOv8/YOLO11 detection head"),
             // [1, 12, 256]: a valid head shape, but 8 classes for a 2-class map.
-            ("eight_classes.onnx", Some(&[1, 12, 256]), "model has 8 classes, class map has 2"),
+            (
+                "eight_classes.onnx",
+                Some(&[1, 12, 256]),
+                "model has 8 classes, class map has 2",
+            ),
             // Transposed head [1, anchors, 4 + classes] (some exports): rejected, not misread.
             ("transposed.onnx", Some(&[1, 512, 6]), "class map has 2"),
         ];

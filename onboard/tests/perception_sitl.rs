@@ -13,7 +13,6 @@
 
 // Host only: needs the simulator and the broker (x86-64 dev-dependencies).
 #![cfg(not(target_arch = "aarch64"))]
-
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures: a panic is a test failure
 
 use std::path::PathBuf;
@@ -226,10 +225,15 @@ fn flying_past_the_person_gives_one_located_report() {
         poses.len(),
         perception.stats()
     );
-    assert!(frames_with_person >= 2, "the person was seen in {frames_with_person} frames");
+    assert!(
+        frames_with_person >= 2,
+        "the person was seen in {frames_with_person} frames"
+    );
     assert_eq!(reports.len(), 1, "{reports:#?}");
     let r = &reports[0];
-    let miss = r.position.distance_m(&GeoPoint::new(truth.lat, truth.lon, ground, 0.0));
+    let miss = r
+        .position
+        .distance_m(&GeoPoint::new(truth.lat, truth.lon, ground, 0.0));
     eprintln!(
         "report: {} frames, C_cv {:.2}, {:.2} m from the truth, radius {:.2} m, thumbnail {} bytes",
         r.frames,
@@ -240,7 +244,11 @@ fn flying_past_the_person_gives_one_located_report() {
     );
     assert_eq!(r.label, "person");
     assert!(r.frames >= 2);
-    assert!(miss <= r.error_radius_m, "{miss} m off, radius {}", r.error_radius_m);
+    assert!(
+        miss <= r.error_radius_m,
+        "{miss} m off, radius {}",
+        r.error_radius_m
+    );
     assert!(r.thumbnail.is_some());
     // The report is a valid wire message.
     let env = cairn_proto::Envelope::new(
@@ -285,7 +293,12 @@ fn the_drawn_figure_renders_at_true_size() {
     let view = model.in_view(&world, &pose);
     let person = view
         .iter()
-        .find(|v| matches!(world.objects()[v.object].kind, cairn_sim::world::WorldObjectKind::Person))
+        .find(|v| {
+            matches!(
+                world.objects()[v.object].kind,
+                cairn_sim::world::WorldObjectKind::Person
+            )
+        })
         .expect("the person is in view");
     // The jacket red of the drawn figure appears in the column the camera model predicts.
     let cx = (person.bbox.x + person.bbox.width / 2.0) as usize;

@@ -71,7 +71,12 @@ fn frames_cross_processes_and_drops_are_counted() {
     // The detector subscribes first, so it is connected before the first frame.
     let mut sub = FrameSubscriber::<ipc::Service>::open(&cfg(&service)).unwrap();
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["camera_process", "--exact", "--nocapture", "--test-threads=1"])
+        .args([
+            "camera_process",
+            "--exact",
+            "--nocapture",
+            "--test-threads=1",
+        ])
         .env("CAIRN_TEST_CAMERA_SERVICE", &service)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
@@ -82,7 +87,10 @@ fn frames_cross_processes_and_drops_are_counted() {
     // libtest prints "test camera_process ... " first, on the same line.
     while !line.contains("CAMERA-READY") {
         line.clear();
-        assert!(out.read_line(&mut line).unwrap() > 0, "camera process exited early");
+        assert!(
+            out.read_line(&mut line).unwrap() > 0,
+            "camera process exited early"
+        );
     }
     let deadline = Instant::now() + Duration::from_secs(30);
     let mut seen = Vec::new();
@@ -129,8 +137,15 @@ fn frames_cross_processes_and_drops_are_counted() {
         .collect();
     let (published, cam_dropped, longest_us) = (nums[0], nums[1], nums[2]);
     eprintln!("camera: {stats_line}; detector: {:?}", sub.stats());
-    assert_eq!(seen.last(), Some(&(FRAMES - 1)), "last frame never arrived: {seen:?}");
-    assert!(seen.windows(2).all(|w| w[0] < w[1]), "out of order: {seen:?}");
+    assert_eq!(
+        seen.last(),
+        Some(&(FRAMES - 1)),
+        "last frame never arrived: {seen:?}"
+    );
+    assert!(
+        seen.windows(2).all(|w| w[0] < w[1]),
+        "out of order: {seen:?}"
+    );
     // The stall cost frames, and every one is accounted for.
     let s = sub.stats();
     assert!(s.dropped > 0, "the stall dropped nothing: {seen:?}");

@@ -318,7 +318,10 @@ impl Renderer {
                 )
             })
             .filter(|(p, rad, _)| {
-                p[0] + rad >= lo[0] && p[0] - rad <= hi[0] && p[1] + rad >= lo[1] && p[1] - rad <= hi[1]
+                p[0] + rad >= lo[0]
+                    && p[0] - rad <= hi[0]
+                    && p[1] + rad >= lo[1]
+                    && p[1] - rad <= hi[1]
             })
             .collect();
         let seed = self.seed;
@@ -378,7 +381,10 @@ impl Renderer {
             return None;
         }
         let (w, h) = (self.spec.image_width as f64, self.spec.image_height as f64);
-        Some((w / 2.0 + fx * dot(&v, &r) / z, h / 2.0 - fy * dot(&v, &u) / z))
+        Some((
+            w / 2.0 + fx * dot(&v, &r) / z,
+            h / 2.0 - fy * dot(&v, &u) / z,
+        ))
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -402,16 +408,14 @@ impl Renderer {
         // Upright in the image, between the projected feet and head; width by aspect ratio
         // at the same scale (metres per pixel across at the object's range).
         let tall = (pf.1 - ph.1).abs().max(1.0);
-        let range = ((foot[0] - cam.e).powi(2) + (foot[1] - cam.n).powi(2) + (foot[2] - cam.u).powi(2))
-            .sqrt()
-            .max(0.5);
+        let range =
+            ((foot[0] - cam.e).powi(2) + (foot[1] - cam.n).powi(2) + (foot[2] - cam.u).powi(2))
+                .sqrt()
+                .max(0.5);
         let m_per_px = range / focal.0;
         let wide = (sp.width as f64 / sp.height as f64 * sp.height_m / m_per_px).max(1.0);
         let (x0, y0) = ((pf.0 + ph.0) / 2.0 - wide / 2.0, pf.1.min(ph.1));
-        let (w, h) = (
-            self.spec.image_width as i64,
-            self.spec.image_height as i64,
-        );
+        let (w, h) = (self.spec.image_width as i64, self.spec.image_height as i64);
         let visible = 1.0 - 0.9 * canopy.clamp(0.0, 1.0);
         let (xs, xe) = (x0.floor() as i64, (x0 + wide).ceil() as i64);
         let (ys, ye) = (y0.floor() as i64, (y0 + tall).ceil() as i64);
@@ -434,9 +438,15 @@ impl Renderer {
                         sp.rgba[i + 3] as f64 / 255.0,
                     ]
                 };
-                let (a, b, c, d) = (at(ix, iy), at(ix + 1.0, iy), at(ix, iy + 1.0), at(ix + 1.0, iy + 1.0));
+                let (a, b, c, d) = (
+                    at(ix, iy),
+                    at(ix + 1.0, iy),
+                    at(ix, iy + 1.0),
+                    at(ix + 1.0, iy + 1.0),
+                );
                 let s: [f64; 4] = std::array::from_fn(|k| {
-                    (a[k] * (1.0 - tx) + b[k] * tx) * (1.0 - ty) + (c[k] * (1.0 - tx) + d[k] * tx) * ty
+                    (a[k] * (1.0 - tx) + b[k] * tx) * (1.0 - ty)
+                        + (c[k] * (1.0 - tx) + d[k] * tx) * ty
                 });
                 let alpha = s[3] * visible;
                 if alpha <= 0.0 {
@@ -445,7 +455,9 @@ impl Renderer {
                 let i = (py as usize * w as usize + px as usize) * 3;
                 for (ch, src) in [(2, s[0]), (1, s[1]), (0, s[2])] {
                     let dst = out[i + ch] as f64;
-                    out[i + ch] = (dst * (1.0 - alpha) + src * alpha).round().clamp(0.0, 255.0) as u8;
+                    out[i + ch] = (dst * (1.0 - alpha) + src * alpha)
+                        .round()
+                        .clamp(0.0, 255.0) as u8;
                 }
             }
         }
@@ -472,9 +484,11 @@ mod tests {
     #[test]
     fn sky_ground_and_water_where_the_geometry_says() {
         let w = world();
-        let mut spec = CameraSpec::default();
-        spec.image_width = 160;
-        spec.image_height = 90;
+        let spec = CameraSpec {
+            image_width: 160,
+            image_height: 90,
+            ..CameraSpec::default()
+        };
         let r = Renderer::new(spec, 1);
         let c = w.to_latlon([0.0, 0.0]);
         // Looking at the horizon: top half sky, bottom half ground.
@@ -516,9 +530,11 @@ mod tests {
         let person = kb.clue("person_lying_shoreline").unwrap().clone();
         let at = w.to_latlon([-60.0, 0.0]);
         w.place(&person, at, WorldObjectKind::Person, None, 0.0);
-        let mut spec = CameraSpec::default();
-        spec.image_width = 640;
-        spec.image_height = 360;
+        let spec = CameraSpec {
+            image_width: 640,
+            image_height: 360,
+            ..CameraSpec::default()
+        };
         let r = Renderer::new(spec, 1);
         let sprite_rows = |dist: f64| {
             let c = w.to_latlon([-60.0, -dist]);

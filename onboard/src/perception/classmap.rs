@@ -203,7 +203,10 @@ mod tests {
         assert_eq!(m.classes[1].label, "person");
         m.check_model(2, Some("{0: 'Normal', 1: 'Fall'}")).unwrap();
         assert!(m.check_model(80, None).is_err());
-        assert!(m.check_model(2, Some("{0: 'person', 1: 'bicycle'}")).is_err());
+        assert!(
+            m.check_model(2, Some("{0: 'person', 1: 'bicycle'}"))
+                .is_err()
+        );
     }
 
     #[test]

@@ -144,7 +144,9 @@ impl PerceptionConfig {
             return Err("perception.model_path: required when perception.enabled = true".into());
         }
         if self.execution_providers.is_empty() {
-            return Err("perception.execution_providers: name at least one (e.g. [\"cpu\"])".into());
+            return Err(
+                "perception.execution_providers: name at least one (e.g. [\"cpu\"])".into(),
+            );
         }
         if self.threads > 256 {
             return Err(format!(
@@ -203,7 +205,10 @@ mod tests {
         let partial: PerceptionConfig =
             toml::from_str("execution_providers = [\"cuda\", \"cpu\"]\n[camera]\nhfov_deg = 80.0")
                 .unwrap();
-        assert_eq!(partial.execution_providers, vec![Provider::Cuda, Provider::Cpu]);
+        assert_eq!(
+            partial.execution_providers,
+            vec![Provider::Cuda, Provider::Cpu]
+        );
         assert_eq!(partial.camera.width, 1280);
     }
 
@@ -216,10 +221,18 @@ mod tests {
         assert!(c.validate().unwrap_err().contains("perception.model_path"));
         c.model_path = Some("m.onnx".into());
         c.camera.hfov_deg = 0.0;
-        assert!(c.validate().unwrap_err().contains("perception.camera.hfov_deg"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .contains("perception.camera.hfov_deg")
+        );
         c.camera.hfov_deg = 70.0;
         c.tracker.min_frames = 0;
-        assert!(c.validate().unwrap_err().contains("perception.tracker.min_frames"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .contains("perception.tracker.min_frames")
+        );
         assert!(toml::from_str::<PerceptionConfig>("bogus = 1").is_err());
     }
 }

@@ -26,7 +26,11 @@ pub fn mat_to_image(m: &Mat) -> Result<Image, PerceptionError> {
     let bytes = if m.is_continuous() {
         m.data_bytes().map_err(cv_err)?.to_vec()
     } else {
-        m.try_clone().map_err(cv_err)?.data_bytes().map_err(cv_err)?.to_vec()
+        m.try_clone()
+            .map_err(cv_err)?
+            .data_bytes()
+            .map_err(cv_err)?
+            .to_vec()
     };
     Image::from_bgr(w, h, bytes)
 }
@@ -36,8 +40,9 @@ fn with_mat<T>(
     img: &Image,
     f: impl FnOnce(&BoxedRef<'_, Mat>) -> Result<T, opencv::Error>,
 ) -> Result<T, PerceptionError> {
-    let flat = Mat::new_rows_cols_with_data(img.height() as i32, img.width() as i32 * 3, img.data())
-        .map_err(cv_err)?;
+    let flat =
+        Mat::new_rows_cols_with_data(img.height() as i32, img.width() as i32 * 3, img.data())
+            .map_err(cv_err)?;
     let m = flat.reshape(3, img.height() as i32).map_err(cv_err)?;
     f(&m).map_err(cv_err)
 }
@@ -92,7 +97,9 @@ pub fn imdecode(bytes: &[u8]) -> Result<Image, PerceptionError> {
     let buf = Mat::from_slice(bytes).map_err(cv_err)?;
     let m = imgcodecs::imdecode(&buf, imgcodecs::IMREAD_COLOR).map_err(cv_err)?;
     if m.empty() {
-        return Err(PerceptionError::Image("OpenCV could not decode the image".into()));
+        return Err(PerceptionError::Image(
+            "OpenCV could not decode the image".into(),
+        ));
     }
     mat_to_image(&m)
 }

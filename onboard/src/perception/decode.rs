@@ -221,11 +221,19 @@ mod tests {
             ([200.0, 200.0, 40.0, 40.0], vec![0.5, 0.0]), // far away: kept
         ]);
         let p = DecodeParams::default();
-        let kept = nms(decode_candidates(&t, &shape, &p).unwrap(), p.iou_threshold, 300);
+        let kept = nms(
+            decode_candidates(&t, &shape, &p).unwrap(),
+            p.iou_threshold,
+            300,
+        );
         let scores: Vec<f32> = kept.iter().map(|k| k.score).collect();
         assert_eq!(scores, vec![0.8, 0.75, 0.5]);
         // max_det caps after suppression.
-        let capped = nms(decode_candidates(&t, &shape, &p).unwrap(), p.iou_threshold, 2);
+        let capped = nms(
+            decode_candidates(&t, &shape, &p).unwrap(),
+            p.iou_threshold,
+            2,
+        );
         assert_eq!(capped.len(), 2);
     }
 

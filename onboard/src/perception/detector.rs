@@ -242,10 +242,7 @@ impl Detector {
             .map(|s| s.iter().copied().collect())
             .unwrap_or_default();
         let (cls, anchors) = decode::check_output_shape(&out_shape)?;
-        let names = session
-            .metadata()
-            .ok()
-            .and_then(|m| m.custom("names"));
+        let names = session.metadata().ok().and_then(|m| m.custom("names"));
         classes.check_model(cls, names.as_deref())?;
         Ok((input.name().to_owned(), size, cls, anchors))
     }
@@ -269,10 +266,12 @@ impl Detector {
     pub fn infer(&mut self) -> Result<ModelOutput, PerceptionError> {
         let s = self.input_size as usize;
         if self.tensor.len() != 3 * s * s {
-            return Err(PerceptionError::Runtime("infer called before preprocess".into()));
+            return Err(PerceptionError::Runtime(
+                "infer called before preprocess".into(),
+            ));
         }
-        let input = TensorRef::from_array_view(([1_usize, 3, s, s], self.tensor.as_slice()))
-            .map_err(rt)?;
+        let input =
+            TensorRef::from_array_view(([1_usize, 3, s, s], self.tensor.as_slice())).map_err(rt)?;
         let outputs = self
             .session
             .run(ort::inputs![self.input_name.as_str() => input])

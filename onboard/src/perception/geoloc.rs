@@ -435,13 +435,34 @@ impl Geolocator {
         // each uncertain input; independent inputs, so the covariance is a sum of outer products.
         let u = self.uncertainty;
         let inputs = [
-            Delta { roll: u.tilt_deg, ..Delta::default() },
-            Delta { pitch: u.tilt_deg, ..Delta::default() },
-            Delta { yaw: u.yaw_deg, ..Delta::default() },
-            Delta { tilt: u.gimbal_deg, ..Delta::default() },
-            Delta { px: (u.pixel, 0.0), ..Delta::default() },
-            Delta { px: (0.0, u.pixel), ..Delta::default() },
-            Delta { height: u.height_m, ..Delta::default() },
+            Delta {
+                roll: u.tilt_deg,
+                ..Delta::default()
+            },
+            Delta {
+                pitch: u.tilt_deg,
+                ..Delta::default()
+            },
+            Delta {
+                yaw: u.yaw_deg,
+                ..Delta::default()
+            },
+            Delta {
+                tilt: u.gimbal_deg,
+                ..Delta::default()
+            },
+            Delta {
+                px: (u.pixel, 0.0),
+                ..Delta::default()
+            },
+            Delta {
+                px: (0.0, u.pixel),
+                ..Delta::default()
+            },
+            Delta {
+                height: u.height_m,
+                ..Delta::default()
+            },
         ];
         let mut cov = [
             u.horizontal_m * u.horizontal_m,
@@ -450,7 +471,9 @@ impl Geolocator {
         ]; // ee, en, nn
         for dl in inputs {
             let plus = self.intersect(&frame, cam, px, terrain, &dl).ok();
-            let minus = self.intersect(&frame, cam, px, terrain, &dl.scaled(-1.0)).ok();
+            let minus = self
+                .intersect(&frame, cam, px, terrain, &dl.scaled(-1.0))
+                .ok();
             let (de, dn) = match (plus, minus) {
                 (Some(a), Some(b)) => ((a.e - b.e) / 2.0, (a.n - b.n) / 2.0),
                 (Some(a), None) => (a.e - p.e, a.n - p.n),
@@ -616,7 +639,11 @@ mod tests {
         let edge = g.locate(&c, (1280.0, 360.0), &FlatGround(1000.0)).unwrap();
         let off = 100.0 * 35_f64.to_radians().tan();
         let want = CHI2_2_95_SQRT * off * 5.0 / 100.0;
-        assert!((edge.error_radius_m - want).abs() < 0.01 * want, "{}", edge.error_radius_m);
+        assert!(
+            (edge.error_radius_m - want).abs() < 0.01 * want,
+            "{}",
+            edge.error_radius_m
+        );
     }
 
     #[test]

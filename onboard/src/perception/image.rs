@@ -185,9 +185,8 @@ impl Image {
         }
         let (fx, fy) = (sw as f32 / dw as f32, sh as f32 / dh as f32);
         // Per-column source index and weight, computed once.
-        let cols: Vec<(usize, usize, f32)> = (0..dw)
-            .map(|x| sample_coord(x, fx, sw))
-            .collect::<Vec<_>>();
+        let cols: Vec<(usize, usize, f32)> =
+            (0..dw).map(|x| sample_coord(x, fx, sw)).collect::<Vec<_>>();
         let mut out = vec![0_u8; dw * dh * 3];
         let stride = sw * 3;
         for y in 0..dh {

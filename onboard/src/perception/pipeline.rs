@@ -9,8 +9,8 @@ use cairn_proto::{BoundingBox, ClueReport, DroneId, MissionTime, Thumbnail};
 use serde::{Deserialize, Serialize};
 
 use super::classmap::ClassMap;
-use super::decode::RawDetection;
 use super::config::PerceptionConfig;
+use super::decode::RawDetection;
 use super::geoloc::{CameraState, Geolocator, Terrain};
 use super::image::Image;
 use super::track::{ClueTracker, Observation};
@@ -177,7 +177,10 @@ impl Perception {
             .geolocator
             .intrinsics
             .scaled_to(frame.width(), frame.height());
-        let geo = Geolocator { intrinsics: k, ..self.geolocator };
+        let geo = Geolocator {
+            intrinsics: k,
+            ..self.geolocator
+        };
         let mut out = Vec::new();
         for d in detections {
             self.stats.detections += 1;

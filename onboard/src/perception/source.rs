@@ -136,8 +136,7 @@ impl VideoSource {
                 format!("/dev/video{i}"),
             ),
             VideoInput::File(p) => (
-                videoio::VideoCapture::from_file(p.as_os_str(), videoio::CAP_ANY)
-                    .map_err(err)?,
+                videoio::VideoCapture::from_file(p.as_os_str(), videoio::CAP_ANY).map_err(err)?,
                 p.display().to_string(),
             ),
             VideoInput::GStreamer(s) => (
@@ -146,7 +145,9 @@ impl VideoSource {
             ),
         };
         if !cap.is_opened().map_err(err)? {
-            return Err(PerceptionError::Source(format!("{name}: could not be opened")));
+            return Err(PerceptionError::Source(format!(
+                "{name}: could not be opened"
+            )));
         }
         Ok(VideoSource {
             cap,

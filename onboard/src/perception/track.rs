@@ -361,8 +361,10 @@ mod tests {
 
     #[test]
     fn config_errors_name_the_field() {
-        let mut c = TrackerConfig::default();
-        c.close_after_s = -1.0;
+        let c = TrackerConfig {
+            close_after_s: -1.0,
+            ..TrackerConfig::default()
+        };
         assert!(c.validate("t.").unwrap_err().contains("t.close_after_s"));
     }
 }

@@ -121,9 +121,12 @@ impl FrameHeader {
     }
 }
 
+/// The frame service: byte-slice payload, no user header.
+type FrameService<S> = PubSubFactory<S, [u8], ()>;
+
 fn open_service<S: Service>(
     cfg: &TransportConfig,
-) -> Result<(Node<S>, PubSubFactory<S, [u8], ()>), PerceptionError> {
+) -> Result<(Node<S>, FrameService<S>), PerceptionError> {
     let node = NodeBuilder::new().create::<S>().map_err(tr)?;
     let name: ServiceName = cfg.service.as_str().try_into().map_err(tr)?;
     let service = node
@@ -151,7 +154,7 @@ pub struct PublisherStats {
 /// The camera process's end.
 pub struct FramePublisher<S: Service = ipc::Service> {
     _node: Node<S>,
-    _service: PubSubFactory<S, [u8], ()>,
+    _service: FrameService<S>,
     publisher: Publisher<S, [u8], ()>,
     max_frame_bytes: usize,
     seq: u64,
@@ -259,7 +262,7 @@ pub struct ReceivedFrame {
 /// The detector process's end.
 pub struct FrameSubscriber<S: Service = ipc::Service> {
     _node: Node<S>,
-    _service: PubSubFactory<S, [u8], ()>,
+    _service: FrameService<S>,
     subscriber: Subscriber<S, [u8], ()>,
     next_seq: Option<u64>,
     stats: SubscriberStats,
@@ -367,7 +370,10 @@ mod tests {
         let mut publ = FramePublisher::<local::Service>::open(&c).unwrap();
         let mut sub = FrameSubscriber::<local::Service>::open(&c).unwrap();
         let img = Image::filled(64, 48, [1, 2, 3]);
-        assert!(publ.publish(&img, MissionTime::from_millis(5), None).unwrap());
+        assert!(
+            publ.publish(&img, MissionTime::from_millis(5), None)
+                .unwrap()
+        );
         let got = sub.receive().unwrap().unwrap();
         assert_eq!(got.frame.image, img);
         assert_eq!(got.frame.captured_at, MissionTime::from_millis(5));
@@ -391,6 +397,9 @@ mod tests {
         assert_eq!(sub.stats().received, 3);
         assert_eq!(publ.stats().published, 7);
         // Too large for the slots: an error, not a panic.
-        assert!(publ.publish(&Image::filled(128, 48, [0; 3]), MissionTime::ZERO, None).is_err());
+        assert!(
+            publ.publish(&Image::filled(128, 48, [0; 3]), MissionTime::ZERO, None)
+                .is_err()
+        );
     }
 }
