@@ -537,8 +537,10 @@ async fn run_loop(
                     let r = detections::decode_detection(&det_buf[..n], &cfg.drone);
                     det_stats.record(&r);
                     match r {
+                        // The Local Planner decides: merge into a known track, inspect,
+                        // ask for help, defer, or report (paper stage 1).
                         Ok(report) => {
-                            agent.report_clue(report, clock.now());
+                            agent.handle_detection(report, clock.now());
                         }
                         Err(reason) => tracing::warn!(reason, "rejected detection datagram"),
                     }
