@@ -20,6 +20,7 @@ use cairn_sim::{SimConfig, Swarm};
 use mavlink::MavHeader;
 use std::time::Duration;
 
+pub mod bench;
 pub mod mission;
 
 pub const MISSION: &str = "sitl-test";

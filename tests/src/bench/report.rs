@@ -1,0 +1,308 @@
+//! Per-method statistics of a [`BenchRun`], the markdown table, and an SVG plot of the
+//! fraction of missions found over mission time (one line per method).
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::methods::Method;
+use super::{BenchRun, MissionResult};
+
+/// One row of the table.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MethodStats {
+    pub method: Method,
+    pub missions: usize,
+    pub found: usize,
+    pub success_rate: f64,
+    /// Over the missions where the person was found, minutes.
+    pub median_ttf_min: Option<f64>,
+    pub p90_ttf_min: Option<f64>,
+    /// Mean per mission, all drones, km.
+    pub mean_distance_km: f64,
+    /// Mean per mission.
+    pub mean_human_interventions: f64,
+    pub safety_violations: usize,
+    pub false_finds: usize,
+}
+
+/// The `q`-quantile (0..=1) of sorted values, linear between ranks.
+pub fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let pos = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    let f = pos - lo as f64;
+    Some(sorted[lo] * (1.0 - f) + sorted[hi] * f)
+}
+
+fn of(results: &[MissionResult], m: Method) -> Vec<&MissionResult> {
+    results.iter().filter(|r| r.method == m).collect()
+}
+
+pub fn stats(run: &BenchRun) -> Vec<MethodStats> {
+    run.config
+        .methods
+        .iter()
+        .map(|&m| {
+            let rs = of(&run.results, m);
+            let n = rs.len();
+            let mut ttf: Vec<f64> = rs
+                .iter()
+                .filter(|r| r.found)
+                .filter_map(|r| r.time_to_find_s)
+                .map(|s| s / 60.0)
+                .collect();
+            ttf.sort_by(f64::total_cmp);
+            let mean = |f: &dyn Fn(&MissionResult) -> f64| {
+                if n == 0 {
+                    0.0
+                } else {
+                    rs.iter().map(|r| f(r)).sum::<f64>() / n as f64
+                }
+            };
+            MethodStats {
+                method: m,
+                missions: n,
+                found: ttf.len(),
+                success_rate: if n == 0 {
+                    0.0
+                } else {
+                    ttf.len() as f64 / n as f64
+                },
+                median_ttf_min: quantile(&ttf, 0.5),
+                p90_ttf_min: quantile(&ttf, 0.9),
+                mean_distance_km: mean(&|r| r.distance_km),
+                mean_human_interventions: mean(&|r| r.human_interventions as f64),
+                safety_violations: rs.iter().map(|r| r.safety_violations).sum(),
+                false_finds: rs.iter().filter(|r| r.false_find).count(),
+            }
+        })
+        .collect()
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or_else(|| "–".to_string(), |x| format!("{x:.1}"))
+}
+
+/// The README table.
+pub fn markdown(run: &BenchRun) -> String {
+    let st = stats(run);
+    let mut s = String::new();
+    s.push_str(
+        "| method | missions | success | median time-to-find (min) | p90 time-to-find (min) | distance flown / mission (km) | human interventions / mission | safety violations | false finds |\n",
+    );
+    s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    for r in &st {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.1} % ({}) | {} | {} | {:.1} | {:.2} | {} | {} |",
+            r.method.name(),
+            r.missions,
+            100.0 * r.success_rate,
+            r.found,
+            opt(r.median_ttf_min),
+            opt(r.p90_ttf_min),
+            r.mean_distance_km,
+            r.mean_human_interventions,
+            r.safety_violations,
+            r.false_finds
+        );
+    }
+    let grid = st.iter().find(|r| r.method == Method::Grid);
+    let cairn = st.iter().find(|r| r.method == Method::Cairn);
+    if let (Some(g), Some(c)) = (grid, cairn)
+        && let (Some(gm), Some(cm)) = (g.median_ttf_min, c.median_ttf_min)
+    {
+        let _ = writeln!(
+            s,
+            "\nCAIRN vs grid: median time-to-find {:+.1} % ({cm:.1} vs {gm:.1} min), success {:.1} % vs {:.1} %.",
+            100.0 * (cm - gm) / gm,
+            100.0 * c.success_rate,
+            100.0 * g.success_rate
+        );
+    }
+    let c = &run.config;
+    let _ = writeln!(
+        s,
+        "\n{} missions per method ({} maps × {} profiles × seeds from {}), {} drones, time limit {} min, {} min since the LKP; {} runs in {:.1} s wall on {} threads.",
+        c.missions,
+        super::missions::MAPS.len(),
+        run.results
+            .iter()
+            .map(|r| r.profile.as_str())
+            .collect::<std::collections::BTreeSet<_>>()
+            .len(),
+        c.seed,
+        c.drones,
+        c.time_limit_min,
+        c.minutes_since_lkp,
+        run.results.len(),
+        run.wall_s,
+        run.threads
+    );
+    s
+}
+
+const COLOURS: [&str; 4] = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd"];
+
+/// Fraction of missions found by mission time t, per method (a step line each).
+pub fn svg(run: &BenchRun) -> String {
+    let (w, h) = (720.0, 420.0);
+    let (l, r, t, b) = (60.0, 200.0, 30.0, 50.0);
+    let tmax = run.config.time_limit_min;
+    let x = |m: f64| l + (w - l - r) * (m / tmax).clamp(0.0, 1.0);
+    let y = |f: f64| h - b - (h - t - b) * f.clamp(0.0, 1.0);
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = writeln!(s, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
+    let _ = writeln!(
+        s,
+        r#"<text x="{}" y="18" text-anchor="middle" font-size="14">Missions found by mission time ({} missions per method)</text>"#,
+        (l + w - r) / 2.0,
+        run.config.missions
+    );
+    for k in 0..=5 {
+        let f = k as f64 / 5.0;
+        let _ = writeln!(
+            s,
+            r##"<line x1="{l}" y1="{0}" x2="{1}" y2="{0}" stroke="#ddd"/><text x="{2}" y="{3}" text-anchor="end">{4:.0} %</text>"##,
+            y(f),
+            w - r,
+            l - 6.0,
+            y(f) + 4.0,
+            100.0 * f
+        );
+    }
+    let step = if tmax > 60.0 { 10.0 } else { 5.0 };
+    let mut m = 0.0;
+    while m <= tmax + 1e-9 {
+        let _ = writeln!(
+            s,
+            r##"<line x1="{0}" y1="{1}" x2="{0}" y2="{2}" stroke="#ddd"/><text x="{0}" y="{3}" text-anchor="middle">{m:.0}</text>"##,
+            x(m),
+            t,
+            h - b,
+            h - b + 16.0
+        );
+        m += step;
+    }
+    let _ = writeln!(
+        s,
+        r#"<text x="{}" y="{}" text-anchor="middle">mission time (min)</text>"#,
+        (l + w - r) / 2.0,
+        h - 12.0
+    );
+    let _ = writeln!(
+        s,
+        r##"<rect x="{l}" y="{t}" width="{}" height="{}" fill="none" stroke="#333"/>"##,
+        w - l - r,
+        h - t - b
+    );
+    for (k, &method) in run.config.methods.iter().enumerate() {
+        let rs = of(&run.results, method);
+        let n = rs.len().max(1) as f64;
+        let mut ttf: Vec<f64> = rs
+            .iter()
+            .filter(|r| r.found)
+            .filter_map(|r| r.time_to_find_s)
+            .map(|v| v / 60.0)
+            .collect();
+        ttf.sort_by(f64::total_cmp);
+        let c = COLOURS[k % COLOURS.len()];
+        let mut d = format!("M{:.1},{:.1}", x(0.0), y(0.0));
+        for (i, v) in ttf.iter().enumerate() {
+            let _ = write!(
+                d,
+                " L{:.1},{:.1} L{:.1},{:.1}",
+                x(*v),
+                y(i as f64 / n),
+                x(*v),
+                y((i + 1) as f64 / n)
+            );
+        }
+        let _ = write!(d, " L{:.1},{:.1}", x(tmax), y(ttf.len() as f64 / n));
+        let _ = writeln!(
+            s,
+            r#"<path d="{d}" fill="none" stroke="{c}" stroke-width="2"/>"#
+        );
+        let ly = t + 20.0 + 22.0 * k as f64;
+        let _ = writeln!(
+            s,
+            r#"<line x1="{0}" y1="{ly}" x2="{1}" y2="{ly}" stroke="{c}" stroke-width="3"/><text x="{2}" y="{3}">{4} ({5:.0} %)</text>"#,
+            w - r + 12.0,
+            w - r + 36.0,
+            w - r + 42.0,
+            ly + 4.0,
+            method.name(),
+            100.0 * ttf.len() as f64 / n
+        );
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+/// Writes `summary.md`, `found_over_time.svg`, `results.json` and `results.csv` to `dir`.
+pub fn write(run: &BenchRun, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir)?;
+    let mut files = Vec::new();
+    let mut put = |name: &str, text: String| -> std::io::Result<()> {
+        let p = dir.join(name);
+        std::fs::write(&p, text)?;
+        files.push(p);
+        Ok(())
+    };
+    put("summary.md", markdown(run))?;
+    put("found_over_time.svg", svg(run))?;
+    let json = serde_json::to_string_pretty(run).map_err(std::io::Error::other)?;
+    put("results.json", json)?;
+    let mut csv = String::from(
+        "mission,method,map,profile,seed,found,time_to_find_s,false_find,person_first_seen_s,distance_km,human_interventions,safety_violations,clues_reported,detections,inspections,sim_s,wall_ms\n",
+    );
+    for r in &run.results {
+        let o = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:.1}"));
+        let _ = writeln!(
+            csv,
+            "{},{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{},{:.1},{:.1}",
+            r.mission,
+            r.method.name(),
+            r.map,
+            r.profile,
+            r.seed,
+            r.found,
+            o(r.time_to_find_s),
+            r.false_find,
+            o(r.person_first_seen_s),
+            r.distance_km,
+            r.human_interventions,
+            r.safety_violations,
+            r.clues_reported,
+            r.detections,
+            r.local_planner.inspect,
+            r.sim_s,
+            r.wall_ms
+        );
+    }
+    put("results.csv", csv)?;
+    Ok(files)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_interpolate() {
+        assert_eq!(quantile(&[], 0.5), None);
+        assert_eq!(quantile(&[3.0], 0.9), Some(3.0));
+        assert_eq!(quantile(&[1.0, 2.0, 3.0, 4.0], 0.5), Some(2.5));
+        let v: Vec<f64> = (1..=10).map(f64::from).collect();
+        assert!((quantile(&v, 0.9).unwrap() - 9.1).abs() < 1e-9);
+    }
+}

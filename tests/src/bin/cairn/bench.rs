@@ -1,0 +1,87 @@
+//! `cairn bench missions`: the seeded benchmark of CAIRN against the grid, spiral and
+//! region-only baselines (issue 6), flown in process on a virtual clock.
+
+use std::io::Write as _;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use cairn_tests::bench::methods::Method;
+use cairn_tests::bench::{self, BenchConfig, report};
+use clap::{Args, Subcommand};
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCmd {
+    /// Fly N seeded random missions (3 maps × all profiles × seeds) with each method and
+    /// write the table, the plot and per-mission results.
+    Missions(MissionsArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct MissionsArgs {
+    /// Missions per method.
+    #[arg(long, default_value_t = 300)]
+    missions: usize,
+    /// Output directory (summary.md, found_over_time.svg, results.json, results.csv).
+    #[arg(long, default_value = "bench-report")]
+    out: PathBuf,
+    /// Seed of the first mission (mission i uses seed + i).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Methods to fly, comma-separated: cairn, grid, spiral, region-only.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "cairn,grid,spiral,region-only"
+    )]
+    methods: Vec<Method>,
+    /// Drones per mission.
+    #[arg(long, default_value_t = 4)]
+    drones: u8,
+    /// Mission minutes before the search is called off.
+    #[arg(long, default_value_t = 45.0)]
+    time_limit_min: f64,
+    /// Minutes between the LKP and the start of the search.
+    #[arg(long, default_value_t = 60.0)]
+    minutes_since_lkp: f64,
+    /// Mission seconds the simulated operator takes to answer an approval.
+    #[arg(long, default_value_t = 30.0)]
+    operator_delay_s: f64,
+    /// Worker threads (0 = one per core).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+}
+
+pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
+    let BenchCmd::Missions(a) = cmd;
+    let cfg = BenchConfig {
+        missions: a.missions,
+        seed: a.seed,
+        methods: a.methods,
+        drones: a.drones,
+        minutes_since_lkp: a.minutes_since_lkp,
+        time_limit_min: a.time_limit_min,
+        operator_delay_s: a.operator_delay_s,
+        threads: a.threads,
+        ..BenchConfig::default()
+    };
+    let total = cfg.missions * cfg.methods.len();
+    eprintln!(
+        "cairn bench missions: {} missions × {} methods ({total} runs)",
+        cfg.missions,
+        cfg.methods.len()
+    );
+    let run = bench::run(&cfg, |done, total| {
+        if done % 20 == 0 || done == total {
+            eprint!("\r  {done}/{total} missions flown");
+            let _ = std::io::stderr().flush();
+        }
+    })?;
+    eprintln!();
+    let files = report::write(&run, &a.out)
+        .with_context(|| format!("writing the report to {}", a.out.display()))?;
+    println!("{}", report::markdown(&run));
+    for f in files {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
+}
