@@ -173,7 +173,7 @@ impl CameraFeed {
                 *n += 1;
                 let clue = ClueId::from_drone(&target.drone, *n);
                 let message = MessageId::from_u128(
-                    (0x5349_4du128 << 104) | ((target.vehicle as u128) << 64) | u128::from(*n),
+                    (0x0053_494d_u128 << 104) | ((target.vehicle as u128) << 64) | u128::from(*n),
                 );
                 let (object, person, relevant) = match d.source {
                     DetectionSource::Object(i) => match self.world.objects().get(i) {

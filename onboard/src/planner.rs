@@ -822,8 +822,10 @@ mod tests {
     #[test]
     fn default_config_is_valid_and_errors_name_the_field() {
         LocalPlannerConfig::default().validate("planner").unwrap();
-        let mut c = LocalPlannerConfig::default();
-        c.confident_c_cv = 0.1;
+        let c = LocalPlannerConfig {
+            confident_c_cv: 0.1,
+            ..LocalPlannerConfig::default()
+        };
         let e = c.validate("planner").unwrap_err();
         assert_eq!(e.field, "planner.confident_c_cv");
         let mut c = LocalPlannerConfig::default();
@@ -832,8 +834,10 @@ mod tests {
             c.validate("planner").unwrap_err().field,
             "planner.label_values.hat"
         );
-        let mut c = LocalPlannerConfig::default();
-        c.merge_radius_m = 0.0;
+        let c = LocalPlannerConfig {
+            merge_radius_m: 0.0,
+            ..LocalPlannerConfig::default()
+        };
         assert_eq!(
             c.validate("planner").unwrap_err().field,
             "planner.merge_radius_m"
@@ -986,8 +990,10 @@ mod tests {
     #[test]
     fn cheap_but_worthless_is_reported_without_a_detour() {
         let mut p = planner();
-        let mut c = LocalPlannerConfig::default();
-        c.default_label_value = 0.05;
+        let c = LocalPlannerConfig {
+            default_label_value: 0.05,
+            ..LocalPlannerConfig::default()
+        };
         p.cfg = c;
         let d = p.handle_detection(det(1, "cup", 0.3, 900.0, 0.0), &flying(), t(1.0));
         assert_eq!(d.action, LocalAction::Report, "{}", d.rationale);
@@ -1032,8 +1038,10 @@ mod tests {
 
     #[test]
     fn track_memory_is_bounded() {
-        let mut c = LocalPlannerConfig::default();
-        c.max_tracks = 4;
+        let c = LocalPlannerConfig {
+            max_tracks: 4,
+            ..LocalPlannerConfig::default()
+        };
         let mut p = LocalPlanner::new(c, "uav-1");
         for i in 0..10 {
             p.handle_detection(
