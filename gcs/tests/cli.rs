@@ -141,7 +141,7 @@ fn bad_input_fails_with_a_message_naming_the_problem() {
     assert!(!out.status.success());
     assert!(
         String::from_utf8_lossy(&out.stderr)
-            .contains("expected deterministic, openai:URL or local:PATH")
+            .contains("expected deterministic, openai:URL, local or local:PATH")
     );
 }
 
