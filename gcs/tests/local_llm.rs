@@ -103,6 +103,7 @@ fn pipeline(path: &std::path::Path) -> Pipeline {
 }
 
 #[test]
+#[ignore = "SmolLM2 on 2 CPU cores takes over 10 min per full clue; run with `cargo test -p cairn-gcs --test local_llm -- --ignored`"]
 fn smollm2_gives_schema_valid_answers_for_every_stage() {
     let Some(path) = model_file() else { return };
     let p = pipeline(&path);
@@ -160,6 +161,7 @@ fn smollm2_gives_schema_valid_answers_for_every_stage() {
 }
 
 #[test]
+#[ignore = "SmolLM2 on 2 CPU cores takes over 10 min per full clue; run with `cargo test -p cairn-gcs --test local_llm -- --ignored`"]
 fn greedy_decoding_is_deterministic() {
     let Some(path) = model_file() else { return };
     let p = pipeline(&path);
