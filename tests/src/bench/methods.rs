@@ -304,6 +304,9 @@ pub enum Plan {
     Global(Box<GlobalPlanner>),
 }
 
+/// An approval waiting for the operator: (asked at, clue, label, asking drone).
+type PendingAsk = (MissionTime, Option<ClueId>, Option<String>, Option<DroneId>);
+
 /// A ground station without clue reasoning: hands out tasks, acknowledges, and puts person
 /// sightings and the drones' own questions to the operator.
 pub struct SimpleBase {
@@ -313,7 +316,7 @@ pub struct SimpleBase {
     out: VecDeque<(String, Envelope)>,
     outcome: BaseOutcome,
     /// Waiting for the operator: approval → (asked at, clue, label, asking drone).
-    pending: BTreeMap<ApprovalId, (MissionTime, Option<ClueId>, Option<String>, Option<DroneId>)>,
+    pending: BTreeMap<ApprovalId, PendingAsk>,
     labels: HashMap<ClueId, String>,
     /// Drones sent home after their pattern.
     sent_home: HashSet<DroneId>,
