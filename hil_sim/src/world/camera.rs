@@ -117,6 +117,22 @@ pub struct CameraPose {
     pub gimbal_pitch_deg: f64,
 }
 
+impl CameraPose {
+    /// Camera axes in ENU: forward, right, up.
+    pub fn axes(&self) -> ([f64; 3], [f64; 3], [f64; 3]) {
+        let (sp, cp) = self.heading_deg.to_radians().sin_cos();
+        let (st, ct) = self.gimbal_pitch_deg.to_radians().sin_cos();
+        let f = [ct * sp, ct * cp, st];
+        let r = [cp, -sp, 0.0];
+        let u = [
+            r[1] * f[2] - r[2] * f[1],
+            r[2] * f[0] - r[0] * f[2],
+            r[0] * f[1] - r[1] * f[0],
+        ];
+        (f, r, u)
+    }
+}
+
 /// What produced a detection (ground truth; never put on the wire).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DetectionSource {
@@ -195,15 +211,7 @@ impl CameraModel {
     pub fn in_view(&self, world: &World, pose: &CameraPose) -> Vec<InView> {
         let s = &self.spec;
         let cam = world.frame().to_enu(&pose.position);
-        let (sp, cp) = pose.heading_deg.to_radians().sin_cos();
-        let (st, ct) = pose.gimbal_pitch_deg.to_radians().sin_cos();
-        let f = [ct * sp, ct * cp, st];
-        let r = [cp, -sp, 0.0];
-        let u = [
-            r[1] * f[2] - r[2] * f[1],
-            r[2] * f[0] - r[0] * f[2],
-            r[0] * f[1] - r[1] * f[0],
-        ];
+        let (f, r, u) = pose.axes();
         let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
         let (w, h) = (s.image_width as f64, s.image_height as f64);
         let fx = s.focal_px();

@@ -156,20 +156,6 @@ fn seg_dist(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
 }
 
-/// Camera axes in ENU: forward, right, up.
-fn axes(pose: &CameraPose) -> ([f64; 3], [f64; 3], [f64; 3]) {
-    let (sp, cp) = pose.heading_deg.to_radians().sin_cos();
-    let (st, ct) = pose.gimbal_pitch_deg.to_radians().sin_cos();
-    let f = [ct * sp, ct * cp, st];
-    let r = [cp, -sp, 0.0];
-    let u = [
-        r[1] * f[2] - r[2] * f[1],
-        r[2] * f[0] - r[0] * f[2],
-        r[0] * f[1] - r[1] * f[0],
-    ];
-    (f, r, u)
-}
-
 /// Coarse land-cover samples over the visible ground (queries are too slow per pixel).
 struct CoverGrid {
     x0: f64,
@@ -258,7 +244,7 @@ impl Renderer {
         let (w, h) = (s.image_width as usize, s.image_height as usize);
         let fx = s.focal_px();
         let fy = h as f64 / 2.0 / (s.vfov_deg.to_radians() / 2.0).tan();
-        let (f, r, u) = axes(pose);
+        let (f, r, u) = pose.axes();
         let cam = world.frame().to_enu(&pose.position);
         let ground_amsl = world.elevation_at(pose.position.latlon());
         let ground_u = cam.u - (pose.position.alt_amsl_m - ground_amsl);
