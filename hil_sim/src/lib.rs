@@ -16,6 +16,9 @@
 //! - [`bench`]: lockstep throughput and real-time telemetry-rate checks.
 //! - [`world`]: terrain, lost person, clues and camera model (separate work item).
 //! - [`camera_feed`]: the camera model's detections as UDP datagrams to each vehicle's agent.
+//! - `camera_frames` (feature `frames`, on by default): the rendered camera view of each
+//!   vehicle published into its agent's iceoryx2 frame service, for the real detector; opt-in
+//!   per run.
 //!
 //! # Stable API for harnesses and other crates
 //! Over real sockets (the onboard agent's SITL tests):
@@ -55,6 +58,8 @@
 pub mod autopilot;
 pub mod bench;
 pub mod camera_feed;
+#[cfg(feature = "frames")]
+pub mod camera_frames;
 pub mod codec;
 pub mod config;
 pub mod mission;

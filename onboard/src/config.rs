@@ -345,6 +345,11 @@ mod tests {
         assert_eq!(cfg.drone.as_str(), "uav-1");
         assert_eq!(cfg.safety.max_alt_rel_m, 120.0);
         assert_eq!(cfg.safety.exclusion.len(), 1);
+        // Every `[perception]` key is in the example, at its default.
+        assert_eq!(
+            cfg.perception,
+            crate::perception::PerceptionConfig::default()
+        );
     }
 
     #[test]

@@ -10,6 +10,7 @@ use crate::detections::{self, DetectionStats};
 use crate::flight_log::FlightLog;
 use crate::gcs_link::{JournalOp, OutboxRecord, replay_journal};
 use crate::mission::MissionState;
+use crate::perception::{PoseHistory, PoseSample, WorkerStats};
 use crate::vehicle_state::VehicleState;
 use cairn_proto::{ClueReport, LatLon, MessageId, MissionTime};
 use mavlink::dialects::ardupilotmega::MavMessage;
@@ -64,6 +65,9 @@ pub enum ShellError {
     Mavlink(String),
     #[error("detections.sim_feed `{addr}`: {reason}")]
     Detections { addr: String, reason: String },
+    /// `[perception]` is enabled but cannot start (model, class map, ONNX Runtime, source).
+    #[error("perception: {0}")]
+    Perception(String),
 }
 
 /// The mission clock: monotonic, scaled for a sped-up simulator.
@@ -230,6 +234,8 @@ pub struct AgentStatus {
     pub outbox_sent_total: u64,
     /// Simulated detections received, accepted and refused (`[detections] sim_feed`).
     pub detections: DetectionStats,
+    /// The onboard detector thread's counters (`[perception] enabled`), else `None`.
+    pub perception: Option<WorkerStats>,
 }
 
 enum Control {
@@ -373,7 +379,74 @@ fn random_nonce() -> u64 {
     h.finish()
 }
 
-/// Starts the agent on the current tokio runtime. Returns once the journal and log are open.
+/// The detector thread's side of the loop: its reports, the pose history it reads, its stats.
+struct PerceptionLink {
+    #[cfg(feature = "detector")]
+    worker: crate::perception::worker::PerceptionWorker,
+    poses: Arc<Mutex<PoseHistory>>,
+    reports: mpsc::Receiver<ClueReport>,
+}
+
+impl PerceptionLink {
+    fn stats(&self) -> WorkerStats {
+        #[cfg(feature = "detector")]
+        {
+            self.worker.stats()
+        }
+        #[cfg(not(feature = "detector"))]
+        WorkerStats::default()
+    }
+}
+
+/// Starts the detector thread when `[perception]` is enabled; errors say what is missing.
+fn start_perception(
+    cfg: &OnboardConfig,
+    clock: Clock,
+    boot: u64,
+) -> Result<Option<PerceptionLink>, ShellError> {
+    if !cfg.perception.enabled {
+        return Ok(None);
+    }
+    #[cfg(feature = "detector")]
+    {
+        // Poses at the telemetry rate for several seconds of mission time.
+        let poses = Arc::new(Mutex::new(PoseHistory::new(512)));
+        let (tx, rx) = mpsc::channel(cfg.perception.report_queue);
+        // Clue ids `<drone>:c<n>` count from `boot << 32`, so a restart never reuses one.
+        let worker = crate::perception::worker::PerceptionWorker::start(
+            &cfg.perception,
+            cfg.drone.clone(),
+            (boot << 32) + 1,
+            move || clock.now(),
+            poses.clone(),
+            tx,
+        )
+        .map_err(|e| ShellError::Perception(e.to_string()))?;
+        Ok(Some(PerceptionLink {
+            worker,
+            poses,
+            reports: rx,
+        }))
+    }
+    #[cfg(not(feature = "detector"))]
+    {
+        let _ = (clock, boot);
+        Err(ShellError::Perception(
+            "perception.enabled = true but this build has no `detector` feature".into(),
+        ))
+    }
+}
+
+/// The next merged clue report of the detector thread; never ready without one.
+async fn next_report(link: Option<&mut PerceptionLink>) -> Option<ClueReport> {
+    match link {
+        Some(l) => l.reports.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Starts the agent on the current tokio runtime. Returns once the journal and log are open
+/// (and, with `[perception]` enabled, the detector is loaded and its frame source open).
 pub fn spawn(
     cfg: OnboardConfig,
 ) -> Result<(AgentHandle, tokio::task::JoinHandle<Result<(), ShellError>>), ShellError> {
@@ -395,6 +468,7 @@ pub fn spawn(
     );
     let flight_log = FlightLog::create(&cfg.log.dir, cfg.drone.as_str(), &stamp)?;
     let boot = next_boot(&cfg.gcs.outbox_dir)?;
+    let perception = start_perception(&cfg, clock, boot)?;
     let mut agent = Agent::new(cfg.clone(), random_nonce());
     agent.start_seq_epoch(boot);
     agent.restore_outbox(pending, clock.now());
@@ -406,7 +480,7 @@ pub fn spawn(
         status: status.clone(),
     };
     let task = tokio::spawn(run_loop(
-        agent, cfg, address, clock, journal, flight_log, ctl_rx, status, detections,
+        agent, cfg, address, clock, journal, flight_log, ctl_rx, status, detections, perception,
     ));
     Ok((handle, task))
 }
@@ -422,6 +496,7 @@ async fn run_loop(
     mut ctl_rx: mpsc::UnboundedReceiver<Control>,
     status: Arc<Mutex<Option<AgentStatus>>>,
     detections: Option<std::net::UdpSocket>,
+    mut perception: Option<PerceptionLink>,
 ) -> Result<(), ShellError> {
     let det_sock = match detections.map(tokio::net::UdpSocket::from_std) {
         Some(Ok(s)) => Some(s),
@@ -500,6 +575,7 @@ async fn run_loop(
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
     let watchdog_every = sd_notify::watchdog_enabled().map(|d| d / 2);
     let mut last_watchdog = std::time::Instant::now();
+    let mut last_pose_at = None;
     let result: Result<(), ShellError> = loop {
         if let Some(every) = watchdog_every
             && last_watchdog.elapsed() >= every
@@ -510,7 +586,26 @@ async fn run_loop(
         let deadline = agent.poll_timeout();
         tokio::select! {
             m = mav_rx.recv() => match m {
-                Some(MavIn::Msg(h, msg)) => agent.handle_mavlink(h.system_id, h.component_id, &msg, clock.now()),
+                Some(MavIn::Msg(h, msg)) => {
+                    agent.handle_mavlink(h.system_id, h.component_id, &msg, clock.now());
+                    // Every new position goes into the detector's pose history.
+                    let v = agent.vehicle();
+                    if let Some(link) = perception.as_ref()
+                        && v.position_at != last_pose_at
+                        && let (Some(p), Some(at)) = (v.position, v.position_at)
+                    {
+                        last_pose_at = Some(at);
+                        if let Ok(mut h) = link.poses.lock() {
+                            h.push(PoseSample {
+                                at,
+                                position: p,
+                                roll_deg: v.attitude.roll.to_degrees(),
+                                pitch_deg: v.attitude.pitch.to_degrees(),
+                                yaw_deg: v.heading_deg,
+                            });
+                        }
+                    }
+                }
                 Some(MavIn::DecodeError(e)) => agent.mavlink_decode_error(e, clock.now()),
                 None => break Err(ShellError::Mavlink("reader thread stopped".into())),
             },
@@ -546,6 +641,13 @@ async fn run_loop(
                     }
                 }
                 Err(e) => tracing::debug!(error = %e, "detection socket error"),
+            },
+            r = next_report(perception.as_mut()) => match r {
+                // The same path as the simulator's detections: the Local Planner decides.
+                Some(report) => {
+                    agent.handle_detection(report, clock.now());
+                }
+                None => break Err(ShellError::Perception("detector thread stopped".into())),
             },
             _ = tokio::time::sleep(clock.until(deadline)) => agent.handle_timeout(clock.now()),
         }
@@ -632,6 +734,7 @@ async fn run_loop(
                 flight_log: flight_log.as_ref().map(|l| l.path().to_path_buf()),
                 outbox_sent_total: agent.outbox_sent_total(),
                 detections: det_stats.clone(),
+                perception: perception.as_ref().map(PerceptionLink::stats),
             });
         }
     };

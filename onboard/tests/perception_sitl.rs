@@ -165,6 +165,7 @@ fn flying_past_the_person_gives_one_located_report() {
             width: 640,
             height: 360,
             mount: GimbalMount::Stabilised,
+            ..Default::default()
         },
         transport: cairn_onboard::perception::config::TransportConfig {
             service: format!("cairn/test/sitl/{}", std::process::id()),

@@ -1,4 +1,4 @@
-//! `cairn-proto`: the shared vocabulary of CAIRN. No IO.
+//! `cairn-proto`: the shared vocabulary of CAIRN. No IO (except the opt-in `frames` transport).
 //!
 //! - [`ids`]: drone, mission, clue, task, approval and message identifiers.
 //! - [`time`]: the mission clock.
@@ -9,9 +9,12 @@
 //! - [`codec`]: JSON encoding with size limits and typed errors.
 //! - [`topics`]: the MQTT topic scheme.
 //! - [`validate`]: range and consistency checks applied on decode.
+//! - [`frames`]: the camera frame header; with the `frames` feature the iceoryx2 shared-memory
+//!   frame publisher and subscriber (the only IO here, opt-in).
 
 pub mod codec;
 pub mod envelope;
+pub mod frames;
 pub mod geometry;
 pub mod ids;
 pub mod messages;

@@ -44,6 +44,10 @@ pub struct CameraConfig {
     pub height: u32,
     /// Gimbal mount: `stabilised` or `body_fixed`.
     pub mount: GimbalMount,
+    /// Gimbal tilt when frames carry no pose, degrees (0 at the horizon, -90 straight down).
+    pub gimbal_tilt_deg: f64,
+    /// Gimbal pan from the nose when frames carry no pose, degrees clockwise.
+    pub gimbal_pan_deg: f64,
 }
 
 impl Default for CameraConfig {
@@ -55,6 +59,8 @@ impl Default for CameraConfig {
             width: 1280,
             height: 720,
             mount: GimbalMount::Stabilised,
+            gimbal_tilt_deg: -90.0,
+            gimbal_pan_deg: 0.0,
         }
     }
 }
@@ -65,11 +71,70 @@ impl CameraConfig {
     }
 }
 
+/// Where the detector's frames come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceKind {
+    /// Subscribe to `transport.service` (a `cairn-onboard camera` process, or the simulator's
+    /// rendered camera in SITL). The default.
+    Iceoryx2,
+    /// The images of the folder `source.path` (PNG; JPEG and others with `opencv`).
+    Folder,
+    /// The video file `source.path` (`opencv`).
+    Video,
+    /// The V4L2 device number `source.path`, e.g. `"0"` for `/dev/video0` (`opencv`).
+    Device,
+    /// The GStreamer pipeline `source.path`, ending in `appsink` (`opencv`).
+    Gstreamer,
+}
+
+/// `[perception.source]`: the frame source. The agent's detector reads it directly (every
+/// kind), and `cairn-onboard camera` publishes it into `transport.service` (every kind but
+/// `iceoryx2`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SourceConfig {
+    /// `iceoryx2`, `folder`, `video`, `device` or `gstreamer`.
+    pub kind: SourceKind,
+    /// Folder, file, device number or pipeline (unused for `iceoryx2`).
+    pub path: Option<String>,
+    /// Start a folder or video again at its end.
+    pub looping: bool,
+    /// Frames read per second from a folder, video or device, in (0, 120] (a camera
+    /// delivers at its own rate; reading slower skips none, it paces the reads).
+    pub frame_hz: f64,
+}
+
+impl Default for SourceConfig {
+    fn default() -> Self {
+        SourceConfig {
+            kind: SourceKind::Iceoryx2,
+            path: None,
+            looping: false,
+            frame_hz: 5.0,
+        }
+    }
+}
+
+/// Where the camera's pose for a frame comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseSource {
+    /// The agent's telemetry nearest the frame's arrival (interpolated), with the gimbal
+    /// angles of `[perception.camera]`. The default.
+    #[default]
+    Telemetry,
+    /// The pose in the frame header when the camera sends one (a gimbal camera that knows its
+    /// pose; the simulator's true pose), else telemetry.
+    Frame,
+}
+
 /// Frame transport between the camera and detector processes (iceoryx2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TransportConfig {
-    /// iceoryx2 service name.
+    /// iceoryx2 service name; `{drone}` is replaced by the drone id (the simulator's rendered
+    /// camera uses the same default pattern).
     pub service: String,
     /// Largest frame carried, bytes of BGR pixels (sets the shared-memory slot size).
     pub max_frame_bytes: usize,
@@ -77,10 +142,17 @@ pub struct TransportConfig {
     pub subscriber_buffer: usize,
 }
 
+impl TransportConfig {
+    /// The service name for `drone`.
+    pub fn service_for(&self, drone: &str) -> String {
+        self.service.replace("{drone}", drone)
+    }
+}
+
 impl Default for TransportConfig {
     fn default() -> Self {
         TransportConfig {
-            service: "cairn/camera/frames".into(),
+            service: "cairn/{drone}/camera/frames".into(),
             max_frame_bytes: 1920 * 1080 * 3,
             subscriber_buffer: 2,
         }
@@ -109,6 +181,18 @@ pub struct PerceptionConfig {
     pub tracker: TrackerConfig,
     pub thumbnail: ThumbnailConfig,
     pub transport: TransportConfig,
+    pub source: SourceConfig,
+    /// `telemetry` (default) or `frame`: where each frame's camera pose comes from.
+    pub pose_source: PoseSource,
+    /// A frame whose nearest telemetry is older than this is not located (counted), seconds
+    /// of mission time.
+    pub max_pose_age_s: f64,
+    /// Height of the (flat) ground, metres AMSL; absent: the home altitude (position AMSL
+    /// minus height above home), i.e. level ground at the take-off point.
+    pub ground_amsl_m: Option<f64>,
+    /// Merged clue reports waiting for the agent loop, in [1, 1024]; a report that finds the
+    /// queue full is dropped and counted (the detector thread never waits on the agent).
+    pub report_queue: usize,
 }
 
 impl Default for PerceptionConfig {
@@ -125,6 +209,11 @@ impl Default for PerceptionConfig {
             tracker: TrackerConfig::default(),
             thumbnail: ThumbnailConfig::default(),
             transport: TransportConfig::default(),
+            source: SourceConfig::default(),
+            pose_source: PoseSource::Telemetry,
+            max_pose_age_s: 1.0,
+            ground_amsl_m: None,
+            report_queue: 16,
         }
     }
 }
@@ -167,6 +256,21 @@ impl PerceptionConfig {
                 ));
             }
         }
+        for (name, v) in [
+            ("gimbal_tilt_deg", c.gimbal_tilt_deg),
+            ("gimbal_pan_deg", c.gimbal_pan_deg),
+        ] {
+            let lim = if name == "gimbal_tilt_deg" {
+                90.0
+            } else {
+                360.0
+            };
+            if !(v.is_finite() && v.abs() <= lim) {
+                return Err(format!(
+                    "perception.camera.{name}: {v} is outside [-{lim}, {lim}]"
+                ));
+            }
+        }
         self.uncertainty.validate("perception.uncertainty.")?;
         self.tracker.validate("perception.tracker.")?;
         self.thumbnail.validate("perception.thumbnail.")?;
@@ -184,6 +288,49 @@ impl PerceptionConfig {
             return Err(format!(
                 "perception.transport.subscriber_buffer: {} is outside [1, 64]",
                 t.subscriber_buffer
+            ));
+        }
+        let src = &self.source;
+        if !(src.frame_hz.is_finite() && src.frame_hz > 0.0 && src.frame_hz <= 120.0) {
+            return Err(format!(
+                "perception.source.frame_hz: {} is outside (0, 120]",
+                src.frame_hz
+            ));
+        }
+        if src.kind != SourceKind::Iceoryx2
+            && src.path.as_deref().is_none_or(|p| p.trim().is_empty())
+        {
+            return Err(format!(
+                "perception.source.path: required for source kind `{:?}`",
+                src.kind
+            )
+            .to_lowercase());
+        }
+        if src.kind == SourceKind::Device
+            && src
+                .path
+                .as_deref()
+                .is_some_and(|p| p.trim().parse::<i32>().is_err())
+        {
+            return Err("perception.source.path: a device is its number, e.g. \"0\"".into());
+        }
+        if !(self.max_pose_age_s.is_finite() && (0.01..=60.0).contains(&self.max_pose_age_s)) {
+            return Err(format!(
+                "perception.max_pose_age_s: {} is outside [0.01, 60]",
+                self.max_pose_age_s
+            ));
+        }
+        if let Some(g) = self.ground_amsl_m
+            && !(g.is_finite() && (-500.0..=9000.0).contains(&g))
+        {
+            return Err(format!(
+                "perception.ground_amsl_m: {g} is outside [-500, 9000]"
+            ));
+        }
+        if !(1..=1024).contains(&self.report_queue) {
+            return Err(format!(
+                "perception.report_queue: {} is outside [1, 1024]",
+                self.report_queue
             ));
         }
         Ok(())
@@ -233,6 +380,21 @@ mod tests {
                 .unwrap_err()
                 .contains("perception.tracker.min_frames")
         );
+        c.tracker.min_frames = 2;
+        c.source.kind = SourceKind::Folder;
+        assert!(c.validate().unwrap_err().contains("perception.source.path"));
+        c.source.path = Some("frames/".into());
+        c.validate().unwrap();
+        c.report_queue = 0;
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .contains("perception.report_queue")
+        );
         assert!(toml::from_str::<PerceptionConfig>("bogus = 1").is_err());
+        assert_eq!(
+            TransportConfig::default().service_for("uav-3"),
+            "cairn/uav-3/camera/frames"
+        );
     }
 }

@@ -12,9 +12,9 @@
 //!
 //! Always built (pure Rust): [`image`], [`letterbox`] (with a Rust resize fallback),
 //! [`decode`], [`classmap`], [`geoloc`], [`track`], [`pipeline`], [`config`], [`source`]
-//! (image folders of PNGs). Behind features: [`detector`] (`detector`: `ort`, load-dynamic),
+//! (image folders of PNGs), [`pose`] (telemetry pose history). Behind features: [`detector`] (`detector`: `ort`, load-dynamic),
 //! OpenCV camera/video sources, `imgproc` letterbox and `imgcodecs` decoding (`opencv`), and
-//! [`transport`] (`iceoryx2`).
+//! [`transport`] (`iceoryx2`), and the agent's detector thread [`worker`] (`detector`).
 
 pub mod classmap;
 pub mod config;
@@ -27,13 +27,16 @@ pub mod geoloc;
 pub mod image;
 pub mod letterbox;
 pub mod pipeline;
+pub mod pose;
 pub mod source;
 pub mod track;
 #[cfg(feature = "iceoryx2")]
 pub mod transport;
+#[cfg(feature = "detector")]
+pub mod worker;
 
 pub use classmap::{Calibration, ClassMap};
-pub use config::{PerceptionConfig, Provider};
+pub use config::{PerceptionConfig, PoseSource, Provider, SourceConfig, SourceKind};
 pub use decode::{DecodeParams, RawDetection, Rect};
 pub use geoloc::{
     Attitude, CameraIntrinsics, CameraState, FlatGround, Geolocator, Gimbal, GimbalMount,
@@ -42,6 +45,7 @@ pub use geoloc::{
 pub use image::Image;
 pub use letterbox::Letterbox;
 pub use pipeline::{Perception, PerceptionStats, ThumbnailConfig};
+pub use pose::{PoseHistory, PoseSample};
 pub use source::{Frame, FrameSource, ImageFolderSource};
 pub use track::{ClueTracker, Observation, TrackerConfig};
 
@@ -73,4 +77,33 @@ pub enum PerceptionError {
     Source(String),
     #[error("frame transport: {0}")]
     Transport(String),
+}
+
+/// Counters of the detector thread, in the agent's status.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct WorkerStats {
+    /// The execution provider that runs (`CPU`, `CUDA`, `TensorRT`).
+    pub provider: String,
+    /// Where frames come from (service name, folder, ...).
+    pub source: String,
+    pub frames_received: u64,
+    /// Frames never processed: sequence gaps at the subscriber (overwritten in its queue or
+    /// dropped at the camera) plus queued frames skipped for a newer one.
+    pub frames_dropped: u64,
+    pub frames_processed: u64,
+    /// Frames with no pose within `max_pose_age_s` (not located).
+    pub frames_without_pose: u64,
+    /// Boxes above the class map's threshold.
+    pub detections: u64,
+    /// Merged clue reports handed to the agent loop.
+    pub reports: u64,
+    /// Reports dropped because the agent's queue was full.
+    pub reports_dropped: u64,
+    /// Frame source or inference errors (logged; the thread keeps going).
+    pub errors: u64,
+    /// Last and mean wall time of detect (preprocess + inference + postprocess), ms.
+    pub last_detect_ms: f64,
+    pub mean_detect_ms: f64,
+    /// The source ended (a finite folder or video).
+    pub source_ended: bool,
 }
