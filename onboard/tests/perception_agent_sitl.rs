@@ -263,7 +263,7 @@ fn agent_detects_the_rendered_person_and_reports_one_clue_over_mqtt() {
         tokio::time::sleep(Duration::from_millis(300)).await;
 
         let (handle, task) = cairn_onboard::shell::spawn(cfg).expect("agent starts");
-        // Wait for the links, then send the flight: north at 1 m/s to 13 m short of the person.
+        // Wait for the links, then send the flight: towards the person, to 13 m short of them.
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(20) {
             if handle
