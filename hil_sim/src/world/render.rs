@@ -468,7 +468,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "open: the hand-made lake in this test map is not drawn (the horizon half passes); to investigate"]
     fn sky_ground_and_water_where_the_geometry_says() {
         let w = world();
         let spec = CameraSpec {
@@ -493,8 +492,11 @@ mod tests {
         assert_eq!(px(80, 10), [170, 196, 224]);
         assert_ne!(px(80, 80), [170, 196, 224]);
         // Straight down at the map centre, lake to the east: blue on the right, green left.
+        // The lake's shore is 38 m east of the centre; from 120 m up the 70° lens sees
+        // ±84 m across, so column 150 is ~73 m east (water) and column 10 ~73 m west (meadow).
+        // (From 60 m, as this test first had it, column 150 is 36.8 m east: still meadow.)
         let down = CameraPose {
-            position: GeoPoint::new(c.lat, c.lon, 60.0, 60.0),
+            position: GeoPoint::new(c.lat, c.lon, 120.0, 120.0),
             heading_deg: 0.0,
             gimbal_pitch_deg: -90.0,
         };
