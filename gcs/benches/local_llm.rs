@@ -53,8 +53,10 @@ fn main() {
     println!("model load: {:.2} s", t.elapsed().as_secs_f64());
     let log: Log = Arc::default();
     let kb = KnowledgeBase::embedded().unwrap();
+    // As in tests/local_llm.rs: two guidance entries per stage.
     let cfg = PipelineConfig {
         retriever: RetrieverConfig::bm25_only(),
+        retrieval_k: 2,
         ..PipelineConfig::default()
     };
     let p = Pipeline::new(
@@ -72,16 +74,31 @@ fn main() {
     let belief = Belief::initial(&model, model.evidence(&ctx).unwrap(), MissionTime::ZERO).unwrap();
     let clues = [
         ("red_hat_in_water", LocationType::Water, 0.35),
-        ("red_hat_in_water", LocationType::Water, 0.85),
         ("doll", LocationType::NearLkp, 0.9),
         ("red_cloth_in_tree", LocationType::Tree, 0.35),
     ];
+    // `seconds`: the call's wall time (the three advocates run concurrently and wait for the
+    // one model); `compute`: its own prefill + decode + mask time.
     println!(
-        "{:<22} {:>5} {:<20} {:>8} {:>7} {:>7} {:>7}",
-        "clue", "C_cv", "stage", "seconds", "prompt", "chosen", "forced"
+        "{:<18} {:>4} {:<20} {:>7} {:>7} {:>6} {:>6} {:>6} {:>6} {:>8} {:>8} {:>7}",
+        "clue",
+        "C_cv",
+        "stage",
+        "seconds",
+        "compute",
+        "prompt",
+        "cached",
+        "chosen",
+        "forced",
+        "prefill",
+        "tok/s",
+        "mask ms"
     );
     let mut per_stage: Vec<(Stage, f64)> = Vec::new();
     let mut per_clue = Vec::new();
+    // (tokens, seconds) of prefill and of decoding (forward passes and masks).
+    let mut prefill = (0usize, 0f64);
+    let mut decode = (0usize, 0f64);
     for (n, (id, loc, c_cv)) in clues.iter().enumerate() {
         let r = cairn_gcs::scenario::clue_report(
             &ctx,
@@ -104,20 +121,31 @@ fn main() {
             .unwrap();
         let total = t.elapsed().as_secs_f64();
         for (stage, d, s) in log.lock().unwrap().iter() {
+            let us = |v: u64| v as f64 / 1e6;
+            let compute = us(s.prefill_us + s.decode_us + s.mask_us);
             println!(
-                "{:<22} {:>5.2} {:<20} {:>8.2} {:>7} {:>7} {:>7}",
+                "{:<18} {:>4.2} {:<20} {:>7.2} {:>7.2} {:>6} {:>6} {:>6} {:>6} {:>7.2}s {:>8.1} {:>7.0}",
                 id,
                 c_cv,
                 stage.as_str(),
                 d.as_secs_f64(),
+                compute,
                 s.prompt_tokens,
+                s.cached_tokens,
                 s.sampled_tokens,
-                s.forced_tokens
+                s.forced_tokens,
+                us(s.prefill_us),
+                s.sampled_tokens as f64 / us(s.decode_us + s.mask_us).max(1e-9),
+                s.mask_us as f64 / 1e3
             );
-            per_stage.push((*stage, d.as_secs_f64()));
+            per_stage.push((*stage, compute));
+            prefill.0 += s.prompt_tokens.saturating_sub(s.cached_tokens);
+            prefill.1 += us(s.prefill_us);
+            decode.0 += s.sampled_tokens;
+            decode.1 += us(s.decode_us + s.mask_us);
         }
         println!(
-            "{:<22} {:>5.2} {:<20} {:>8.2}   decision {:?}, {} model calls, {} fallbacks",
+            "{:<18} {:>4.2} {:<20} {:>7.2}   decision {:?}, {} model calls, {} fallbacks",
             id,
             c_cv,
             "CLUE TOTAL",
@@ -136,5 +164,12 @@ fn main() {
         stage_times.len(),
         mean(&per_clue),
         per_clue.len()
+    );
+    println!(
+        "prefill: {:.0} tokens/s ({} tokens); decoding under the grammar: {:.1} tokens/s ({} tokens)",
+        prefill.0 as f64 / prefill.1.max(1e-9),
+        prefill.0,
+        decode.0 as f64 / decode.1.max(1e-9),
+        decode.0
     );
 }

@@ -2,10 +2,12 @@
 //! from `.ci/setup.d/llm.sh`): every pipeline stage's answer parses into the stage's typed
 //! output, on the lost girl's red hat found in the lake (stage 2 included: low `C_cv`).
 //! Skipped with a printed reason when the file is absent, unless `CAIRN_REQUIRE_EXTERNAL=1`.
+//! Each test prints the wall time per clue (the per-stage table is the `local_llm` bench).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::PathBuf;
+use std::time::Instant;
 
 use cairn_gcs::belief::{Belief, BeliefConfig, BeliefModel};
 use cairn_gcs::context::MissionContext;
@@ -50,14 +52,24 @@ fn assess(
     let belief = Belief::initial(&model, model.evidence(ctx).unwrap(), MissionTime::ZERO).unwrap();
     let kb = p.kb();
     let report = cairn_gcs::scenario::clue_report(ctx, kb.clue(clue).unwrap(), loc, c_cv, None, 1);
-    p.assess(&AssessInput {
-        ctx,
-        clue: &report,
-        belief: &belief,
-        active: None,
-        drone: DroneState::default(),
-    })
-    .unwrap()
+    let t = Instant::now();
+    let a = p
+        .assess(&AssessInput {
+            ctx,
+            clue: &report,
+            belief: &belief,
+            active: None,
+            drone: DroneState::default(),
+        })
+        .unwrap();
+    eprintln!(
+        "{clue} (C_cv {c_cv}): {:.1} s, {} model calls, {} regenerations, {} fallbacks",
+        t.elapsed().as_secs_f64(),
+        a.counts.model_calls,
+        a.counts.regenerations,
+        a.counts.fallbacks
+    );
+    a
 }
 
 /// Every answer the model gave for `stage` parses into its typed output `T`.
@@ -95,15 +107,16 @@ fn answers_parse<T: serde::de::DeserializeOwned>(a: &Assessment, stage: Stage) -
 fn pipeline(path: &std::path::Path) -> Pipeline {
     let local = LocalReasoner::load(path, LocalConfig::default()).unwrap();
     assert!(local.name().starts_with("local:"));
+    // Two guidance entries per stage: the prompt's prefill is most of a small model's time.
     let cfg = PipelineConfig {
         retriever: RetrieverConfig::bm25_only(),
+        retrieval_k: 2,
         ..PipelineConfig::default()
     };
     Pipeline::new(KnowledgeBase::embedded().unwrap(), Box::new(local), cfg).unwrap()
 }
 
 #[test]
-#[ignore = "SmolLM2 on 2 CPU cores takes over 10 min per full clue; run with `cargo test -p cairn-gcs --test local_llm -- --ignored`"]
 fn smollm2_gives_schema_valid_answers_for_every_stage() {
     let Some(path) = model_file() else { return };
     let p = pipeline(&path);
@@ -136,6 +149,15 @@ fn smollm2_gives_schema_valid_answers_for_every_stage() {
     }
     assert_eq!(a.counts.model_calls as usize, asked);
     assert_eq!(a.counts.repairs, 0, "constrained answers never need repair");
+    // Every stage's answer came from the model: none was replaced by the deterministic
+    // reasoner (a plan may still be regenerated when its geometry fails validation).
+    assert_eq!(a.counts.fallbacks, 0, "fallbacks: {:?}", a.stages);
+    assert!(
+        a.stages
+            .iter()
+            .filter(|s| !s.attempts.is_empty())
+            .all(|s| s.source == OutputSource::Model)
+    );
     // Stages whose validation a schema mask covers entirely take the first answer.
     for s in a.stages.iter().filter(|s| {
         matches!(
@@ -157,15 +179,15 @@ fn smollm2_gives_schema_valid_answers_for_every_stage() {
     // the plan names only map features, and the decision was made.
     assert!(Strategy::ALL.contains(&a.plan.strategy));
     assert!(!a.plan.tasks.is_empty());
-    let _ = a.decision.kind;
 }
 
 #[test]
-#[ignore = "SmolLM2 on 2 CPU cores takes over 10 min per full clue; run with `cargo test -p cairn-gcs --test local_llm -- --ignored`"]
 fn greedy_decoding_is_deterministic() {
     let Some(path) = model_file() else { return };
     let p = pipeline(&path);
     let ctx = girl();
+    // The second assessment finds its prompts in the backend's prefix cache (the keys and
+    // values those same tokens computed); every answer token is decoded again.
     let a = assess(&p, &ctx, "doll", LocationType::NearLkp, 0.9);
     let b = assess(&p, &ctx, "doll", LocationType::NearLkp, 0.9);
     let raws = |a: &Assessment| -> Vec<String> {

@@ -835,14 +835,20 @@ fn max_int_digits(min: f64, max: f64) -> u8 {
 pub struct Vocab {
     /// Bytes of each token; `None` for special tokens (never allowed inside the answer).
     tokens: Vec<Option<Vec<u8>>>,
-    /// Leading bytes of each token that are plain string text ([`is_text_byte`]).
-    text_prefix: Vec<u16>,
     by_first_byte: Vec<Vec<u32>>,
+    /// The free-text mask when length does not limit: every token of text bytes only
+    /// (`[1]`: inside a string; `[0]`: at its start, where a leading space is refused).
+    text_mask: [Vec<bool>; 2],
+    /// Longest token of text bytes only.
+    longest_text: usize,
+    /// Tokens whose text bytes are followed by `"` (they may close a string).
+    quote_tokens: Vec<u32>,
 }
 
 impl Vocab {
     pub fn new(tokens: Vec<Option<Vec<u8>>>) -> Vocab {
-        let text_prefix = tokens
+        // Leading bytes of each token that are plain string text ([`is_text_byte`]).
+        let text_prefix: Vec<u16> = tokens
             .iter()
             .map(|t| {
                 t.as_ref().map_or(0, |b| {
@@ -857,10 +863,42 @@ impl Vocab {
                 by_first_byte[b as usize].push(i as u32);
             }
         }
+        let is_text = |i: usize, t: &Option<Vec<u8>>| {
+            t.as_ref()
+                .is_some_and(|t| !t.is_empty() && usize::from(text_prefix[i]) == t.len())
+        };
+        let text_mask: Vec<bool> = tokens
+            .iter()
+            .enumerate()
+            .map(|(i, t)| is_text(i, t))
+            .collect();
+        let no_space = tokens
+            .iter()
+            .zip(&text_mask)
+            .map(|(t, &ok)| ok && t.as_ref().is_some_and(|t| t[0] != b' '))
+            .collect();
+        let longest_text = tokens
+            .iter()
+            .zip(&text_mask)
+            .filter(|(_, ok)| **ok)
+            .map(|(t, _)| t.as_ref().map_or(0, Vec::len))
+            .max()
+            .unwrap_or(0);
+        let quote_tokens = tokens
+            .iter()
+            .enumerate()
+            .filter(|(i, t)| {
+                t.as_ref()
+                    .is_some_and(|t| t.get(usize::from(text_prefix[*i])) == Some(&b'"'))
+            })
+            .map(|(i, _)| i as u32)
+            .collect();
         Vocab {
             tokens,
-            text_prefix,
             by_first_byte,
+            text_mask: [no_space, text_mask],
+            longest_text,
+            quote_tokens,
         }
     }
 
@@ -893,14 +931,19 @@ impl Vocab {
             } = m.g.shape(shape)
             && choices.is_empty()
         {
-            for (i, t) in self.tokens.iter().enumerate() {
-                let Some(t) = t else { continue };
-                let p = self.text_prefix[i] as usize;
-                allowed[i] = if p == t.len() {
-                    usize::from(len) + p <= usize::from(*max_chars) && !(len == 0 && t[0] == b' ')
-                } else {
-                    t[p] == b'"' && m.accepts(t)
-                };
+            let room = usize::from(*max_chars).saturating_sub(usize::from(len));
+            let base = &self.text_mask[usize::from(len > 0)];
+            if room >= self.longest_text {
+                allowed.copy_from_slice(base);
+            } else {
+                for (i, t) in self.tokens.iter().enumerate() {
+                    allowed[i] = base[i] && t.as_ref().is_some_and(|t| t.len() <= room);
+                }
+            }
+            for &i in &self.quote_tokens {
+                if let Some(t) = &self.tokens[i as usize] {
+                    allowed[i as usize] = m.accepts(t);
+                }
             }
             return;
         }

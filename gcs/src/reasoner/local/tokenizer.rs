@@ -172,6 +172,12 @@ impl ChatTokenizer {
             .map_err(|e| format!("tokenizer: {e}"))
     }
 
+    /// Tokens of [`ChatTokenizer::chat`]'s output that depend on `system` alone (its system
+    /// turn and the next turn's `<|im_start|>`): the prefix all prompts share.
+    pub fn system_len(&self, system: &str) -> Result<usize, String> {
+        Ok(self.encode(&format!("system\n{system}"))?.len() + self.encode("\n")?.len() + 3)
+    }
+
     /// SmolLM2's chat template (ChatML): system and user turns, then the assistant's turn
     /// opened for the answer.
     pub fn chat(&self, system: &str, user: &str) -> Result<Vec<u32>, String> {
