@@ -1103,7 +1103,18 @@ mod tests {
     #[test]
     fn mask_matches_byte_walk() {
         let kb = KnowledgeBase::embedded().unwrap();
-        let g = Grammar::from_schema(&types::schema_of::<RelevanceOutput>(), &refine(&kb)).unwrap();
+        // Long free text (the precomputed mask) and short (the length decides per token).
+        for max_text_chars in [160, 9] {
+            let r = Refine {
+                max_text_chars,
+                ..refine(&kb)
+            };
+            mask_matches_byte_walk_with(&r);
+        }
+    }
+
+    fn mask_matches_byte_walk_with(r: &Refine) {
+        let g = Grammar::from_schema(&types::schema_of::<RelevanceOutput>(), r).unwrap();
         let toks: Vec<Option<Vec<u8>>> = [
             "{\"",
             "rationale",
@@ -1119,6 +1130,7 @@ mod tests {
             "ab\"",
             "a\"b",
             "\n",
+            " hat is red",
         ]
         .iter()
         .map(|s| Some(s.as_bytes().to_vec()))
