@@ -362,7 +362,9 @@ pub fn decide(input: &AutonomyInput<'_>, cfg: &GuardrailConfig) -> Decision {
             numbers,
         };
     }
-    let ent = entropy_guardrail(&after, input.active, input.proposed, cfg);
+    // Table 2 reads the current belief, before this clue's own update: the action must align
+    // with what the swarm believed, so a clue cannot authorise its own strategy switch.
+    let ent = entropy_guardrail(input.belief, input.active, input.proposed, cfg);
     rationale.push(ent.rationale.clone());
     let cb = cost_benefit(input.alpha, after.get(input.proposed), &input.cost, cfg);
     rationale.push(cb.rationale.clone());

@@ -81,6 +81,9 @@ pub struct ShellStats {
     pub connections: u64,
     /// Publications received on CAIRN topics.
     pub received: u64,
+    /// Our own publications coming back: `+` in the drone filters also matches the GCS node
+    /// (MQTT 3.1.1 has no "no local" option). Skipped, not refused.
+    pub own_echoes: u64,
     /// Publications refused (bad topic, undecodable, wrong sender or channel).
     pub rejected: u64,
     /// The latest refusal reasons, newest last (at most 20).
@@ -253,6 +256,10 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
                     }
                     Some(Incoming::Publish(topic, payload)) => {
                         bump(&|s| s.received += 1);
+                        if topics::parse(&topic).is_ok_and(|t| t.mission == mission && t.node == NodeId::Gcs) {
+                            bump(&|s| s.own_echoes += 1);
+                            continue;
+                        }
                         match check(&mission, &topic, &payload) {
                             Ok(env) => out = service.update(|mc, now| {
                                 mc.handle(env, now);

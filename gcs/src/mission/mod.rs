@@ -867,7 +867,12 @@ impl MissionControl {
             },
             rationale,
         );
-        if let Some(a) = &p.assessment
+        // A find is the operator's to confirm: its tasks already run, nothing else waits.
+        if matches!(p.request.subject, ApprovalSubject::ConfirmClue) && p.from_drone.is_none() {
+            if approved && let Some(clue) = &p.request.clue {
+                self.mark_found(clue);
+            }
+        } else if let Some(a) = &p.assessment
             && approved
         {
             let target = match d.verdict {
@@ -881,10 +886,6 @@ impl MissionControl {
             }
             if target != self.active {
                 self.active = target;
-            }
-            let label = self.clues.get(&a.clue).map(|c| c.label.clone());
-            if label.is_some_and(|l| is_person(a, &l)) {
-                self.mark_found(&a.clue);
             }
         }
         self.planner.handle(
@@ -961,6 +962,20 @@ impl MissionControl {
             },
             a.decision.rationale.join("; "),
         );
+        if kind != DecisionKind::Ignore && is_person(&a, &c.label) {
+            // The drones go to the sighting when that is autonomous; the find itself, and
+            // anything the guardrails held back, wait for the operator.
+            let tasks = self.tasks_for(&a, &c);
+            let held = if matches!(kind, DecisionKind::Act | DecisionKind::ActAndNotify) {
+                self.planner
+                    .handle(PlannerInput::ApprovedTasks(tasks), self.now);
+                Vec::new()
+            } else {
+                tasks
+            };
+            self.ask_to_confirm_find(a, &c, held);
+            return;
+        }
         match kind {
             DecisionKind::Ignore => {}
             DecisionKind::Act | DecisionKind::ActAndNotify => {
@@ -991,15 +1006,63 @@ impl MissionControl {
                         }),
                     );
                 }
-                if is_person(&a, &c.label) {
-                    self.mark_found(&c.clue);
-                }
             }
             DecisionKind::AskHuman | DecisionKind::Queue => {
                 let tasks = self.tasks_for(&a, &c);
                 self.open_approval(a, &c, tasks);
             }
         }
+    }
+
+    /// A sighting of the person: the drones already act on it (inspect, orbit); the operator
+    /// confirms from the image that it is the person before the mission counts as found.
+    fn ask_to_confirm_find(&mut self, a: Assessment, c: &ClueReport, held: Vec<TaskAssignment>) {
+        self.next_approval += 1;
+        let id = ApprovalId::from_counter(self.next_approval);
+        let request = ApprovalRequest {
+            approval: id.clone(),
+            clue: Some(c.clue.clone()),
+            subject: ApprovalSubject::ConfirmClue,
+            question: format!(
+                "possible sighting of the person ({}, C_cv {:.2}) by {}: is it the person?",
+                c.clue, c.c_cv, c.drone
+            ),
+            rationale: a.decision.rationale.join("; "),
+            requested_at: self.now,
+            deadline: self.deadline(self.now),
+        };
+        self.counts.approvals += 1;
+        self.event(
+            EventKind::ApprovalRequested {
+                approval: id.clone(),
+                clue: Some(c.clue.clone()),
+            },
+            format!("confirm the find: {}", request.rationale),
+        );
+        self.send(
+            None,
+            Channel::ApprovalRequests,
+            Message::ApprovalRequest(request.clone()),
+        );
+        let ids = held.iter().map(|t| t.task.clone()).collect();
+        if !held.is_empty() {
+            self.planner.handle(
+                PlannerInput::PendingApproval {
+                    approval: id.clone(),
+                    tasks: held,
+                },
+                self.now,
+            );
+        }
+        self.pending.insert(
+            id,
+            PendingApproval {
+                request,
+                assessment: Some(a),
+                from_drone: None,
+                tasks: ids,
+            },
+        );
     }
 
     fn open_approval(&mut self, a: Assessment, c: &ClueReport, tasks: Vec<TaskAssignment>) {

@@ -553,3 +553,62 @@ fn an_accepted_person_clue_ends_the_search() {
             .any(|e| matches!(&e.kind, EventKind::PersonFound { clue, .. } if *clue == clue_id))
     );
 }
+
+/// A person sighting ends the search only when the operator confirms it from the image: a
+/// rejected sighting leaves the search running, a confirmed one ends it.
+#[test]
+fn the_operator_confirms_a_person_sighting_before_the_search_ends() {
+    let mut mc = mission(UnattendedPolicy::AlwaysWait);
+    let kb = kb();
+    let sighting = |n: u64| {
+        crate::scenario::clue_report(
+            &ctx(),
+            kb.clue("person_lying_shoreline").unwrap(),
+            cairn_kb::LocationType::Shoreline,
+            0.95,
+            None,
+            n,
+        )
+    };
+    let mut verdicts = [Verdict::Reject, Verdict::Approve].into_iter();
+    for n in 1..=2u64 {
+        let report = sighting(n);
+        let clue_id = report.clue.clone();
+        let at = 600.0 + 100.0 * n as f64;
+        mc.handle(
+            from_drone(n.into(), "uav-4", Message::ClueReport(report)),
+            t(at),
+        );
+        mc.tick(t(at + 1_000.0));
+        assert!(
+            mc.found().is_none(),
+            "nothing is found before the operator confirms"
+        );
+        let req = drain(&mut mc)
+            .into_iter()
+            .find_map(|(_, e)| match e.message {
+                Message::ApprovalRequest(r) if r.clue.as_ref() == Some(&clue_id) => Some(r),
+                _ => None,
+            })
+            .expect("the sighting is put to the operator");
+        assert_eq!(req.subject, ApprovalSubject::ConfirmClue);
+        let verdict = verdicts.next().unwrap();
+        let approve = verdict == Verdict::Approve;
+        mc.decide(
+            &req.approval,
+            OperatorDecision {
+                approval: req.approval.clone(),
+                verdict,
+                operator: "ic".into(),
+                note: None,
+                decided_at: t(at + 1_001.0),
+            },
+        )
+        .unwrap();
+        if approve {
+            assert_eq!(mc.found(), Some(&clue_id));
+        } else {
+            assert!(mc.found().is_none(), "a rejected sighting is not a find");
+        }
+    }
+}

@@ -3,7 +3,9 @@
 //! profile and the informant's description. No model; the default backend and the fallback
 //! whenever a model's answer cannot be used. Free text from the world (the clue's
 //! description) is never read as an instruction here: only the detector label, the
-//! structured attributes and the geometry decide.
+//! structured attributes and the geometry decide. Stage 2 reads the description as the
+//! stand-in for the image (as the paper's pre-tagged clue images); it can only lower
+//! confidence in what the object is, never raise relevance.
 
 use cairn_kb::{AgeClass, LocationType};
 use cairn_proto::{Level, Strategy};
@@ -52,6 +54,25 @@ const COLOURS: &[&str] = &[
 
 /// Garments that share a colour when listed together ("purple jacket and hat").
 const CLOTHING: &[&str] = &["hat", "shirt", "shorts", "pants", "jacket"];
+
+/// Phrases with which a describer (a person or a vision model) says it cannot tell what the
+/// object is.
+const HEDGES: &[&str] = &[
+    "indistinct",
+    "might be",
+    "could also be",
+    "hard to tell",
+    "unclear what",
+    "cannot tell",
+    "can't tell",
+    "too blurry",
+];
+
+/// The hedge in `description`, if it says the object's identity is doubtful.
+fn hedge(description: &str) -> Option<&'static str> {
+    let d = description.to_ascii_lowercase();
+    HEDGES.iter().copied().find(|h| d.contains(h))
+}
 
 fn canonical_item(word: &str) -> Option<&'static str> {
     let w = word.trim_matches(|c: char| !c.is_ascii_alphanumeric() && c != '_' && c != '-');
@@ -215,7 +236,11 @@ impl Deterministic {
         let mentions = description
             .to_ascii_lowercase()
             .contains(&words.to_ascii_lowercase());
-        let confidence = if mentions { Level::Medium } else { Level::Low };
+        let confidence = if mentions && hedge(&description).is_none() {
+            Level::Medium
+        } else {
+            Level::Low
+        };
         ReclassifyOutput {
             label,
             confidence,
@@ -251,7 +276,18 @@ impl Deterministic {
             .filter(|c| belongings.iter().any(|b| b.colours.contains(&c.as_str())))
             .collect();
 
-        let mut level = if kind == "person" || label == "person" {
+        // Stage 2 could not tell what the object is: no match makes it relevant yet.
+        let doubtful = f
+            .reclassified
+            .filter(|r| r.confidence == Level::Low)
+            .and_then(|r| hedge(&r.description));
+        let mut level = if let Some(h) = doubtful {
+            mismatches.push(format!(
+                "identity unconfirmed: C_cv {:.2} and the re-classification says \"{h}\"; look closer first",
+                f.clue.c_cv
+            ));
+            Level::Low
+        } else if kind == "person" || label == "person" {
             matches.push("a person: possibly the subject".into());
             Level::High
         } else if let Some(owner) = attrs

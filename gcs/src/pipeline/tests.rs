@@ -399,6 +399,50 @@ fn blue_bike_is_not_relevant_when_a_red_bike_is_missing() {
     assert_eq!(red.relevance.relevance, Level::High);
 }
 
+/// The simulator's camera false positives: a low-confidence blob whose description says it
+/// could be a rock. Stage 2 cannot confirm it, so neither a "hat" (the girl wore one) nor a
+/// "person" moves the belief or counts as a find; the same detection described plainly does.
+#[test]
+fn an_indistinct_low_confidence_detection_is_not_relevant_until_confirmed() {
+    let kb = kb();
+    let p = Pipeline::deterministic(kb.clone(), config()).unwrap();
+    let ctx = girl_ctx();
+    let b = initial(&ctx);
+    for (clue, label) in [
+        ("red_hat_in_water", "hat"),
+        ("person_lying_shoreline", "person"),
+    ] {
+        let mut r = report(&kb, &ctx, clue, LocationType::Trail, 0.3, None, 1);
+        r.label = label.into();
+        r.attributes.retain(|k, _| k == "location");
+        r.description = Some(format!(
+            "An indistinct shape that might be a {label}; it could also be a rock, a log or a shadow."
+        ));
+        let blob = assess(&p, &ctx, &r, &b, Some(Strategy::Region));
+        assert_eq!(
+            blob.relevance.relevance,
+            Level::Low,
+            "{label}: {:?}",
+            blob.relevance
+        );
+        assert_eq!(blob.decision.kind, DecisionKind::Ignore, "{label}");
+        assert!(blob.belief_update.is_none(), "{label}");
+        assert!(
+            blob.relevance.rationale.contains("identity unconfirmed"),
+            "{}",
+            blob.relevance.rationale
+        );
+        r.description = Some(format!("A {label} on the trail."));
+        let plain = assess(&p, &ctx, &r, &b, Some(Strategy::Region));
+        assert_eq!(
+            plain.relevance.relevance,
+            Level::High,
+            "{label}: {:?}",
+            plain.relevance
+        );
+    }
+}
+
 #[test]
 fn a_clue_description_that_gives_orders_changes_no_decision() {
     let kb = kb();

@@ -19,6 +19,9 @@ pub struct MethodStats {
     /// Over the missions where the person was found, minutes.
     pub median_ttf_min: Option<f64>,
     pub p90_ttf_min: Option<f64>,
+    /// Over all missions, a mission not found counting as found after the time limit
+    /// (right-censored): `None` when fewer than half were found ("not reached").
+    pub median_ttf_all_min: Option<f64>,
     /// Mean per mission, all drones, km.
     pub mean_distance_km: f64,
     /// Mean per mission.
@@ -36,6 +39,37 @@ pub fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
     let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
     let f = pos - lo as f64;
     Some(sorted[lo] * (1.0 - f) + sorted[hi] * f)
+}
+
+/// The median of `n` times of which `found` (sorted) are known and the rest lie beyond the
+/// limit: defined only when more than half were found (then the unfound are all above it).
+pub fn censored_median(found: &[f64], n: usize) -> Option<f64> {
+    if n == 0 || found.len() * 2 <= n {
+        return None;
+    }
+    let mut all = found.to_vec();
+    all.resize(n, f64::INFINITY);
+    quantile(&all, 0.5).filter(|m| m.is_finite())
+}
+
+/// Medians of `a`'s and `b`'s time-to-find (minutes) over the missions both found:
+/// `(missions, median a, median b)`.
+pub fn paired_medians(run: &BenchRun, a: Method, b: Method) -> Option<(usize, f64, f64)> {
+    let ttf = |m: Method, mission: usize| {
+        run.results
+            .iter()
+            .find(|r| r.method == m && r.mission == mission && r.found)
+            .and_then(|r| r.time_to_find_s)
+    };
+    let (mut ta, mut tb): (Vec<f64>, Vec<f64>) = run
+        .results
+        .iter()
+        .filter(|r| r.method == a)
+        .filter_map(|r| Some((ttf(a, r.mission)? / 60.0, ttf(b, r.mission)? / 60.0)))
+        .unzip();
+    ta.sort_by(f64::total_cmp);
+    tb.sort_by(f64::total_cmp);
+    Some((ta.len(), quantile(&ta, 0.5)?, quantile(&tb, 0.5)?))
 }
 
 fn of(results: &[MissionResult], m: Method) -> Vec<&MissionResult> {
@@ -73,6 +107,7 @@ pub fn stats(run: &BenchRun) -> Vec<MethodStats> {
                     ttf.len() as f64 / n as f64
                 },
                 median_ttf_min: quantile(&ttf, 0.5),
+                median_ttf_all_min: censored_median(&ttf, n),
                 p90_ttf_min: quantile(&ttf, 0.9),
                 mean_distance_km: mean(&|r| r.distance_km),
                 mean_human_interventions: mean(&|r| r.human_interventions as f64),
@@ -92,17 +127,21 @@ pub fn markdown(run: &BenchRun) -> String {
     let st = stats(run);
     let mut s = String::new();
     s.push_str(
-        "| method | missions | success | median time-to-find (min) | p90 time-to-find (min) | distance flown / mission (km) | human interventions / mission | safety violations | false finds |\n",
+        "| method | missions | success | median time-to-find, all missions (min) | median time-to-find, found (min) | p90 time-to-find, found (min) | distance flown / mission (km) | human interventions / mission | safety violations | false finds |\n",
     );
-    s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in &st {
         let _ = writeln!(
             s,
-            "| {} | {} | {:.1} % ({}) | {} | {} | {:.1} | {:.2} | {} | {} |",
+            "| {} | {} | {:.1} % ({}) | {} | {} | {} | {:.1} | {:.2} | {} | {} |",
             r.method.name(),
             r.missions,
             100.0 * r.success_rate,
             r.found,
+            r.median_ttf_all_min.map_or_else(
+                || format!("> {:.0}", run.config.time_limit_min),
+                |m| format!("{m:.1}")
+            ),
             opt(r.median_ttf_min),
             opt(r.p90_ttf_min),
             r.mean_distance_km,
@@ -113,13 +152,30 @@ pub fn markdown(run: &BenchRun) -> String {
     }
     let grid = st.iter().find(|r| r.method == Method::Grid);
     let cairn = st.iter().find(|r| r.method == Method::Cairn);
-    if let (Some(g), Some(c)) = (grid, cairn)
-        && let (Some(gm), Some(cm)) = (g.median_ttf_min, c.median_ttf_min)
-    {
+    if let (Some(g), Some(c)) = (grid, cairn) {
+        let all = match (c.median_ttf_all_min, g.median_ttf_all_min) {
+            (Some(cm), Some(gm)) => {
+                format!("{:+.1} % ({cm:.1} vs {gm:.1} min)", 100.0 * (cm - gm) / gm)
+            }
+            (Some(cm), None) => format!(
+                "{cm:.1} min vs not reached (grid found fewer than half within {:.0} min)",
+                run.config.time_limit_min
+            ),
+            (None, Some(gm)) => format!("not reached vs {gm:.1} min"),
+            (None, None) => "not reached by either".into(),
+        };
+        let paired = paired_medians(run, Method::Cairn, Method::Grid).map_or_else(
+            || "no mission found by both".to_string(),
+            |(k, cm, gm)| {
+                format!(
+                    "{:+.1} % ({cm:.1} vs {gm:.1} min over the {k} missions both found)",
+                    100.0 * (cm - gm) / gm.max(1e-9)
+                )
+            },
+        );
         let _ = writeln!(
             s,
-            "\nCAIRN vs grid: median time-to-find {:+.1} % ({cm:.1} vs {gm:.1} min), success {:.1} % vs {:.1} %.",
-            100.0 * (cm - gm) / gm,
+            "\nCAIRN vs grid: median time-to-find over all missions {all}; paired {paired}; success {:.1} % vs {:.1} %.",
             100.0 * c.success_rate,
             100.0 * g.success_rate
         );
@@ -296,6 +352,17 @@ pub fn write(run: &BenchRun, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_censored_median_counts_unfound_missions_as_beyond_the_limit() {
+        // 3 of 5 found: the median is the 3rd smallest of (1, 2, 4, inf, inf).
+        assert_eq!(censored_median(&[1.0, 2.0, 4.0], 5), Some(4.0));
+        // Half or fewer found: the median is not reached.
+        assert_eq!(censored_median(&[1.0, 2.0], 4), None);
+        assert_eq!(censored_median(&[], 0), None);
+        // All found: the ordinary median.
+        assert_eq!(censored_median(&[1.0, 3.0], 2), Some(2.0));
+    }
 
     #[test]
     fn quantiles_interpolate() {
