@@ -1,7 +1,7 @@
 //! The simulated camera as real frames (issue 7): the [`Renderer`] draws what each vehicle's
 //! camera sees at its true pose, and the frame goes into the iceoryx2 shared-memory service
 //! the vehicle's onboard detector subscribes to (`cairn_proto::frames`, the same wire format
-//! as `cairn-onboard camera`), rendered straight into the loaned slot. So the agent's real
+//! as `cairn-camera`), rendered straight into the loaned slot. So the agent's real
 //! detector path (subscribe → letterbox → ONNX inference → decode → geolocate → track) runs
 //! in SITL, not only the camera model's shortcut detections ([`crate::camera_feed`], which
 //! stays the fast option).

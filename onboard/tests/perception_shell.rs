@@ -1,5 +1,5 @@
 //! The perception parts of the agent's shell and command line without a model (issue 7):
-//! `cairn-onboard camera` publishes an image folder into the drone's iceoryx2 frame service,
+//! `cairn-camera` publishes an image folder into the drone's iceoryx2 frame service,
 //! and an agent with `[perception]` enabled refuses to start, naming what is missing.
 
 #![cfg(feature = "iceoryx2")]
@@ -13,7 +13,7 @@ use cairn_onboard::perception::SourceKind;
 use cairn_onboard::perception::transport::{FrameSubscriber, ipc};
 use cairn_proto::{DroneId, MissionId};
 
-const BIN: &str = env!("CARGO_BIN_EXE_cairn-onboard");
+const CAMERA: &str = env!("CARGO_BIN_EXE_cairn-camera");
 
 fn write_png(path: &std::path::Path, w: u32, h: u32, rgb: [u8; 3]) {
     let f = std::fs::File::create(path).unwrap();
@@ -59,14 +59,8 @@ fn camera_command_publishes_a_folder_into_the_drones_service() {
     t.service = t.service_for("uav-7");
     let mut sub = FrameSubscriber::<ipc::Service>::open(&t).unwrap();
     // Read while the camera runs (its shared memory goes with the process).
-    let child = Command::new(BIN)
-        .args([
-            "--config",
-            path.to_str().unwrap(),
-            "camera",
-            "--frames",
-            "6",
-        ])
+    let child = Command::new(CAMERA)
+        .args(["--config", path.to_str().unwrap(), "--frames", "6"])
         .env("RUST_LOG", "warn")
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -96,15 +90,31 @@ fn camera_command_publishes_a_folder_into_the_drones_service() {
     assert!(got.iter().all(|f| f.camera.is_none()));
     assert_eq!(sub.stats().dropped, 0);
 
-    // An iceoryx2 source is no source for the camera process.
+    // An iceoryx2 source is no source for the camera process; `--kind` overrides the file's.
     cfg.perception.source.kind = SourceKind::Iceoryx2;
     std::fs::write(&path, toml::to_string(&cfg).unwrap()).unwrap();
-    let out = Command::new(BIN)
-        .args(["--config", path.to_str().unwrap(), "camera"])
+    let out = Command::new(CAMERA)
+        .args(["--config", path.to_str().unwrap()])
         .output()
         .expect("runs");
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("iceoryx2"));
+    let out = Command::new(CAMERA)
+        .args([
+            "--config",
+            path.to_str().unwrap(),
+            "--kind",
+            "folder",
+            "--frames",
+            "1",
+        ])
+        .output()
+        .expect("runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[cfg(feature = "detector")]
@@ -132,6 +142,22 @@ async fn agent_with_perception_refuses_to_start_without_its_model() {
         .expect("refused")
         .to_string();
     assert!(e.contains("classes.toml"), "{e}");
+
+    // The agent subscribes; it does not read videos itself (the camera process does).
+    let mut c2 = cfg.clone();
+    c2.perception.model_path = Some(dir.path().join("m.onnx"));
+    c2.perception.class_map_path = None;
+    if let Some(ort) = std::env::var_os("ORT_DYLIB_PATH") {
+        c2.perception.ort_dylib_path = Some(ort.into());
+        c2.perception.source.kind = SourceKind::Video;
+        c2.perception.source.path = Some("flight.mp4".into());
+        let e = cairn_onboard::shell::spawn(c2)
+            .err()
+            .expect("refused")
+            .to_string();
+        // The model load fails first on this fake file, or the source names the camera.
+        assert!(e.contains("cairn-camera") || e.contains("ONNX"), "{e}");
+    }
 
     // A model and class map but no ONNX Runtime library.
     cfg.perception.class_map_path = None;

@@ -75,7 +75,7 @@ impl CameraConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SourceKind {
-    /// Subscribe to `transport.service` (a `cairn-onboard camera` process, or the simulator's
+    /// Subscribe to `transport.service` (a `cairn-camera` process, or the simulator's
     /// rendered camera in SITL). The default.
     Iceoryx2,
     /// The images of the folder `source.path` (PNG; JPEG and others with `opencv`).
@@ -88,9 +88,10 @@ pub enum SourceKind {
     Gstreamer,
 }
 
-/// `[perception.source]`: the frame source. The agent's detector reads it directly (every
-/// kind), and `cairn-onboard camera` publishes it into `transport.service` (every kind but
-/// `iceoryx2`).
+/// `[perception.source]`: the frame source. The agent's detector only subscribes (kind
+/// `iceoryx2`, the default); the camera process `cairn-camera` reads the other kinds (or its
+/// `--kind`/`--path`) and publishes them into `transport.service`. In process, the library's
+/// `PerceptionWorker::start_with_source` reads any kind directly.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SourceConfig {

@@ -179,3 +179,36 @@ impl FrameSource for VideoSource {
         }))
     }
 }
+
+/// Opens a `[perception.source]` of kind folder, video, device or gstreamer (the camera
+/// process's sources; `iceoryx2` is the detector's end, not a source to read).
+pub fn open_configured(
+    cfg: &super::config::SourceConfig,
+) -> Result<Box<dyn FrameSource>, PerceptionError> {
+    use super::config::SourceKind;
+    let path = cfg.path.clone().unwrap_or_default();
+    match cfg.kind {
+        SourceKind::Iceoryx2 => Err(PerceptionError::Source(
+            "kind `iceoryx2` is the detector's subscription, not a source to read".into(),
+        )),
+        SourceKind::Folder => Ok(Box::new(ImageFolderSource::open(
+            Path::new(&path),
+            cfg.looping,
+        )?)),
+        #[cfg(feature = "opencv")]
+        kind => {
+            let input = match kind {
+                SourceKind::Video => VideoInput::File(path.clone().into()),
+                SourceKind::Device => VideoInput::Device(path.trim().parse().map_err(|_| {
+                    PerceptionError::Source(format!("device `{path}` is not a number"))
+                })?),
+                _ => VideoInput::GStreamer(path.clone()),
+            };
+            Ok(Box::new(VideoSource::open(&input)?))
+        }
+        #[cfg(not(feature = "opencv"))]
+        kind => Err(PerceptionError::Source(format!(
+            "kind {kind:?} needs the `opencv` feature"
+        ))),
+    }
+}

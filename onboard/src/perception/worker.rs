@@ -39,9 +39,11 @@ enum Input {
     Local(Box<dyn FrameSource>),
 }
 
-/// Opens the configured source (on the detector thread: iceoryx2 ports stay on their thread).
+/// Opens the agent's frame source (on the detector thread: iceoryx2 ports stay on their
+/// thread). The agent only subscribes: folders, videos, devices and GStreamer pipelines are
+/// read by the camera process (`cairn-camera`), so the agent binary does not link OpenCV's
+/// video and image-file libraries (they cost ~60 MB of resident memory at start).
 fn open_input(cfg: &PerceptionConfig, drone: &DroneId) -> Result<(Input, String), PerceptionError> {
-    let path = cfg.source.path.clone().unwrap_or_default();
     match cfg.source.kind {
         SourceKind::Iceoryx2 => {
             #[cfg(feature = "iceoryx2")]
@@ -60,40 +62,16 @@ fn open_input(cfg: &PerceptionConfig, drone: &DroneId) -> Result<(Input, String)
                 ))
             }
         }
-        SourceKind::Folder => {
-            let src = super::source::ImageFolderSource::open(
-                std::path::Path::new(&path),
-                cfg.source.looping,
-            )?;
-            Ok((Input::Local(Box::new(src)), format!("folder {path}")))
-        }
-        SourceKind::Video | SourceKind::Device | SourceKind::Gstreamer => {
-            #[cfg(feature = "opencv")]
-            {
-                use super::source::{VideoInput, VideoSource};
-                let input = match cfg.source.kind {
-                    SourceKind::Video => VideoInput::File(path.clone().into()),
-                    SourceKind::Device => {
-                        VideoInput::Device(path.trim().parse().map_err(|_| {
-                            PerceptionError::Source(format!("device `{path}` is not a number"))
-                        })?)
-                    }
-                    _ => VideoInput::GStreamer(path.clone()),
-                };
-                let src = VideoSource::open(&input)?;
-                Ok((
-                    Input::Local(Box::new(src)),
-                    format!("{:?} {path}", cfg.source.kind).to_lowercase(),
-                ))
-            }
-            #[cfg(not(feature = "opencv"))]
-            Err(PerceptionError::Source(format!(
-                "perception.source.kind = {:?} needs the `opencv` feature",
-                cfg.source.kind
-            )))
-        }
+        kind => Err(PerceptionError::Source(format!(
+            "perception.source.kind = {kind:?} is read by the camera process: run `cairn-camera \
+             --config FILE` beside the agent, whose perception.source.kind stays \"iceoryx2\" \
+             (in process, use PerceptionWorker::start_with_source)"
+        ))),
     }
 }
+
+/// Opens a frame source on the detector thread (single-process mode: tests, replays).
+pub type SourceOpener = Box<dyn FnOnce() -> Result<Box<dyn FrameSource>, PerceptionError> + Send>;
 
 /// Loads the class map configured, or the built-in one.
 pub fn load_class_map(cfg: &PerceptionConfig) -> Result<ClassMap, PerceptionError> {
@@ -121,6 +99,41 @@ impl PerceptionWorker {
         now: impl Fn() -> MissionTime + Send + 'static,
         poses: Arc<Mutex<PoseHistory>>,
         reports: tokio::sync::mpsc::Sender<ClueReport>,
+    ) -> Result<PerceptionWorker, PerceptionError> {
+        Self::start_inner(cfg, drone, first_clue, Box::new(now), poses, reports, None)
+    }
+
+    /// As [`Self::start`], reading frames in process from the source `open` returns (e.g.
+    /// `|| source::open_configured(&cfg.source)`) instead of the iceoryx2 subscription,
+    /// paced at `source.frame_hz`.
+    pub fn start_with_source(
+        cfg: &PerceptionConfig,
+        drone: DroneId,
+        first_clue: u64,
+        now: impl Fn() -> MissionTime + Send + 'static,
+        poses: Arc<Mutex<PoseHistory>>,
+        reports: tokio::sync::mpsc::Sender<ClueReport>,
+        open: SourceOpener,
+    ) -> Result<PerceptionWorker, PerceptionError> {
+        Self::start_inner(
+            cfg,
+            drone,
+            first_clue,
+            Box::new(now),
+            poses,
+            reports,
+            Some(open),
+        )
+    }
+
+    fn start_inner(
+        cfg: &PerceptionConfig,
+        drone: DroneId,
+        first_clue: u64,
+        now: Box<dyn Fn() -> MissionTime + Send>,
+        poses: Arc<Mutex<PoseHistory>>,
+        reports: tokio::sync::mpsc::Sender<ClueReport>,
+        open: Option<SourceOpener>,
     ) -> Result<PerceptionWorker, PerceptionError> {
         let model = cfg
             .model_path
@@ -151,7 +164,10 @@ impl PerceptionWorker {
                         },
                         &classes,
                     )?;
-                    let (input, name) = open_input(&cfg, &drone)?;
+                    let (input, name) = match open {
+                        Some(open) => (Input::Local(open()?), "in-process source".to_owned()),
+                        None => open_input(&cfg, &drone)?,
+                    };
                     Ok((detector, input, name))
                 })();
                 let (detector, input, name) = match opened {
@@ -183,7 +199,7 @@ impl PerceptionWorker {
                     detector,
                     input,
                     perception,
-                    now: Box::new(now),
+                    now,
                     poses,
                     reports,
                     stats: st,
