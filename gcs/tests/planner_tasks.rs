@@ -121,6 +121,15 @@ fn every_strategy_gets_tasks_inside_the_geofence() {
             };
             for q in pts {
                 assert!(inside(&fence, q), "{s}: {q:?} outside the geofence");
+                // Every point keeps the planner's inset (15 m) from the fence, so the onboard
+                // envelope's 10 m fence margin never refuses a task.
+                for bearing in [0.0, 90.0, 180.0, 270.0] {
+                    let near = q.destination(bearing, 14.0);
+                    assert!(
+                        fence.contains(&near.to_geo()),
+                        "{s}: {q:?} is within 14 m of the geofence"
+                    );
+                }
             }
         }
     }

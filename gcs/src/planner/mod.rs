@@ -80,6 +80,9 @@ pub struct PlannerConfig {
     pub battery_reserve_pct: f64,
     /// Aborted tasks are retried this many times before being dropped.
     pub max_attempts: u32,
+    /// Tasks keep this far inside the geofence, metres: more than the onboard envelope's
+    /// fence margin (10 m by default), so the envelope does not refuse them.
+    pub fence_inset_m: f64,
 }
 
 impl Default for PlannerConfig {
@@ -99,6 +102,7 @@ impl Default for PlannerConfig {
             endurance_min: 40.0,
             battery_reserve_pct: 25.0,
             max_attempts: 3,
+            fence_inset_m: 15.0,
         }
     }
 }
@@ -127,6 +131,7 @@ impl PlannerConfig {
         check("small_water_m2", self.small_water_m2, 0.0, 1e9)?;
         check("endurance_min", self.endurance_min, 1.0, 600.0)?;
         check("battery_reserve_pct", self.battery_reserve_pct, 0.0, 90.0)?;
+        check("fence_inset_m", self.fence_inset_m, 0.0, 500.0)?;
         if self.line_offsets_m.is_empty()
             || self
                 .line_offsets_m
@@ -352,6 +357,7 @@ impl GlobalPlanner {
         if !fence.contains(&geo::Point::new(0.0, 0.0)) {
             return Err(PlannerError::Briefing("lkp: outside the geofence".into()));
         }
+        let fence = inset(fence, cfg.fence_inset_m);
         let lkp_elevation_m = map
             .elevation_at(briefing.lkp.latlon())
             .or((briefing.lkp.alt_amsl_m != 0.0).then_some(briefing.lkp.alt_amsl_m));
@@ -1060,4 +1066,20 @@ fn estimate_length(k: &TaskKind, plane: &Plane) -> f64 {
         TaskKind::Hold { duration_s } => duration_s.unwrap_or(60.0) * 2.0,
         TaskKind::ReturnHome => 0.0,
     }
+}
+
+/// `fence` shrunk by `by_m` (its piece with the LKP, the origin); the fence itself when the
+/// inset leaves nothing around the LKP.
+fn inset(fence: Polygon<f64>, by_m: f64) -> Polygon<f64> {
+    use geo::Buffer;
+    if by_m <= 0.0 {
+        return fence;
+    }
+    let lkp = geo::Point::new(0.0, 0.0);
+    fence
+        .buffer(-by_m)
+        .0
+        .into_iter()
+        .find(|p| p.contains(&lkp))
+        .unwrap_or(fence)
 }
