@@ -16,7 +16,7 @@ fn benches(c: &mut Criterion) {
     let model = BeliefModel::embedded(BeliefConfig::default()).unwrap();
     let belief = Belief::initial(&model, model.evidence(&ctx).unwrap(), MissionTime::ZERO).unwrap();
     // Hybrid retrieval when the MiniLM model is installed ($CAIRN_MODELS, $ORT_DYLIB_PATH),
-    // else BM25 alone (the retriever says which on stderr).
+    // else BM25 alone (printed on stderr below).
     let dense = std::env::var_os("CAIRN_MODELS").is_some();
     let cfg = PipelineConfig {
         retriever: if dense {
@@ -44,6 +44,23 @@ fn benches(c: &mut Criterion) {
         2,
     );
     let drone = DroneState::default();
+    // Say which retrieval ran (the retriever's own warning needs a tracing subscriber).
+    let mode = p
+        .assess(&AssessInput {
+            ctx: &ctx,
+            clue: &hat,
+            belief: &belief,
+            active: None,
+            drone,
+        })
+        .unwrap()
+        .retrieval;
+    eprintln!("pipeline bench: retrieval {mode}");
+    let required = std::env::var("CAIRN_REQUIRE_EXTERNAL").is_ok_and(|v| v == "1");
+    assert!(
+        !(dense && required) || mode == "Hybrid",
+        "CAIRN_REQUIRE_EXTERNAL=1 but retrieval is {mode}"
+    );
     c.bench_function("pipeline_deterministic_red_hat", |b| {
         b.iter(|| {
             p.assess(&AssessInput {
