@@ -28,11 +28,21 @@ fn options(dir: &std::path::Path) -> MissionOptions {
         work_dir: dir.to_path_buf(),
         kill: None,
         startup_timeout_s: 90.0,
+        console: None,
     }
 }
 
 /// Socket missions run one at a time (CI has 2 cores).
 fn fly(opts: MissionOptions) -> MissionOutcome {
+    fly_with(opts, |_| {}, async {})
+}
+
+/// [`fly`] with a progress callback and a task run beside the mission (an operator).
+fn fly_with(
+    opts: MissionOptions,
+    progress: impl FnMut(mission::Progress),
+    beside: impl std::future::Future<Output = ()> + Send + 'static,
+) -> MissionOutcome {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _guard = LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let _ = tracing_subscriber::fmt()
@@ -44,7 +54,12 @@ fn fly(opts: MissionOptions) -> MissionOutcome {
         .build()
         .unwrap();
     let o = rt
-        .block_on(mission::fly(opts, |_| {}))
+        .block_on(async {
+            let operator = tokio::spawn(beside);
+            let o = mission::fly(opts, progress).await;
+            operator.abort();
+            o
+        })
         .expect("the mission runs");
     // Keep the evidence next to the test's temp dir for a failing run.
     eprintln!(
@@ -224,4 +239,94 @@ fn a_killed_drone_is_marked_lost_its_tasks_move_and_the_girl_is_still_found() {
     assert!(later.iter().all(|d| d != "uav-2"), "{later:?}");
     assert!(o.found.is_some(), "the mission still succeeds");
     assert_exactly_once(&o, true);
+}
+
+/// `--policy wait`: nothing is decided for the human. A person (this test, as an HTTP
+/// client) signs in to the runner's GCS API, lists the pending approvals and approves each
+/// one; the girl is found through those decisions alone, and each is in the audit log.
+#[test]
+fn a_person_answers_the_approvals_over_the_gcs_http_api() {
+    use cairn_gcs::oversight::{OperatorConfig, OversightConfig, auth};
+    let dir = tempfile::tempdir().unwrap();
+    let audit = dir.path().join("audit.jsonl");
+    let mut opts = options(dir.path());
+    opts.policy = UnattendedPolicy::AlwaysWait;
+    opts.console = Some(OversightConfig {
+        bind: "127.0.0.1:0".into(),
+        audit_log: audit.clone(),
+        static_dir: dir.path().join("no-console-build"),
+        operators: vec![OperatorConfig {
+            name: "ic".into(),
+            password_hash: auth::hash_password("field pass").unwrap(),
+        }],
+        ..OversightConfig::default()
+    });
+    let (url_tx, url_rx) = tokio::sync::oneshot::channel::<String>();
+    let mut url_tx = Some(url_tx);
+    let decided = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let count = decided.clone();
+    let operator = async move {
+        let Ok(base) = url_rx.await else { return };
+        let http = reqwest::Client::new();
+        let session: serde_json::Value = http
+            .post(format!("{base}/api/session"))
+            .json(&serde_json::json!({"username": "ic", "password": "field pass"}))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let token = session["token"].as_str().unwrap().to_string();
+        loop {
+            let Ok(resp) = http.get(format!("{base}/api/approvals")).send().await else {
+                return;
+            };
+            let pending: serde_json::Value = resp.json().await.unwrap_or_default();
+            for p in pending.as_array().into_iter().flatten() {
+                let Some(id) = p.pointer("/request/approval").and_then(|v| v.as_str()) else {
+                    continue;
+                };
+                let r = http
+                    .post(format!("{base}/api/approvals/{id}/decision"))
+                    .bearer_auth(&token)
+                    .json(&serde_json::json!({"verdict": "approve", "note": "seen on the console"}))
+                    .send()
+                    .await;
+                if r.is_ok_and(|r| r.status().is_success()) {
+                    count.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(250)).await;
+        }
+    };
+    let o = fly_with(
+        opts,
+        move |p| {
+            if let mission::Progress::Console(url) = p
+                && let Some(tx) = url_tx.take()
+            {
+                let _ = tx.send(url);
+            }
+        },
+        operator,
+    );
+    let (clue, _) = o.found.clone().expect("the person is found");
+    assert!(o.clues.iter().any(|c| c.clue == clue && c.person));
+    assert_eq!(
+        o.counts.unattended_decisions, 0,
+        "nothing decided for the human"
+    );
+    let n = decided.load(std::sync::atomic::Ordering::Relaxed);
+    assert!(n >= 1, "the operator decided over HTTP");
+    assert_eq!(o.counts.human_decisions, n as u64);
+    // The find was confirmed by the person.
+    assert!(o.timeline.iter().any(|e| matches!(&e.kind,
+        EventKind::ApprovalDecided { verdict: Verdict::Approve, operator, .. } if operator == "ic")));
+    let audit = std::fs::read_to_string(&audit).unwrap();
+    assert!(
+        audit.lines().filter(|l| l.contains("\"ic\"")).count() >= n,
+        "every decision is audited: {audit}"
+    );
+    assert_safe(&o);
 }

@@ -19,6 +19,7 @@
 pub mod report;
 pub mod svg;
 
+use anyhow::Context as _;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -121,6 +122,9 @@ pub struct MissionOptions {
     pub kill: Option<KillPlan>,
     /// Wall-clock limit for the agents to come online, seconds.
     pub startup_timeout_s: f64,
+    /// Serve the GCS HTTP API and operator console (`cairn_gcs::oversight`) on the mission
+    /// for a person to answer approvals; `None` = no HTTP server.
+    pub console: Option<cairn_gcs::oversight::OversightConfig>,
 }
 
 impl MissionOptions {
@@ -141,8 +145,56 @@ impl MissionOptions {
         {
             return Err(format!("--policy approve-after:{after_s}: must be >= 0"));
         }
+        if self.policy == UnattendedPolicy::AlwaysWait && self.console.is_none() {
+            return Err(
+                "--policy wait: nobody could answer an approval; add --console ADDR (the GCS HTTP API)"
+                    .into(),
+            );
+        }
+        if let Some(c) = &self.console {
+            c.validate().map_err(|e| format!("console: {e}"))?;
+        }
         Ok(())
     }
+}
+
+type ConsoleTask = (
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<Result<(), cairn_gcs::oversight::OversightError>>,
+);
+
+/// Serves the oversight API and console over `service` until the sender fires. Plain HTTP
+/// binds here (port 0 works) and reports the bound address; HTTPS binds `cfg.bind`.
+async fn serve_console(
+    service: &Arc<MissionService>,
+    cfg: &cairn_gcs::oversight::OversightConfig,
+    setup: &MissionSetup,
+    progress: &mut impl FnMut(Progress),
+) -> anyhow::Result<ConsoleTask> {
+    use cairn_gcs::oversight;
+    let mut cfg = cfg.clone();
+    if cfg.map.is_none() {
+        cfg.map = Some(setup.map_path.clone());
+    }
+    let router = oversight::router(service.clone(), cfg.clone())
+        .map_err(|e| anyhow::anyhow!("console: {e}"))?;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let shutdown = async move {
+        let _ = stopped.await;
+    };
+    let task = if cfg.tls.is_some() {
+        progress(Progress::Console(format!("https://{}", cfg.bind)));
+        tokio::spawn(async move { oversight::serve(router, &cfg, shutdown).await })
+    } else {
+        let addr = cfg.addr().map_err(|e| anyhow::anyhow!("console: {e}"))?;
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("console: bind {addr}"))?;
+        let bound = listener.local_addr()?;
+        progress(Progress::Console(format!("http://{bound}")));
+        tokio::spawn(oversight::serve_listener(listener, router, shutdown))
+    };
+    Ok((stop, task))
 }
 
 /// Parses `--policy`: `approve-after:SECS` or `wait`.
@@ -176,6 +228,8 @@ pub enum Progress {
     Event(TimelineEvent),
     /// A fault the runner injected.
     Injected(String),
+    /// The GCS HTTP API and console are served at this URL.
+    Console(String),
 }
 
 /// Whether a timeline event is worth a line on the terminal.
@@ -531,6 +585,10 @@ pub async fn fly(
         },
     )
     .map_err(anyhow::Error::msg)?;
+    let console = match &opts.console {
+        Some(cfg) => Some(serve_console(&service, cfg, &setup, &mut progress).await?),
+        None => None,
+    };
 
     // 5. Fly.
     let limit = start + opts.time_limit;
@@ -661,6 +719,10 @@ pub async fn fly(
         if let Some(t) = a.task.take() {
             let _ = tokio::time::timeout(Duration::from_secs(5), t).await;
         }
+    }
+    if let Some((stop, task)) = console {
+        let _ = stop.send(());
+        let _ = tokio::time::timeout(Duration::from_secs(5), task).await;
     }
     let gcs_shell = shell.stats();
     shell.shutdown().await;

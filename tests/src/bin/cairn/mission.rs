@@ -36,6 +36,15 @@ pub struct MissionArgs {
     /// Seed of the simulator and the camera model.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Serve the GCS HTTP API and operator console at ADDR (`127.0.0.1:8080`; port 0 picks a
+    /// free one). Needed for `--policy wait`.
+    #[arg(long)]
+    console: Option<String>,
+    /// A `cairn-gcs` config TOML whose `[oversight]` table (operators, audit log, static dir,
+    /// TLS) the console uses; other tables are ignored. Default: no operators (read-only),
+    /// audit log in the report directory.
+    #[arg(long)]
+    console_config: Option<PathBuf>,
     /// Log filter for the components' own logs (stderr), e.g. `info` or `cairn_gcs=debug`.
     #[arg(long, default_value = "warn")]
     log: String,
@@ -73,6 +82,37 @@ fn describe(e: &TimelineEvent) -> String {
     format!("[{:>7.1} s] {what} — {why}", t)
 }
 
+/// The console's settings from `--console` and `--console-config`.
+fn console_config(
+    a: &MissionArgs,
+) -> anyhow::Result<Option<cairn_gcs::oversight::OversightConfig>> {
+    if a.console.is_none() && a.console_config.is_none() {
+        return Ok(None);
+    }
+    let mut cfg = match &a.console_config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("--console-config {}", p.display()))?;
+            let mut table: toml::Table = toml::from_str(&text)
+                .with_context(|| format!("--console-config {}", p.display()))?;
+            match table.remove("oversight") {
+                Some(v) => v
+                    .try_into()
+                    .with_context(|| format!("--console-config {}: [oversight]", p.display()))?,
+                None => cairn_gcs::oversight::OversightConfig::default(),
+            }
+        }
+        None => cairn_gcs::oversight::OversightConfig {
+            audit_log: a.report.join("audit.jsonl"),
+            ..Default::default()
+        },
+    };
+    if let Some(addr) = &a.console {
+        cfg.bind = addr.clone();
+    }
+    Ok(Some(cfg))
+}
+
 pub fn run(a: MissionArgs) -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -88,6 +128,7 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
     if !(a.time_limit_min.is_finite() && a.time_limit_min > 0.0) {
         anyhow::bail!("--time-limit-min {}: must be > 0", a.time_limit_min);
     }
+    let console = console_config(&a)?;
     let opts = MissionOptions {
         scenario: mission::scenario_path(&a.scenario).map_err(anyhow::Error::msg)?,
         speedup: a.speedup,
@@ -99,6 +140,7 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
         work_dir: a.report.join("work"),
         kill: None,
         startup_timeout_s: 60.0,
+        console,
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -114,6 +156,7 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
     let outcome = rt.block_on(mission::fly(opts, move |p| match p {
         Progress::Starting(s) => b.println(format!("  {s}")),
         Progress::Injected(s) => b.println(format!("! {s}")),
+        Progress::Console(url) => b.println(format!("  console: listening on {url}")),
         Progress::Event(e) => b.println(describe(&e)),
         Progress::Tick {
             now,
