@@ -22,6 +22,9 @@ pub struct MethodStats {
     /// Over all missions, a mission not found counting as found after the time limit
     /// (right-censored): `None` when fewer than half were found ("not reached").
     pub median_ttf_all_min: Option<f64>,
+    /// Mean over all missions of the time-to-find capped at the time limit (the restricted
+    /// mean survival time): an unfound mission counts as the whole limit.
+    pub capped_mean_ttf_min: f64,
     /// Mean per mission, all drones, km.
     pub mean_distance_km: f64,
     /// Mean per mission.
@@ -72,6 +75,15 @@ pub fn paired_medians(run: &BenchRun, a: Method, b: Method) -> Option<(usize, f6
     Some((ta.len(), quantile(&ta, 0.5)?, quantile(&tb, 0.5)?))
 }
 
+/// Mean of `n` times capped at `limit`, of which `found` are known (the rest count as `limit`).
+pub fn capped_mean(found: &[f64], n: usize, limit: f64) -> f64 {
+    if n == 0 {
+        return 0.0;
+    }
+    let known: f64 = found.iter().map(|t| t.min(limit)).sum();
+    (known + limit * n.saturating_sub(found.len()) as f64) / n as f64
+}
+
 fn of(results: &[MissionResult], m: Method) -> Vec<&MissionResult> {
     results.iter().filter(|r| r.method == m).collect()
 }
@@ -108,6 +120,7 @@ pub fn stats(run: &BenchRun) -> Vec<MethodStats> {
                 },
                 median_ttf_min: quantile(&ttf, 0.5),
                 median_ttf_all_min: censored_median(&ttf, n),
+                capped_mean_ttf_min: capped_mean(&ttf, n, run.config.time_limit_min),
                 p90_ttf_min: quantile(&ttf, 0.9),
                 mean_distance_km: mean(&|r| r.distance_km),
                 mean_human_interventions: mean(&|r| r.human_interventions as f64),
@@ -127,17 +140,18 @@ pub fn markdown(run: &BenchRun) -> String {
     let st = stats(run);
     let mut s = String::new();
     s.push_str(
-        "| method | missions | success | median time-to-find, all missions (min) | median time-to-find, found (min) | p90 time-to-find, found (min) | distance flown / mission (km) | human interventions / mission | safety violations | false finds |\n",
+        "| method | missions | success | mean time-to-find capped at the limit (min) | median time-to-find, all missions (min) | median time-to-find, found (min) | p90 time-to-find, found (min) | distance flown / mission (km) | human interventions / mission | safety violations | false finds |\n",
     );
-    s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in &st {
         let _ = writeln!(
             s,
-            "| {} | {} | {:.1} % ({}) | {} | {} | {} | {:.1} | {:.2} | {} | {} |",
+            "| {} | {} | {:.1} % ({}) | {:.1} | {} | {} | {} | {:.1} | {:.2} | {} | {} |",
             r.method.name(),
             r.missions,
             100.0 * r.success_rate,
             r.found,
+            r.capped_mean_ttf_min,
             r.median_ttf_all_min.map_or_else(
                 || format!("> {:.0}", run.config.time_limit_min),
                 |m| format!("{m:.1}")
@@ -175,7 +189,11 @@ pub fn markdown(run: &BenchRun) -> String {
         );
         let _ = writeln!(
             s,
-            "\nCAIRN vs grid: median time-to-find over all missions {all}; paired {paired}; success {:.1} % vs {:.1} %.",
+            "\nCAIRN vs grid: capped mean time-to-find {:+.1} % ({:.1} vs {:.1} min); median time-to-find over all missions {all}; paired {paired}; success {:.1} % vs {:.1} %.",
+            100.0 * (c.capped_mean_ttf_min - g.capped_mean_ttf_min)
+                / g.capped_mean_ttf_min.max(1e-9),
+            c.capped_mean_ttf_min,
+            g.capped_mean_ttf_min,
             100.0 * c.success_rate,
             100.0 * g.success_rate
         );
@@ -362,6 +380,9 @@ mod tests {
         assert_eq!(censored_median(&[], 0), None);
         // All found: the ordinary median.
         assert_eq!(censored_median(&[1.0, 3.0], 2), Some(2.0));
+        // The capped mean counts the unfound as the limit.
+        assert_eq!(capped_mean(&[1.0, 3.0], 4, 10.0), 6.0);
+        assert_eq!(capped_mean(&[], 0, 10.0), 0.0);
     }
 
     #[test]
