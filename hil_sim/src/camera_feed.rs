@@ -10,8 +10,8 @@
 //! on a thread against any source of truths (normally [`crate::SimHandle::truths`]). Ground
 //! truth about what produced each detection stays here ([`FeedRecord`]), for scoring only.
 
+use crate::sim_thread::{SimThread, stopping};
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -219,8 +219,7 @@ impl CameraFeed {
 /// A running feed thread.
 pub struct CameraFeedHandle {
     records: Arc<Mutex<Vec<FeedRecord>>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    thread: SimThread,
 }
 
 impl CameraFeedHandle {
@@ -230,20 +229,7 @@ impl CameraFeedHandle {
     }
 
     pub fn stop(mut self) {
-        self.stop_and_join();
-    }
-
-    fn stop_and_join(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for CameraFeedHandle {
-    fn drop(&mut self) {
-        self.stop_and_join();
+        self.thread.stop();
     }
 }
 
@@ -256,31 +242,23 @@ pub fn spawn(
 ) -> Result<CameraFeedHandle, crate::SimError> {
     let sock = UdpSocket::bind(SocketAddr::from(([127, 0, 0, 1], 0)))?;
     let records = Arc::new(Mutex::new(Vec::new()));
-    let stop = Arc::new(AtomicBool::new(false));
-    let (rec, st) = (records.clone(), stop.clone());
-    let thread = std::thread::Builder::new()
-        .name("cairn-camera-feed".into())
-        .spawn(move || {
-            while !st.load(Ordering::Relaxed) {
-                let (now, truths) = truths();
-                if now >= feed.poll_timeout() {
-                    for (addr, bytes, record) in feed.frame(&truths, now) {
-                        if let Err(e) = sock.send_to(&bytes, addr) {
-                            tracing::debug!(error = %e, %addr, "detection datagram not sent");
-                        }
-                        tracing::debug!(?record, "detection sent");
-                        if let Ok(mut r) = rec.lock() {
-                            r.push(record);
-                        }
+    let rec = records.clone();
+    let thread = SimThread::spawn("cairn-camera-feed", move |st| {
+        while !stopping(&st) {
+            let (now, truths) = truths();
+            if now >= feed.poll_timeout() {
+                for (addr, bytes, record) in feed.frame(&truths, now) {
+                    if let Err(e) = sock.send_to(&bytes, addr) {
+                        tracing::debug!(error = %e, %addr, "detection datagram not sent");
+                    }
+                    tracing::debug!(?record, "detection sent");
+                    if let Ok(mut r) = rec.lock() {
+                        r.push(record);
                     }
                 }
-                std::thread::sleep(Duration::from_millis(5));
             }
-        })
-        .map_err(|e| crate::SimError::Thread(e.to_string()))?;
-    Ok(CameraFeedHandle {
-        records,
-        stop,
-        thread: Some(thread),
-    })
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    })?;
+    Ok(CameraFeedHandle { records, thread })
 }

@@ -11,7 +11,7 @@
 //! sans-IO core (truths and time in, which vehicle to render at which pose out); [`spawn`]
 //! runs it on a thread against any source of truths (normally [`crate::SimHandle::truths`]).
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use crate::sim_thread::{SimThread, stopping};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -214,8 +214,7 @@ pub struct CameraFramesStats {
 /// A running rendered-camera thread.
 pub struct CameraFramesHandle {
     stats: Arc<Mutex<Vec<CameraFramesStats>>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    thread: SimThread,
 }
 
 impl CameraFramesHandle {
@@ -225,20 +224,7 @@ impl CameraFramesHandle {
     }
 
     pub fn stop(mut self) {
-        self.stop_and_join();
-    }
-
-    fn stop_and_join(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for CameraFramesHandle {
-    fn drop(&mut self) {
-        self.stop_and_join();
+        self.thread.stop();
     }
 }
 
@@ -276,78 +262,70 @@ pub fn spawn(
             })
             .collect::<Vec<_>>(),
     ));
-    let stop = Arc::new(AtomicBool::new(false));
-    let (st, sp) = (stats.clone(), stop.clone());
+    let st = stats.clone();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
     let frame_bytes = renderer.frame_bytes();
-    let thread = std::thread::Builder::new()
-        .name("cairn-camera-frames".into())
-        .spawn(move || {
-            // iceoryx2 ports stay on the thread that opened them.
-            let mut publishers = Vec::new();
-            for (drone, service) in &services {
-                let sc = FrameServiceConfig {
-                    service: service.clone(),
-                    max_frame_bytes: frame_bytes,
-                    subscriber_buffer: cfg.subscriber_buffer,
+    let thread = SimThread::spawn("cairn-camera-frames", move |sp| {
+        // iceoryx2 ports stay on the thread that opened them.
+        let mut publishers = Vec::new();
+        for (drone, service) in &services {
+            let sc = FrameServiceConfig {
+                service: service.clone(),
+                max_frame_bytes: frame_bytes,
+                subscriber_buffer: cfg.subscriber_buffer,
+            };
+            match FramePublisher::<ipc::Service>::open(&sc) {
+                Ok(p) => publishers.push(p),
+                Err(e) => {
+                    let _ = ready_tx.send(Err(format!("camera_frames `{service}`: {e}")));
+                    return;
+                }
+            }
+            tracing::info!(%drone, %service, "publishing rendered camera frames");
+        }
+        let _ = ready_tx.send(Ok(()));
+        while !stopping(&sp) {
+            let (now, truths) = truths();
+            for job in frames.jobs(&truths, now) {
+                let Some(p) = publishers.get_mut(job.target) else {
+                    continue;
                 };
-                match FramePublisher::<ipc::Service>::open(&sc) {
-                    Ok(p) => publishers.push(p),
-                    Err(e) => {
-                        let _ = ready_tx.send(Err(format!("camera_frames `{service}`: {e}")));
-                        return;
-                    }
+                let pose = cfg.header_pose.then(|| frame_pose(&job.pose));
+                let t0 = std::time::Instant::now();
+                let r = p.publish_with(w, h, now, pose.as_ref(), |buf| {
+                    renderer.render_into(&world, &job.pose, buf)
+                });
+                let ms = t0.elapsed().as_millis() as u64;
+                if let Ok(mut s) = st.lock()
+                    && let Some(s) = s.get_mut(job.target)
+                {
+                    let ps = p.stats();
+                    s.rendered += u64::from(matches!(r, Ok(true)));
+                    s.published = ps.published;
+                    s.dropped = ps.dropped;
+                    s.longest_render_ms = s.longest_render_ms.max(ms);
                 }
-                tracing::info!(%drone, %service, "publishing rendered camera frames");
-            }
-            let _ = ready_tx.send(Ok(()));
-            while !sp.load(Ordering::Relaxed) {
-                let (now, truths) = truths();
-                for job in frames.jobs(&truths, now) {
-                    let Some(p) = publishers.get_mut(job.target) else {
-                        continue;
-                    };
-                    let pose = cfg.header_pose.then(|| frame_pose(&job.pose));
-                    let t0 = std::time::Instant::now();
-                    let r = p.publish_with(w, h, now, pose.as_ref(), |buf| {
-                        renderer.render_into(&world, &job.pose, buf)
-                    });
-                    let ms = t0.elapsed().as_millis() as u64;
-                    if let Ok(mut s) = st.lock()
-                        && let Some(s) = s.get_mut(job.target)
-                    {
-                        let ps = p.stats();
-                        s.rendered += u64::from(matches!(r, Ok(true)));
-                        s.published = ps.published;
-                        s.dropped = ps.dropped;
-                        s.longest_render_ms = s.longest_render_ms.max(ms);
-                    }
-                    if let Err(e) = r {
-                        tracing::warn!(error = %e, "rendered frame not published");
-                    }
+                if let Err(e) = r {
+                    tracing::warn!(error = %e, "rendered frame not published");
                 }
-                std::thread::sleep(Duration::from_millis(5));
             }
-        })
-        .map_err(|e| crate::SimError::Thread(e.to_string()))?;
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    })?;
     match ready_rx.recv() {
         Ok(Ok(())) => {}
         Ok(Err(e)) => {
-            let _ = thread.join();
+            thread.join();
             return Err(crate::SimError::Config(e));
         }
         Err(_) => {
-            let _ = thread.join();
+            thread.join();
             return Err(crate::SimError::Thread(
                 "camera frames thread stopped during start-up".into(),
             ));
         }
     }
-    Ok(Some(CameraFramesHandle {
-        stats,
-        stop,
-        thread: Some(thread),
-    }))
+    Ok(Some(CameraFramesHandle { stats, thread }))
 }
 
 #[cfg(test)]

@@ -1017,57 +1017,24 @@ impl MissionControl {
     /// A sighting of the person: the drones already act on it (inspect, orbit); the operator
     /// confirms from the image that it is the person before the mission counts as found.
     fn ask_to_confirm_find(&mut self, a: Assessment, c: &ClueReport, held: Vec<TaskAssignment>) {
-        self.next_approval += 1;
-        let id = ApprovalId::from_counter(self.next_approval);
-        let request = ApprovalRequest {
-            approval: id.clone(),
-            clue: Some(c.clue.clone()),
-            subject: ApprovalSubject::ConfirmClue,
-            question: format!(
-                "possible sighting of the person ({}, C_cv {:.2}) by {}: is it the person?",
-                c.clue, c.c_cv, c.drone
-            ),
-            rationale: a.decision.rationale.join("; "),
-            requested_at: self.now,
-            deadline: self.deadline(self.now),
-        };
-        self.counts.approvals += 1;
-        self.event(
-            EventKind::ApprovalRequested {
-                approval: id.clone(),
-                clue: Some(c.clue.clone()),
-            },
-            format!("confirm the find: {}", request.rationale),
+        let question = format!(
+            "possible sighting of the person ({}, C_cv {:.2}) by {}: is it the person?",
+            c.clue, c.c_cv, c.drone
         );
-        self.send(
-            None,
-            Channel::ApprovalRequests,
-            Message::ApprovalRequest(request.clone()),
-        );
-        let ids = held.iter().map(|t| t.task.clone()).collect();
-        if !held.is_empty() {
-            self.planner.handle(
-                PlannerInput::PendingApproval {
-                    approval: id.clone(),
-                    tasks: held,
-                },
-                self.now,
-            );
-        }
-        self.pending.insert(
-            id,
-            PendingApproval {
-                request,
-                assessment: Some(a),
-                from_drone: None,
-                tasks: ids,
-            },
+        let rationale = a.decision.rationale.join("; ");
+        let note = format!("confirm the find: {rationale}");
+        self.raise_approval(
+            a,
+            c,
+            ApprovalSubject::ConfirmClue,
+            question,
+            rationale,
+            note,
+            held,
         );
     }
 
     fn open_approval(&mut self, a: Assessment, c: &ClueReport, tasks: Vec<TaskAssignment>) {
-        self.next_approval += 1;
-        let id = ApprovalId::from_counter(self.next_approval);
         let subject = if a.plan.strategy != self.active {
             ApprovalSubject::StrategySwitch {
                 from: self.active,
@@ -1083,25 +1050,46 @@ impl MissionControl {
                 cost_minutes: a.cost.flight_minutes + a.cost.abandoned_minutes,
             }
         };
+        let question = format!(
+            "{} ({}) suggests {}: approve {} task(s)?",
+            c.label,
+            c.clue,
+            a.plan.strategy,
+            tasks.len()
+        );
+        let rationale = a
+            .decision
+            .rationale
+            .iter()
+            .chain(&a.decision.concerns)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join("; ");
+        let note = rationale.clone();
+        self.raise_approval(a, c, subject, question, rationale, note, tasks);
+    }
+
+    /// Publishes an approval request about clue `c`, logs it, and holds `tasks` in the
+    /// planner until the operator answers.
+    #[allow(clippy::too_many_arguments)] // one call site per kind of request
+    fn raise_approval(
+        &mut self,
+        a: Assessment,
+        c: &ClueReport,
+        subject: ApprovalSubject,
+        question: String,
+        rationale: String,
+        note: String,
+        tasks: Vec<TaskAssignment>,
+    ) {
+        self.next_approval += 1;
+        let id = ApprovalId::from_counter(self.next_approval);
         let request = ApprovalRequest {
             approval: id.clone(),
             clue: Some(c.clue.clone()),
             subject,
-            question: format!(
-                "{} ({}) suggests {}: approve {} task(s)?",
-                c.label,
-                c.clue,
-                a.plan.strategy,
-                tasks.len()
-            ),
-            rationale: a
-                .decision
-                .rationale
-                .iter()
-                .chain(&a.decision.concerns)
-                .cloned()
-                .collect::<Vec<_>>()
-                .join("; "),
+            question,
+            rationale,
             requested_at: self.now,
             deadline: self.deadline(self.now),
         };
@@ -1111,7 +1099,7 @@ impl MissionControl {
                 approval: id.clone(),
                 clue: Some(c.clue.clone()),
             },
-            request.rationale.clone(),
+            note,
         );
         self.send(
             None,
