@@ -23,6 +23,31 @@ use std::time::Duration;
 pub mod bench;
 pub mod mission;
 
+/// The files a report writes into one directory, in the order written.
+pub struct ReportFiles {
+    dir: std::path::PathBuf,
+    pub written: Vec<std::path::PathBuf>,
+}
+
+impl ReportFiles {
+    /// Creates `dir` (and its parents).
+    pub fn create(dir: &std::path::Path) -> std::io::Result<ReportFiles> {
+        std::fs::create_dir_all(dir)?;
+        Ok(ReportFiles {
+            dir: dir.to_path_buf(),
+            written: Vec::new(),
+        })
+    }
+
+    /// Writes `text` as `name` in the directory.
+    pub fn put(&mut self, name: &str, text: String) -> std::io::Result<()> {
+        let p = self.dir.join(name);
+        std::fs::write(&p, text)?;
+        self.written.push(p);
+        Ok(())
+    }
+}
+
 pub const MISSION: &str = "sitl-test";
 pub const DRONE: &str = "uav-1";
 

@@ -323,18 +323,11 @@ pub fn svg(run: &BenchRun) -> String {
 
 /// Writes `summary.md`, `found_over_time.svg`, `results.json` and `results.csv` to `dir`.
 pub fn write(run: &BenchRun, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
-    std::fs::create_dir_all(dir)?;
-    let mut files = Vec::new();
-    let mut put = |name: &str, text: String| -> std::io::Result<()> {
-        let p = dir.join(name);
-        std::fs::write(&p, text)?;
-        files.push(p);
-        Ok(())
-    };
-    put("summary.md", markdown(run))?;
-    put("found_over_time.svg", svg(run))?;
+    let mut files = crate::ReportFiles::create(dir)?;
+    files.put("summary.md", markdown(run))?;
+    files.put("found_over_time.svg", svg(run))?;
     let json = serde_json::to_string_pretty(run).map_err(std::io::Error::other)?;
-    put("results.json", json)?;
+    files.put("results.json", json)?;
     let mut csv = String::from(
         "mission,method,map,profile,seed,found,time_to_find_s,false_find,person_first_seen_s,distance_km,human_interventions,safety_violations,clues_reported,detections,inspections,sim_s,wall_ms\n",
     );
@@ -362,8 +355,8 @@ pub fn write(run: &BenchRun, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
             r.wall_ms
         );
     }
-    put("results.csv", csv)?;
-    Ok(files)
+    files.put("results.csv", csv)?;
+    Ok(files.written)
 }
 
 #[cfg(test)]

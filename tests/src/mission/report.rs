@@ -20,27 +20,20 @@ use super::MissionOutcome;
 
 /// Writes the report into `dir` (created). Returns the files written.
 pub fn write(o: &MissionOutcome, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
-    std::fs::create_dir_all(dir)?;
-    let mut files = Vec::new();
-    let mut put = |name: &str, text: String| -> std::io::Result<()> {
-        let p = dir.join(name);
-        std::fs::write(&p, text)?;
-        files.push(p);
-        Ok(())
-    };
-    put("summary.md", summary(o))?;
-    put(
+    let mut files = crate::ReportFiles::create(dir)?;
+    files.put("summary.md", summary(o))?;
+    files.put(
         "timeline.md",
         format!(
             "# Timeline of {} ({})\n\nMission time in seconds; every decision with its rationale.\n\n{}",
             o.mission, o.scenario, o.timeline_markdown
         ),
     )?;
-    put(
+    files.put(
         "timeline.json",
         serde_json::to_string_pretty(&o.timeline).map_err(std::io::Error::other)?,
     )?;
-    put(
+    files.put(
         "outcome.json",
         serde_json::to_string_pretty(o).map_err(std::io::Error::other)?,
     )?;
@@ -56,11 +49,11 @@ pub fn write(o: &MissionOutcome, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
             _ => None,
         })
         .collect();
-    put(
+    files.put(
         "belief.svg",
         super::svg::belief_svg(&o.belief, o.started_s, o.ended_s, &marks),
     )?;
-    put("paths.svg", super::svg::paths_svg(o))?;
+    files.put("paths.svg", super::svg::paths_svg(o))?;
     let logs = dir.join("logs");
     for d in &o.per_drone {
         let to = logs.join(d.drone.as_str());
@@ -69,11 +62,11 @@ pub fn write(o: &MissionOutcome, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
             if let Some(name) = f.file_name() {
                 let dest = to.join(name);
                 std::fs::copy(f, &dest)?;
-                files.push(dest);
+                files.written.push(dest);
             }
         }
     }
-    Ok(files)
+    Ok(files.written)
 }
 
 fn summary(o: &MissionOutcome) -> String {
