@@ -541,6 +541,19 @@ impl GlobalPlanner {
         }
     }
 
+    /// Puts task `i` back in the queue (its next flight marked as resumed) and tells `drone`
+    /// to stop flying it.
+    fn requeue(&mut self, i: usize, drone: DroneId, reason: String) {
+        let t = &mut self.tasks[i];
+        t.phase = Phase::Pending;
+        t.resumed = true;
+        self.cancellations.push_back(Cancellation {
+            task: t.id.clone(),
+            drone,
+            reason,
+        });
+    }
+
     fn drone_mut(&mut self, id: &DroneId) -> Option<&mut Drone> {
         self.drones.iter_mut().find(|d| &d.id == id)
     }
@@ -591,14 +604,8 @@ impl GlobalPlanner {
         d.online = false;
         let task = d.task.take();
         if let Some(i) = task {
-            let t = &mut self.tasks[i];
-            t.phase = Phase::Pending;
-            t.resumed = true;
-            self.cancellations.push_back(Cancellation {
-                task: t.id.clone(),
-                drone: id.clone(),
-                reason: format!("drone {id} lost; task requeued for reassignment"),
-            });
+            let reason = format!("drone {id} lost; task requeued for reassignment");
+            self.requeue(i, id.clone(), reason);
         }
     }
 
@@ -689,14 +696,11 @@ impl GlobalPlanner {
             let Some(i) = self.drones[k].task.take() else {
                 break;
             };
-            let t = &mut self.tasks[i];
-            t.phase = Phase::Pending;
-            t.resumed = true;
-            self.cancellations.push_back(Cancellation {
-                task: t.id.clone(),
-                drone: self.drones[k].id.clone(),
-                reason: format!("belief moved away from {}; drone reassigned", t.c.strategy),
-            });
+            let reason = format!(
+                "belief moved away from {}; drone reassigned",
+                self.tasks[i].c.strategy
+            );
+            self.requeue(i, self.drones[k].id.clone(), reason);
             // Its next task preempts the current one.
             self.assign(k, next, true);
         }
@@ -804,14 +808,8 @@ impl GlobalPlanner {
                 });
             let Some(k) = k else { continue };
             if let Some(old) = self.drones[k].task.take() {
-                let t = &mut self.tasks[old];
-                t.phase = Phase::Pending;
-                t.resumed = true;
-                self.cancellations.push_back(Cancellation {
-                    task: t.id.clone(),
-                    drone: self.drones[k].id.clone(),
-                    reason: "preempted by an approved task".into(),
-                });
+                let drone = self.drones[k].id.clone();
+                self.requeue(old, drone, "preempted by an approved task".into());
             }
             let preempt = self.tasks[i].preempt;
             self.assign(k, i, preempt);
@@ -1005,14 +1003,8 @@ impl GlobalPlanner {
             )));
         }
         if let Some(old) = self.drones[k].task.take() {
-            let t = &mut self.tasks[old];
-            t.phase = Phase::Pending;
-            t.resumed = true;
-            self.cancellations.push_back(Cancellation {
-                task: t.id.clone(),
-                drone: drone.clone(),
-                reason: format!("operator dispatched {task} to {drone}"),
-            });
+            let reason = format!("operator dispatched {task} to {drone}");
+            self.requeue(old, drone.clone(), reason);
         }
         self.drones[k].returning = false;
         self.assign(k, i, true);
