@@ -47,14 +47,28 @@ fn with_mat<T>(
     f(&m).map_err(cv_err)
 }
 
+/// The grey border around the fitted image that makes the square model input.
+fn pad(fitted: &impl core::ToInputArray, lb: &Letterbox) -> Result<Mat, opencv::Error> {
+    let (left, top) = (lb.pad.0 as i32, lb.pad.1 as i32);
+    let right = lb.size as i32 - lb.resized.0 as i32 - left;
+    let bottom = lb.size as i32 - lb.resized.1 as i32 - top;
+    let mut out = Mat::default();
+    core::copy_make_border(
+        fitted,
+        &mut out,
+        top,
+        bottom,
+        left,
+        right,
+        core::BORDER_CONSTANT,
+        Scalar::all(PAD_VALUE as f64),
+    )?;
+    Ok(out)
+}
+
 /// Letterbox with `imgproc::resize` (INTER_LINEAR) and `copyMakeBorder`, as Ultralytics does.
 pub fn letterbox(img: &Image, lb: &Letterbox) -> Result<Image, PerceptionError> {
     let out = with_mat(img, |src| {
-        let (left, top) = (lb.pad.0 as i32, lb.pad.1 as i32);
-        let right = lb.size as i32 - lb.resized.0 as i32 - left;
-        let bottom = lb.size as i32 - lb.resized.1 as i32 - top;
-        let grey = Scalar::all(PAD_VALUE as f64);
-        let mut out = Mat::default();
         if (img.width(), img.height()) != lb.resized {
             let mut resized = Mat::default();
             imgproc::resize(
@@ -65,29 +79,10 @@ pub fn letterbox(img: &Image, lb: &Letterbox) -> Result<Image, PerceptionError> 
                 0.0,
                 imgproc::INTER_LINEAR,
             )?;
-            core::copy_make_border(
-                &resized,
-                &mut out,
-                top,
-                bottom,
-                left,
-                right,
-                core::BORDER_CONSTANT,
-                grey,
-            )?;
+            pad(&resized, lb)
         } else {
-            core::copy_make_border(
-                src,
-                &mut out,
-                top,
-                bottom,
-                left,
-                right,
-                core::BORDER_CONSTANT,
-                grey,
-            )?;
+            pad(src, lb)
         }
-        Ok(out)
     })?;
     mat_to_image(&out)
 }
