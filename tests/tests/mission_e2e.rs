@@ -19,10 +19,11 @@ fn options(dir: &std::path::Path) -> MissionOptions {
         speedup: SPEEDUP,
         drones: None,
         time_limit: Duration::from_secs(60 * 60),
-        // A busy operator: three minutes per answer. The find itself waits for confirmation,
+        // A busy operator: six minutes per answer (the Region ring-1 sweep around the LKP
+        // takes about five). The find itself waits for confirmation,
         // so the swarm keeps searching meanwhile and sees the paper's other clues (the doll
         // near the LKP is on no drone's first leg).
-        policy: UnattendedPolicy::ApproveAfter { after_s: 180.0 },
+        policy: UnattendedPolicy::ApproveAfter { after_s: 360.0 },
         broker: BrokerChoice::Embedded,
         seed: 1,
         work_dir: dir.to_path_buf(),
