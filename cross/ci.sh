@@ -12,12 +12,7 @@ HOST_TARGET_DIR="${CAIRN_HOST_TARGET_DIR:-${CARGO_TARGET_DIR:-$ROOT/target}}"
 export CARGO_TARGET_DIR="${CAIRN_CROSS_TARGET_DIR:-$ROOT/target-cross}"
 QEMU="qemu-aarch64 -L /usr/aarch64-linux-gnu -E LD_LIBRARY_PATH=/usr/aarch64-linux-gnu/lib"
 
-if ! dpkg -s gcc-aarch64-linux-gnu qemu-user rustc-web cargo-web libstd-rust-web-dev:arm64 >/dev/null 2>&1; then
-  dpkg --add-architecture arm64
-  apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
-    gcc-aarch64-linux-gnu libc6-dev-arm64-cross qemu-user rustc-web cargo-web libstd-rust-web-dev:arm64
-fi
+CAIRN_ROOT="$ROOT" . cross/setup.sh
 # Dependencies unoptimised and no debug info: this build exists to prove the target works,
 # and on 2 cores the workspace's opt-level 2 for dependencies doubles a cold build.
 cross_cargo=(env RUSTC=/usr/bin/rustc /usr/bin/cargo

@@ -7,8 +7,8 @@ set -euo pipefail
 : "${CAIRN_MODELS:=target/models}"
 
 # pgmpy 1.1.2 needs no torch; its dependencies are pinned to the versions tested.
-if ! "$CAIRN_VENV/bin/python" -c 'import pgmpy, sys; sys.exit(pgmpy.__version__ != "1.1.2")' 2>/dev/null; then
-    "$CAIRN_VENV/bin/pip" install --quiet \
+if ci_planning || ! "$CAIRN_VENV/bin/python" -c 'import pgmpy, sys; sys.exit(pgmpy.__version__ != "1.1.2")' 2>/dev/null; then
+    ci_pip "gcs.sh: pgmpy cross-check" \
         pgmpy==1.1.2 numpy==2.4.6 scipy==1.17.1 pandas==3.1.2 networkx==3.6.1 \
         scikit-learn==1.9.1 statsmodels==0.15.0 opt_einsum==3.4.0 pyparsing==3.3.3 \
         joblib==1.6.0 tqdm==4.70.1 scikit-base==1.2.0

@@ -15,9 +15,10 @@ export CAIRN_VENV CAIRN_MODELS
 
 kb_minilm="$CAIRN_MODELS/minilm"
 kb_model_sha="8199be6f699a395f99f89df973f9dc5285fbcfcdb2ae1a4e1201dab014f3d2a6"
-mkdir -p "$kb_minilm"
 
-"$CAIRN_VENV/bin/pip" install --quiet onnxruntime==1.31.1 tokenizers==0.22.1
+ci_pip "kb.sh: ONNX Runtime library, embedding cross-check" onnxruntime==1.31.1 tokenizers==0.22.1
+ci_planning && return 0
+mkdir -p "$kb_minilm"
 
 if [ ! -f "$kb_minilm/tokenizer.json" ] || [ ! -f "$kb_minilm/model.onnx" ] \
   || [ "$(sha256sum "$kb_minilm/model.onnx" | cut -d' ' -f1)" != "$kb_model_sha" ]; then

@@ -19,17 +19,11 @@ perc_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 : "${CAIRN_MODELS:=$perc_root/target/models}"
 export CAIRN_VENV CAIRN_MODELS
 
-if ! dpkg -s libopencv-dev clang libclang-dev >/dev/null 2>&1; then
-  if [ "$(id -u)" = 0 ]; then
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
-      libopencv-dev clang libclang-dev
-  else
-    echo "perception.sh: need root to apt-get install libopencv-dev clang libclang-dev" >&2
-  fi
-fi
-
-"$CAIRN_VENV/bin/pip" install --quiet onnxruntime==1.31.1 numpy==2.4.6 \
+ci_apt_need "perception.sh: OpenCV and libclang for the opencv crate" \
+  libopencv-dev clang libclang-dev
+ci_pip "perception.sh: Python reference detector" onnxruntime==1.31.1 numpy==2.4.6 \
   opencv-python-headless==4.13.0.92
+ci_planning && return 0
 
 perc_dir="$CAIRN_MODELS/perception"
 mkdir -p "$perc_dir"

@@ -1,22 +1,27 @@
 #!/usr/bin/env bash
-# Operator console (gcs/ui): Debian's Chromium for the browser test (gcs/tests/console_e2e.rs),
-# the pinned npm packages (package-lock.json: vite 7, leaflet, playwright-core) and the
-# built console in gcs/ui/dist. Sourced by .ci/setup; idempotent.
+# Operator console (gcs/ui): Debian's Chromium and ChromeDriver for the browser test
+# (gcs/tests/console_e2e.rs), the pinned npm packages (package-lock.json: vite 7, leaflet,
+# playwright-core) and the built console in gcs/ui/dist. Sourced by .ci/setup; idempotent.
+#
+# One concern at a time, each only when its command is missing: the machine image ships
+# Node 20 with its own npm (not Debian's packages), and Debian's nodejs/npm conflict with it.
 set -euo pipefail
 
 : "${CAIRN_ROOT:=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)}"
 
-if ! command -v chromium >/dev/null 2>&1 || ! command -v node >/dev/null 2>&1; then
-    if [ "$(id -u)" = 0 ]; then
-        # Debian 12 (bookworm) packages; npm brings node.
-        apt-get install -y --no-install-recommends chromium chromium-driver nodejs npm
-    else
-        echo "ui.sh: chromium/node missing and not root; the console e2e test will skip" >&2
-    fi
-fi
+ci_apt_for_cmd chromium "ui.sh: browser for the console e2e test" chromium
+ci_apt_for_cmd chromedriver "ui.sh: WebDriver for the console e2e test" chromium-driver
+ci_apt_for_cmd node "ui.sh: Node.js to build the console" nodejs
+ci_apt_for_cmd npm "ui.sh: npm to install the console's packages" npm
+ci_planning && return 0
 
 ui="$CAIRN_ROOT/gcs/ui"
 if command -v npm >/dev/null 2>&1; then
+    # vite 7 needs Node ^20.19 or >= 22.12 (Debian 12's own nodejs is 18).
+    if ! node -e 'const [a,b]=process.versions.node.split(".").map(Number); process.exit((a===20&&b>=19)||(a===22&&b>=12)||a>22?0:1)'; then
+        echo "ui.sh: node $(node --version) is too old for vite 7 (needs ^20.19 or >= 22.12)" >&2
+        return 1 2>/dev/null || exit 1
+    fi
     # npm ci only when the lock file changed since the last install.
     stamp="$ui/node_modules/.cairn-lock-sha"
     want="$(sha256sum "$ui/package-lock.json" | cut -d' ' -f1)"
@@ -25,4 +30,6 @@ if command -v npm >/dev/null 2>&1; then
         echo "$want" > "$stamp"
     fi
     (cd "$ui" && npx --no-install vite build --logLevel warn)
+else
+    echo "ui.sh: npm missing; the console e2e test will fail under CAIRN_REQUIRE_EXTERNAL" >&2
 fi
