@@ -68,6 +68,9 @@ pub fn spawn(listen: SocketAddr, wait: std::time::Duration) -> bool {
         && wait_listening(listen, wait)
 }
 
+/// Waits until the broker answers an MQTT CONNECT with a CONNACK.
+/// (A bare TCP connect-and-drop would make rumqttd log "Error while handling MQTT connect
+/// packet" at ERROR on every healthy start.)
 fn wait_listening(addr: SocketAddr, wait: std::time::Duration) -> bool {
     let end = std::time::Instant::now() + wait;
     let probe = if addr.ip().is_unspecified() {
@@ -76,12 +79,35 @@ fn wait_listening(addr: SocketAddr, wait: std::time::Duration) -> bool {
         addr
     };
     while std::time::Instant::now() < end {
-        if std::net::TcpStream::connect_timeout(&probe, std::time::Duration::from_millis(200))
-            .is_ok()
-        {
+        // Its own thread: rumqttc's blocking client runs a runtime, and callers may be async.
+        let ready =
+            std::thread::spawn(move || mqtt_ready(probe, std::time::Duration::from_millis(500)))
+                .join()
+                .unwrap_or(false);
+        if ready {
             return true;
         }
         std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    false
+}
+
+/// One MQTT session: CONNECT, then CONNACK within `timeout`, then the socket closes. (No
+/// DISCONNECT packet: rumqttd 0.20 then reports the connection's end twice, the second time
+/// at ERROR as "already gone"; a closed socket after CONNACK is logged at INFO.)
+fn mqtt_ready(addr: SocketAddr, timeout: std::time::Duration) -> bool {
+    use rumqttc::{Event, Incoming, MqttOptions};
+    let id = format!("cairn-broker-probe-{}", std::process::id());
+    let mut opts = MqttOptions::new(id, addr.ip().to_string(), addr.port());
+    opts.set_clean_session(true);
+    let (_client, mut conn) = rumqttc::Client::new(opts, 4);
+    let end = std::time::Instant::now() + timeout;
+    while let Some(left) = end.checked_duration_since(std::time::Instant::now()) {
+        match conn.recv_timeout(left) {
+            Ok(Ok(Event::Incoming(Incoming::ConnAck(_)))) => return true,
+            Ok(Ok(_)) => {}
+            Ok(Err(_)) | Err(_) => return false,
+        }
     }
     false
 }
