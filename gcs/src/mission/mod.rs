@@ -13,6 +13,7 @@
 //! the operator (or the unattended policy) decides. Every belief change re-plans; task
 //! completion feeds coverage as negative evidence (Sec. 2.2) back into the belief.
 
+pub mod narrative;
 #[cfg(test)]
 mod tests;
 
@@ -178,6 +179,20 @@ pub enum EventKind {
     DroneLost {
         drone: DroneId,
     },
+    /// After the search ended: a recalled drone reported itself on the ground.
+    DroneLanded {
+        drone: DroneId,
+        /// Horizontal distance from the briefing's home, metres.
+        from_home_m: f64,
+    },
+    /// After the search ended: a landed drone's agent went offline (a normal stop, not a loss).
+    DroneStoodDown {
+        drone: DroneId,
+    },
+    /// The search is over (found, or called off); every drone is recalled home.
+    SearchEnded {
+        outcome: SearchOutcome,
+    },
     DroneAlert {
         drone: DroneId,
         severity: Severity,
@@ -193,6 +208,36 @@ pub enum EventKind {
         operator: String,
         action: OperatorAction,
     },
+}
+
+/// How a search ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SearchOutcome {
+    /// The operator confirmed a find.
+    Found,
+    /// Called off (time limit, operator) without a find.
+    CalledOff,
+}
+
+/// The swarm's state once the search ended: who is down at home, who was lost.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct RecallStatus {
+    /// When the search ended (the recall went out).
+    pub since: MissionTime,
+    /// Drones that reported landing after the recall.
+    pub landed: Vec<DroneId>,
+    /// Drones marked lost (at any time) and not heard again.
+    pub lost: Vec<DroneId>,
+    /// Drones still airborne or unheard from since the recall.
+    pub pending: Vec<DroneId>,
+}
+
+impl RecallStatus {
+    /// Every drone is down or accounted for as lost.
+    pub fn complete(&self) -> bool {
+        self.pending.is_empty()
+    }
 }
 
 /// What an operator can do beyond deciding approvals (paper Sec. 4.1: the human on the loop).
@@ -324,6 +369,12 @@ pub struct MissionControl {
     held: Vec<TaskAssignment>,
     /// For an operator's belief reset (Eq. 1 again); set by [`MissionControl::embedded`].
     model: Option<BeliefModel>,
+    /// When the search ended; afterwards the planner's output is not sent.
+    ended: Option<MissionTime>,
+    /// Drones that landed after the search ended.
+    landed: HashSet<DroneId>,
+    /// Drones marked lost and not heard again.
+    lost: HashSet<DroneId>,
 }
 
 impl std::fmt::Debug for MissionControl {
@@ -392,6 +443,9 @@ impl MissionControl {
             paused: false,
             held: Vec::new(),
             model: None,
+            ended: None,
+            landed: HashSet::new(),
+            lost: HashSet::new(),
         };
         let rationale = format!(
             "briefing for {} ({}), {} drones; initial belief dominant {} (Eq. 1)",
@@ -653,22 +707,44 @@ impl MissionControl {
         self.found.as_ref()
     }
 
-    /// The timeline as a markdown table (mission report).
-    pub fn timeline_markdown(&self) -> String {
-        let mut out = String::from("| t (s) | event | rationale |\n|---:|---|---|\n");
-        for e in &self.timeline {
-            let kind = serde_json::to_value(&e.kind)
-                .map(|v| v.to_string())
-                .unwrap_or_default();
-            let clean = |s: &str| s.replace('|', "\\|").replace('\n', " ");
-            out.push_str(&format!(
-                "| {:.1} | {} | {} |\n",
-                e.at.as_secs_f64(),
-                clean(&kind),
-                clean(&e.rationale)
-            ));
+    /// Ends the search (a confirmed find does this itself): every drone is commanded home
+    /// and the planner's further assignments are no longer sent. Idempotent.
+    pub fn end_search(&mut self, outcome: SearchOutcome, why: &str, now: MissionTime) {
+        self.now = self.now.max(now);
+        if self.ended.is_some() {
+            return;
         }
-        out
+        self.ended = Some(self.now);
+        self.held.clear();
+        self.event(
+            EventKind::SearchEnded { outcome },
+            format!("{why}: every drone is recalled to return home and land"),
+        );
+        self.command_all(MissionCommand::ReturnHome);
+    }
+
+    /// After [`MissionControl::end_search`]: who has landed, who is lost, who is still out.
+    pub fn recall_status(&self) -> Option<RecallStatus> {
+        let since = self.ended?;
+        let mut st = RecallStatus {
+            since,
+            ..RecallStatus::default()
+        };
+        for d in &self.ctx.briefing.drones {
+            if self.landed.contains(d) {
+                st.landed.push(d.clone());
+            } else if self.lost.contains(d) {
+                st.lost.push(d.clone());
+            } else {
+                st.pending.push(d.clone());
+            }
+        }
+        Some(st)
+    }
+
+    /// The timeline as a markdown table (mission report): one sentence per event and why.
+    pub fn timeline_markdown(&self) -> String {
+        narrative::timeline_markdown(&self.timeline)
     }
 
     /// The next message to publish.
@@ -716,6 +792,7 @@ impl MissionControl {
                     self.telemetry.insert(drone.clone(), t.clone());
                 }
                 self.mark_online(&drone);
+                self.note_landing(&drone, &t);
                 self.planner.handle(
                     PlannerInput::DroneTelemetry {
                         drone,
@@ -960,7 +1037,7 @@ impl MissionControl {
                 relevance: a.relevance.relevance,
                 strategy: a.plan.strategy,
             },
-            a.decision.rationale.join("; "),
+            narrative::say_once(a.decision.rationale.iter().map(String::as_str)),
         );
         if kind != DecisionKind::Ignore && is_person(&a, &c.label) {
             // The drones go to the sighting when that is autonomous; the find itself, and
@@ -999,7 +1076,9 @@ impl MissionControl {
                                 "acted on {} ({}): {}",
                                 c.label,
                                 c.clue,
-                                a.decision.rationale.join("; ")
+                                narrative::say_once(
+                                    a.decision.rationale.iter().map(String::as_str)
+                                )
                             ),
                             clue: Some(c.clue.clone()),
                             task: None,
@@ -1021,7 +1100,7 @@ impl MissionControl {
             "possible sighting of the person ({}, C_cv {:.2}) by {}: is it the person?",
             c.clue, c.c_cv, c.drone
         );
-        let rationale = a.decision.rationale.join("; ");
+        let rationale = narrative::say_once(a.decision.rationale.iter().map(String::as_str));
         let note = format!("confirm the find: {rationale}");
         self.raise_approval(
             a,
@@ -1057,14 +1136,13 @@ impl MissionControl {
             a.plan.strategy,
             tasks.len()
         );
-        let rationale = a
-            .decision
-            .rationale
-            .iter()
-            .chain(&a.decision.concerns)
-            .cloned()
-            .collect::<Vec<_>>()
-            .join("; ");
+        let rationale = narrative::say_once(
+            a.decision
+                .rationale
+                .iter()
+                .chain(&a.decision.concerns)
+                .map(String::as_str),
+        );
         let note = rationale.clone();
         self.raise_approval(a, c, subject, question, rationale, note, tasks);
     }
@@ -1161,6 +1239,7 @@ impl MissionControl {
         d.last_heard = self.now;
         if !d.online {
             d.online = true;
+            self.lost.remove(drone);
             self.event(
                 EventKind::DroneOnline {
                     drone: drone.clone(),
@@ -1174,6 +1253,35 @@ impl MissionControl {
         }
     }
 
+    /// After the search ended, a drone whose agent says it is on the ground has landed.
+    fn note_landing(&mut self, drone: &DroneId, t: &Telemetry) {
+        // `idle` and disarmed: it never took off, or the recall caught it before take-off.
+        let on_ground = t.mission_state == "landed" || (t.mission_state == "idle" && !t.armed);
+        if self.ended.is_none()
+            || !on_ground
+            || !self.drones.contains_key(drone)
+            || !self.landed.insert(drone.clone())
+        {
+            return;
+        }
+        let from_home_m = self
+            .ctx
+            .briefing
+            .home
+            .latlon()
+            .distance_m(&t.position.latlon());
+        self.event(
+            EventKind::DroneLanded {
+                drone: drone.clone(),
+                from_home_m,
+            },
+            format!(
+                "on the ground {from_home_m:.0} m from home, {:.0} % battery",
+                t.battery_pct
+            ),
+        );
+    }
+
     fn mark_lost(&mut self, drone: &DroneId, reason: &str) {
         let Some(d) = self.drones.get_mut(drone) else {
             return;
@@ -1182,6 +1290,17 @@ impl MissionControl {
             return;
         }
         d.online = false;
+        if self.landed.contains(drone) {
+            // Landed after the recall: its agent stopping is the end of its flight.
+            self.event(
+                EventKind::DroneStoodDown {
+                    drone: drone.clone(),
+                },
+                format!("{reason}, after landing"),
+            );
+            return;
+        }
+        self.lost.insert(drone.clone());
         self.event(
             EventKind::DroneLost {
                 drone: drone.clone(),
@@ -1211,6 +1330,11 @@ impl MissionControl {
                 "a person clue was accepted".into(),
             );
         }
+        self.end_search(
+            SearchOutcome::Found,
+            "the operator confirmed the find",
+            self.now,
+        );
     }
 
     /// Negative evidence (Sec. 2.2): each strategy's cumulative POD from the planner's
@@ -1249,6 +1373,12 @@ impl MissionControl {
             let b: StrategyDistribution = *self.belief.distribution();
             self.planner
                 .handle(PlannerInput::BeliefChanged(b), self.now);
+        }
+        if self.ended.is_some() {
+            // The swarm is recalled: nothing the planner still wants goes out.
+            while self.planner.poll_cancellation().is_some() {}
+            while self.planner.poll_assignment().is_some() {}
+            return;
         }
         while let Some(c) = self.planner.poll_cancellation() {
             self.event(

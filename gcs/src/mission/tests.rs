@@ -60,6 +60,18 @@ fn clue(name: &str, n: u64) -> ClueReport {
     )
 }
 
+/// A drone's sighting of a person lying on the shoreline (C_cv 0.95), its `n`-th clue.
+fn person_sighting(n: u64) -> ClueReport {
+    crate::scenario::clue_report(
+        &ctx(),
+        kb().clue("person_lying_shoreline").unwrap(),
+        cairn_kb::LocationType::Shoreline,
+        0.95,
+        None,
+        n,
+    )
+}
+
 fn from_drone(id: u128, drone: &str, message: Message) -> Envelope {
     Envelope::new(
         MessageId::from_u128(id),
@@ -520,26 +532,19 @@ fn completed_coverage_lowers_the_searched_strategy() {
     assert!(u.after.get(s) < u.before.get(s), "{u:?}");
     // The timeline report shows it with its cause.
     let md = mc.timeline_markdown();
-    assert!(md.starts_with("| t (s) | event | rationale |"));
+    assert!(md.starts_with("| t (s) | event | why |"));
     assert!(
-        md.contains("belief_updated") && md.contains("task_finished"),
+        md.contains("belief revision") && md.contains("finished task"),
         "{md}"
     );
+    assert!(!md.contains('{'), "one sentence per event, no JSON: {md}");
 }
 
 #[test]
 fn an_accepted_person_clue_ends_the_search() {
     let mut mc = mission(UnattendedPolicy::ApproveAfter { after_s: 0.0 });
     assert!(mc.found().is_none());
-    let kb = kb();
-    let report = crate::scenario::clue_report(
-        &ctx(),
-        kb.clue("person_lying_shoreline").unwrap(),
-        cairn_kb::LocationType::Shoreline,
-        0.95,
-        None,
-        1,
-    );
+    let report = person_sighting(1);
     let clue_id = report.clue.clone();
     mc.handle(
         from_drone(1, "uav-4", Message::ClueReport(report)),
@@ -559,20 +564,10 @@ fn an_accepted_person_clue_ends_the_search() {
 #[test]
 fn the_operator_confirms_a_person_sighting_before_the_search_ends() {
     let mut mc = mission(UnattendedPolicy::AlwaysWait);
-    let kb = kb();
-    let sighting = |n: u64| {
-        crate::scenario::clue_report(
-            &ctx(),
-            kb.clue("person_lying_shoreline").unwrap(),
-            cairn_kb::LocationType::Shoreline,
-            0.95,
-            None,
-            n,
-        )
-    };
+
     let mut verdicts = [Verdict::Reject, Verdict::Approve].into_iter();
     for n in 1..=2u64 {
-        let report = sighting(n);
+        let report = person_sighting(n);
         let clue_id = report.clue.clone();
         let at = 600.0 + 100.0 * n as f64;
         mc.handle(
@@ -611,4 +606,155 @@ fn the_operator_confirms_a_person_sighting_before_the_search_ends() {
             assert!(mc.found().is_none(), "a rejected sighting is not a find");
         }
     }
+}
+
+fn telemetry(state: &str, armed: bool, at: cairn_proto::GeoPoint) -> Message {
+    Message::Telemetry(Telemetry {
+        position: at,
+        velocity_ned_m_s: [0.0; 3],
+        heading_deg: 0.0,
+        battery_pct: 61.0,
+        battery_voltage_v: 15.2,
+        armed,
+        flight_mode: "AUTO.LAND".into(),
+        mission_state: state.into(),
+        current_task: None,
+        gps_fix: cairn_proto::GpsFix::Fix3d,
+        failsafe_active: false,
+    })
+}
+
+fn events_of(mc: &MissionControl, f: impl Fn(&EventKind) -> bool) -> usize {
+    mc.timeline().iter().filter(|e| f(&e.kind)).count()
+}
+
+/// A confirmed find ends the search: every drone is commanded home, the planner sends no more
+/// tasks, each landing is recorded, and an agent that stops after landing stood down: a normal
+/// end, not a loss.
+#[test]
+fn the_find_recalls_every_drone_and_a_landed_drone_that_stops_is_stood_down_not_lost() {
+    let mut mc = mission(UnattendedPolicy::ApproveAfter { after_s: 0.0 });
+    let report = person_sighting(1);
+    mc.handle(from_drone(1, "uav-4", Message::ClueReport(report)), t(10.0));
+    drain(&mut mc);
+    assert!(
+        mc.recall_status().is_none(),
+        "the search runs until the find"
+    );
+    mc.tick(t(11.0));
+    assert!(mc.found().is_some());
+    let out = drain(&mut mc);
+    let drones = ctx().briefing.drones;
+    for d in &drones {
+        assert!(
+            out.iter().any(
+                |(topic, e)| topic == &format!("cairn/v1/lost-girl/{d}/commands")
+                    && e.message == Message::MissionCommand(MissionCommand::ReturnHome)
+            ),
+            "{d} is recalled: {out:#?}"
+        );
+    }
+    assert_eq!(
+        events_of(&mc, |k| matches!(
+            k,
+            EventKind::SearchEnded {
+                outcome: SearchOutcome::Found
+            }
+        )),
+        1
+    );
+    let st = mc.recall_status().unwrap();
+    assert_eq!(st.pending.len(), 7);
+    assert!(!st.complete());
+
+    let home = ctx().briefing.home;
+    for (i, d) in drones.iter().enumerate() {
+        let id = 100 + i as u128;
+        // Still airborne on the way home: not landed yet.
+        mc.handle(
+            from_drone(id, d.as_str(), telemetry("returning_home", true, home)),
+            t(20.0),
+        );
+        mc.handle(
+            from_drone(id + 50, d.as_str(), telemetry("landed", true, home)),
+            t(25.0),
+        );
+    }
+    mc.tick(t(26.0));
+    assert!(
+        !drain(&mut mc)
+            .iter()
+            .any(|(_, e)| matches!(e.message, Message::TaskAssignment(_))),
+        "no task goes out after the recall"
+    );
+    let st = mc.recall_status().unwrap();
+    assert_eq!(st.landed.len(), 7, "{st:?}");
+    assert!(st.complete());
+    for (i, d) in drones.iter().enumerate() {
+        let p = Presence {
+            drone: d.clone(),
+            online: false,
+            reason: "agent stopped".into(),
+        };
+        mc.handle(
+            from_drone(300 + i as u128, d.as_str(), Message::Presence(p)),
+            t(28.0),
+        );
+    }
+    mc.tick(t(2_000.0));
+    assert_eq!(
+        events_of(&mc, |k| matches!(k, EventKind::DroneLanded { .. })),
+        7
+    );
+    assert_eq!(
+        events_of(&mc, |k| matches!(k, EventKind::DroneStoodDown { .. })),
+        7
+    );
+    assert_eq!(
+        events_of(&mc, |k| matches!(k, EventKind::DroneLost { .. })),
+        0,
+        "{:#?}",
+        mc.timeline()
+    );
+}
+
+/// A drone that goes silent on its way home after the search was called off is lost, and the
+/// recall is complete once the others have landed.
+#[test]
+fn a_drone_silent_on_the_way_home_is_lost_and_the_recall_completes_without_it() {
+    let mut mc = mission(UnattendedPolicy::AlwaysWait);
+    mc.end_search(
+        SearchOutcome::CalledOff,
+        "the time limit passed",
+        t(3_600.0),
+    );
+    mc.end_search(SearchOutcome::CalledOff, "again", t(3_601.0));
+    assert_eq!(
+        events_of(&mc, |k| matches!(k, EventKind::SearchEnded { .. })),
+        1,
+        "idempotent"
+    );
+    let home = ctx().briefing.home;
+    let drones = ctx().briefing.drones;
+    for (i, d) in drones
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| d.as_str() != "uav-2")
+    {
+        // Never took off (idle, disarmed) counts as down.
+        let state = if i == 0 { "idle" } else { "landed" };
+        mc.handle(
+            from_drone(10 + i as u128, d.as_str(), telemetry(state, false, home)),
+            t(3_650.0),
+        );
+    }
+    mc.tick(t(3_660.0));
+    let st = mc.recall_status().unwrap();
+    assert_eq!(
+        st.lost.iter().map(|d| d.as_str()).collect::<Vec<_>>(),
+        ["uav-2"],
+        "{st:?}"
+    );
+    assert_eq!(st.landed.len(), 6);
+    assert!(st.complete());
 }

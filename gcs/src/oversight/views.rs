@@ -140,7 +140,11 @@ pub fn category(k: &EventKind) -> &'static str {
         EventKind::TaskAssigned { .. }
         | EventKind::TaskFinished { .. }
         | EventKind::TaskReassigned { .. } => "task",
-        EventKind::DroneOnline { .. } | EventKind::DroneLost { .. } => "drone",
+        EventKind::DroneOnline { .. }
+        | EventKind::DroneLost { .. }
+        | EventKind::DroneLanded { .. }
+        | EventKind::DroneStoodDown { .. } => "drone",
+        EventKind::SearchEnded { .. } => "mission",
         EventKind::DroneAlert { .. } => "alert",
         EventKind::PersonFound { .. } => "found",
         EventKind::OperatorAction { .. } => "operator",
@@ -152,6 +156,8 @@ struct Entry<'a> {
     seq: usize,
     category: &'static str,
     at_s: f64,
+    /// What happened, in one sentence.
+    text: String,
     #[serde(flatten)]
     event: &'a TimelineEvent,
 }
@@ -167,6 +173,7 @@ pub fn timeline(mc: &MissionControl, since: usize, categories: &[String], limit:
             seq,
             category: category(&e.kind),
             at_s: secs(e.at),
+            text: e.sentence(),
             event: e,
         })
         .filter(|e| categories.is_empty() || categories.iter().any(|c| c == e.category))

@@ -139,7 +139,7 @@ async function signIn(page) {
     return rows.length > 0 && rows.every((r) => r.dataset.category === 'approval');
   });
   const log = await page.locator('[data-testid=log]').textContent();
-  check(log.includes(user) && log.includes('approval decided'), 'the log records the decision with the operator');
+  check(log.includes(`approved by ${user}`), 'the log records the decision with the operator');
   await page.screenshot({ path: path.join(shots, 'console-log.png') });
   await tab(page, 'approvals');
   await page.screenshot({ path: path.join(shots, 'console-main.png') });

@@ -454,6 +454,7 @@ async function renderLog() {
   try { rows = await api(`/timeline?limit=400${cats ? `&category=${cats}` : ''}`); } catch (_) { return; }
   const boxes = CATS.map((c) => `<label><input type="checkbox" data-cat="${c}" ${logFilter.has(c) ? 'checked' : ''}> ${c}</label>`).join('');
   const what = (e) => {
+    if (e.text) return esc(e.text);
     const k = { ...e }; for (const x of ['seq', 'category', 'at_s', 'at', 'kind', 'rationale']) delete k[x];
     return `<b>${esc(e.kind.replaceAll('_', ' '))}</b> ${esc(Object.entries(k).map(([a, b]) => `${a}=${typeof b === 'object' ? JSON.stringify(b) : b}`).join(' '))}`;
   };
