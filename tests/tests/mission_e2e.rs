@@ -29,6 +29,7 @@ fn options(dir: &std::path::Path) -> MissionOptions {
         work_dir: dir.to_path_buf(),
         kill: None,
         startup_timeout_s: 90.0,
+        recall_timeout: Duration::from_secs(15 * 60),
         console: None,
     }
 }
@@ -105,6 +106,33 @@ fn assert_exactly_once(o: &MissionOutcome, only_live: bool) {
             c.clue
         );
     }
+}
+
+/// After the search, every drone that was not lost landed at home, within the timeout.
+fn assert_recalled(o: &MissionOutcome, lost: &[&str]) {
+    let r = &o.recall;
+    assert!(!r.timed_out, "the recall timed out: {r:?}");
+    let lost_now: Vec<&str> = r.lost.iter().map(|d| d.as_str()).collect();
+    assert_eq!(lost_now, lost, "lost drones: {r:?}");
+    assert_eq!(r.landed.len() + lost.len(), o.drones.len(), "{r:?}");
+    for e in &o.timeline {
+        if let EventKind::DroneLanded { drone, from_home_m } = &e.kind {
+            // Home is the launch point of the first vehicle; the others start 4 m apart.
+            assert!(
+                *from_home_m < 60.0,
+                "{drone} landed {from_home_m:.0} m from home"
+            );
+        }
+    }
+    let losses: Vec<_> = o
+        .timeline
+        .iter()
+        .filter_map(|e| match &e.kind {
+            EventKind::DroneLost { drone } => Some(drone.as_str()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(losses, lost, "drone_lost events: {:#?}", o.timeline);
 }
 
 fn assert_safe(o: &MissionOutcome) {
@@ -196,6 +224,17 @@ fn lost_girl_is_found_over_real_sockets() {
 
     // 5. Every clue reported reached the GCS exactly once.
     assert_exactly_once(&o, false);
+
+    // 6. A normal end is no loss: the swarm is recalled, and all seven land at home.
+    assert_recalled(&o, &[]);
+    let report = dir.path().join("report");
+    let summary = std::fs::read_to_string(report.join("summary.md")).unwrap();
+    assert!(
+        summary.contains("7/7 drones landed at home, 0 lost"),
+        "{summary}"
+    );
+    let timeline = std::fs::read_to_string(report.join("timeline.md")).unwrap();
+    assert!(!timeline.contains('{'), "JSON in timeline.md:\n{timeline}");
     assert_eq!(
         o.gcs_shell.rejected, 0,
         "{:?}",
@@ -240,6 +279,7 @@ fn a_killed_drone_is_marked_lost_its_tasks_move_and_the_girl_is_still_found() {
     assert!(later.iter().all(|d| d != "uav-2"), "{later:?}");
     assert!(o.found.is_some(), "the mission still succeeds");
     assert_exactly_once(&o, true);
+    assert_recalled(&o, &["uav-2"]);
 }
 
 /// `--policy wait`: nothing is decided for the human. A person (this test, as an HTTP
@@ -330,4 +370,5 @@ fn a_person_answers_the_approvals_over_the_gcs_http_api() {
         "every decision is audited: {audit}"
     );
     assert_safe(&o);
+    assert_recalled(&o, &[]);
 }

@@ -253,22 +253,28 @@ pub fn svg(run: &BenchRun) -> String {
             100.0 * f
         );
     }
-    let step = if tmax > 60.0 { 10.0 } else { 5.0 };
-    let mut m = 0.0;
-    while m <= tmax + 1e-9 {
+    // Round ticks that fit the span (the same rule as the mission report's belief plot).
+    let (step_s, unit_s, unit) = crate::mission::svg::time_ticks(tmax * 60.0, 8);
+    let mut k = 0u32;
+    loop {
+        let m = f64::from(k) * step_s / 60.0;
+        if m > tmax + 1e-9 {
+            break;
+        }
         let _ = writeln!(
             s,
-            r##"<line x1="{0}" y1="{1}" x2="{0}" y2="{2}" stroke="#ddd"/><text x="{0}" y="{3}" text-anchor="middle">{m:.0}</text>"##,
+            r##"<line x1="{0}" y1="{1}" x2="{0}" y2="{2}" stroke="#ddd"/><text x="{0}" y="{3}" text-anchor="middle">{4}</text>"##,
             x(m),
             t,
             h - b,
-            h - b + 16.0
+            h - b + 16.0,
+            (m * 60.0 / unit_s).round() as i64
         );
-        m += step;
+        k += 1;
     }
     let _ = writeln!(
         s,
-        r#"<text x="{}" y="{}" text-anchor="middle">mission time (min)</text>"#,
+        r#"<text x="{}" y="{}" text-anchor="middle">mission time ({unit})</text>"#,
         (l + w - r) / 2.0,
         h - 12.0
     );

@@ -25,7 +25,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use cairn_gcs::mission::{EventKind, MissionConfig, TimelineEvent, UnattendedPolicy};
+use cairn_gcs::mission::{
+    EventKind, MissionConfig, SearchOutcome, TimelineEvent, UnattendedPolicy,
+};
 use cairn_gcs::planner::PlannerConfig;
 use cairn_gcs::service::{MissionClock, MissionService};
 use cairn_gcs::setup::MissionSetup;
@@ -122,6 +124,9 @@ pub struct MissionOptions {
     pub kill: Option<KillPlan>,
     /// Wall-clock limit for the agents to come online, seconds.
     pub startup_timeout_s: f64,
+    /// Mission time the recalled swarm has, after the search ends, to land (or be accounted
+    /// for as lost); running past it is a failure of the run.
+    pub recall_timeout: Duration,
     /// Serve the GCS HTTP API and operator console (`cairn_gcs::oversight`) on the mission
     /// for a person to answer approvals; `None` = no HTTP server.
     pub console: Option<cairn_gcs::oversight::OversightConfig>,
@@ -139,6 +144,9 @@ impl MissionOptions {
         }
         if self.time_limit.is_zero() {
             return Err("--time-limit-min: must be > 0".into());
+        }
+        if self.recall_timeout.is_zero() {
+            return Err("--recall-timeout-min: must be > 0".into());
         }
         if let UnattendedPolicy::ApproveAfter { after_s } = self.policy
             && !(after_s.is_finite() && after_s >= 0.0)
@@ -242,6 +250,9 @@ pub fn is_key_event(e: &TimelineEvent) -> bool {
             | EventKind::ApprovalDecided { .. }
             | EventKind::DroneLost { .. }
             | EventKind::DroneOnline { .. }
+            | EventKind::DroneLanded { .. }
+            | EventKind::DroneStoodDown { .. }
+            | EventKind::SearchEnded { .. }
             | EventKind::TaskReassigned { .. }
             | EventKind::PersonFound { .. }
             | EventKind::MissionStarted
@@ -295,6 +306,8 @@ pub struct ClueOutcome {
     /// Library id of what the camera saw (`None`: a false positive).
     pub object: Option<String>,
     pub person: bool,
+    /// Where the drone saw it.
+    pub position: LatLon,
     /// Ground truth: the object belongs to the lost person.
     pub truly_relevant: Option<bool>,
     /// Stage 7's decision and stage 3's relevance at the GCS.
@@ -310,6 +323,32 @@ pub struct EnvelopeBreach {
     pub what: String,
 }
 
+/// How the swarm came home after the search ended.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RecallOutcome {
+    /// Mission time the search ended and the recall went out.
+    pub started_s: f64,
+    /// When the last drone was down (or accounted for as lost); `None` if it never was.
+    pub done_s: Option<f64>,
+    /// Landed after the recall, as the GCS heard it from each agent.
+    pub landed: Vec<DroneId>,
+    /// Marked lost by the GCS (and not heard again).
+    pub lost: Vec<DroneId>,
+    /// Neither landed nor lost when the recall timeout ran out.
+    pub not_down: Vec<DroneId>,
+    /// The recall timeout ran out: the run failed.
+    pub timed_out: bool,
+}
+
+/// Drone ids as "uav-1, uav-3".
+pub fn drone_list(drones: &[DroneId]) -> String {
+    drones
+        .iter()
+        .map(|d| d.as_str())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 /// The whole run.
 #[derive(Debug, Clone, Serialize)]
 pub struct MissionOutcome {
@@ -320,7 +359,9 @@ pub struct MissionOutcome {
     pub drones: Vec<DroneId>,
     /// Mission time the GCS started at (the swarm was online).
     pub started_s: f64,
+    /// Mission time the search ended (found, or the time limit).
     pub ended_s: f64,
+    pub recall: RecallOutcome,
     pub time_limit_s: f64,
     pub wall_s: f64,
     /// The accepted person clue and when it was found.
@@ -351,8 +392,9 @@ pub struct MissionOutcome {
 }
 
 impl MissionOutcome {
+    /// Found, and every drone came home (or was accounted for) within the recall timeout.
     pub fn succeeded(&self) -> bool {
-        self.found.is_some()
+        self.found.is_some() && !self.recall.timed_out
     }
 }
 
@@ -600,7 +642,9 @@ pub async fn fly(
     let mut shown = 0usize;
     let mut last_rev = None;
     let mut last_path = MissionTime::ZERO;
-    let mut found_at: Option<MissionTime> = None;
+    // When the search ended: a confirmed find ends it in the GCS, the time limit here.
+    let mut ended_at: Option<MissionTime> = None;
+    let mut recall = RecallOutcome::default();
     loop {
         let now = sim.now();
         if let Some(k) = opts.kill
@@ -681,21 +725,34 @@ pub async fn fly(
             found: found.is_some(),
             dominant: dist.argmax(),
         });
-        if found.is_some() && found_at.is_none() {
-            found_at = Some(now);
+        if ended_at.is_none() && (found.is_some() || now >= limit) {
+            ended_at = Some(now);
+            if found.is_none() {
+                service.update(|mc, t| {
+                    mc.end_search(SearchOutcome::CalledOff, "the time limit passed", t)
+                });
+            }
+            recall.started_s = now.as_secs_f64();
         }
-        // After a find, let acknowledgements and the last reports settle (5 s mission time).
-        if let Some(f) = found_at
-            && now.since(f) >= Duration::from_secs(5)
-        {
-            break;
-        }
-        if now >= limit {
-            break;
+        if let Some(e) = ended_at {
+            // The swarm flies home and lands; killed agents' drones count as lost.
+            if let Some(st) = service.read(|mc| mc.recall_status()) {
+                recall.landed = st.landed.clone();
+                recall.lost = st.lost.clone();
+                recall.not_down = st.pending.clone();
+                if st.complete() {
+                    recall.done_s = Some(now.as_secs_f64());
+                    break;
+                }
+            }
+            if now.since(e) >= opts.recall_timeout {
+                recall.timed_out = true;
+                break;
+            }
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    let ended = sim.now();
+    let ended = ended_at.unwrap_or_else(|| sim.now());
     // Every reliable record acknowledged (or 10 s wall), so nothing reported is cut off.
     let drain_until = Instant::now() + Duration::from_secs(10);
     while Instant::now() < drain_until
@@ -720,12 +777,22 @@ pub async fn fly(
             let _ = tokio::time::timeout(Duration::from_secs(5), t).await;
         }
     }
+    // Their goodbyes (presence offline) reach the GCS before it stops listening.
+    let settle = Instant::now() + Duration::from_secs(3);
+    while Instant::now() < settle && service.read(|mc| mc.drones().iter().any(|d| d.online)) {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
     if let Some((stop, task)) = console {
         let _ = stop.send(());
         let _ = tokio::time::timeout(Duration::from_secs(5), task).await;
     }
     let gcs_shell = shell.stats();
     shell.shutdown().await;
+    // The events since the last look (the last landings, the agents standing down).
+    let rest = service.read(|mc| mc.timeline()[shown.min(mc.timeline().len())..].to_vec());
+    for e in rest.into_iter().filter(is_key_event) {
+        progress(Progress::Event(e));
+    }
     let feed_records = feed.records();
     feed.stop();
     drop(sim);
@@ -771,6 +838,7 @@ pub async fn fly(
         drones,
         started_s: start.as_secs_f64(),
         ended_s: ended.as_secs_f64(),
+        recall,
         time_limit_s: opts.time_limit.as_secs_f64(),
         wall_s: wall_start.elapsed().as_secs_f64(),
         found,
@@ -819,6 +887,7 @@ fn clue_outcomes(
                 at_s: c.detected_at.as_secs_f64(),
                 object: truth.and_then(|t| t.object.clone()),
                 person: truth.is_some_and(|t| t.person),
+                position: c.position.latlon(),
                 truly_relevant: truth.and_then(|t| t.relevant),
                 decision: decision.as_ref().map(|d| d.0.clone()),
                 relevance: decision.map(|d| d.1),

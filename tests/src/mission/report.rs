@@ -69,28 +69,96 @@ pub fn write(o: &MissionOutcome, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     Ok(files.written)
 }
 
-fn summary(o: &MissionOutcome) -> String {
+/// The first lines: what a SAR coordinator asks first.
+fn headline(o: &MissionOutcome) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "# Mission report: {} ({})\n", o.mission, o.scenario);
     let mins = |t: f64| (t - o.started_s) / 60.0;
-    match &o.found {
-        Some((clue, t)) => {
+    let found = o
+        .found
+        .as_ref()
+        .and_then(|(clue, t)| Some((o.clues.iter().find(|c| &c.clue == clue)?, *t)));
+    match found {
+        Some((c, t)) => {
+            let strategy = o
+                .belief
+                .iter()
+                .rev()
+                .find(|b| b.t_s <= t)
+                .map_or("-".to_string(), |b| b.active.to_string());
             let _ = writeln!(
                 s,
-                "**Found** by clue {clue} after {:.1} mission minutes (time limit {:.0} min).\n",
-                mins(*t),
-                o.time_limit_s / 60.0
+                "**FOUND** at {:.6}, {:.6} ({:.0} m from the LKP, bearing {:.0}°), {:.1} mission minutes after the search started, by {} (clue {}), while the swarm searched {strategy}.\n",
+                c.position.lat,
+                c.position.lon,
+                o.lkp.distance_m(&c.position),
+                o.lkp.bearing_deg(&c.position).rem_euclid(360.0),
+                mins(t),
+                c.drone,
+                c.clue,
             );
         }
         None => {
             let _ = writeln!(
                 s,
-                "**Not found** within {:.1} mission minutes (time limit {:.0} min).\n",
+                "**NOT FOUND** within {:.1} mission minutes (time limit {:.0} min).\n",
                 mins(o.ended_s),
                 o.time_limit_s / 60.0
             );
         }
     }
+    let decisions = o
+        .timeline
+        .iter()
+        .filter(|e| matches!(e.kind, EventKind::ClueDecision { .. }))
+        .count();
+    let c = &o.counts;
+    let _ = writeln!(
+        s,
+        "- Clues: {} reported, {decisions} decided; {} needed a human ({} answered by a person, {} by the unattended policy).",
+        c.clues, c.approvals, c.human_decisions, c.unattended_decisions
+    );
+    let r = &o.recall;
+    let _ = writeln!(
+        s,
+        "- Swarm: {}/{} drones landed at home, {} lost{}.",
+        r.landed.len(),
+        o.drones.len(),
+        r.lost.len(),
+        if r.lost.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", super::drone_list(&r.lost))
+        }
+    );
+    if r.timed_out {
+        let _ = writeln!(
+            s,
+            "- **Recall timed out**: still out after the recall timeout: {}.",
+            super::drone_list(&r.not_down)
+        );
+    }
+    let failsafes: usize = o.per_drone.iter().map(|d| d.failsafes.len()).sum();
+    let refusals: u64 = o.per_drone.iter().map(|d| d.refusals).sum();
+    if o.breaches.is_empty() && failsafes == 0 {
+        let _ = writeln!(
+            s,
+            "- Safety: no limit touched (no geofence or altitude breach, no failsafe; {refusals} commands refused by the envelope)."
+        );
+    } else {
+        let _ = writeln!(
+            s,
+            "- Safety: **{} breaches, {failsafes} failsafes**, {refusals} commands refused by the envelope (details below).",
+            o.breaches.len()
+        );
+    }
+    s
+}
+
+fn summary(o: &MissionOutcome) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# Mission report: {} ({})\n", o.mission, o.scenario);
+    s.push_str(&headline(o));
+    s.push('\n');
     let _ = writeln!(
         s,
         "{} drones, speed-up {}x, seed {}, {:.0} s wall clock. Person (ground truth) at {:.6}, {:.6}.\n",

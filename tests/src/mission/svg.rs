@@ -29,67 +29,151 @@ fn esc(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
+/// Round tick positions for a time axis of `span_s` seconds: the step (seconds), the unit's
+/// length in seconds and its name. At most `max_ticks` + 1 ticks; every label is a whole
+/// number of the unit, so no two are alike.
+pub fn time_ticks(span_s: f64, max_ticks: usize) -> (f64, f64, &'static str) {
+    const STEPS: [f64; 17] = [
+        1.0, 2.0, 5.0, 10.0, 15.0, 30.0, 60.0, 120.0, 300.0, 600.0, 900.0, 1800.0, 3600.0, 7200.0,
+        10800.0, 21600.0, 43200.0,
+    ];
+    let step = STEPS
+        .iter()
+        .copied()
+        .find(|st| span_s / st <= max_ticks as f64)
+        .unwrap_or(86400.0);
+    let (unit, name) = if step < 60.0 {
+        (1.0, "s")
+    } else if step < 3600.0 {
+        (60.0, "min")
+    } else {
+        (3600.0, "h")
+    };
+    (step, unit, name)
+}
+
+/// Text width estimate for the plots' sans-serif at `size` px (wide glyphs included).
+pub fn text_width(text: &str, size: f64) -> f64 {
+    text.chars().count() as f64 * size * 0.62
+}
+
 /// Belief P(s) per strategy over mission time: step lines (the belief holds between
-/// updates), with the approval decisions marked.
+/// updates). Marked events (approvals, the find, losses) are numbered circles on the plot,
+/// staggered so none overlap, with a numbered legend below.
 pub fn belief_svg(
     samples: &[BeliefSample],
     start_s: f64,
     end_s: f64,
     marks: &[(f64, String)],
 ) -> String {
-    let (w, h, ml, mr, mt, mb) = (900.0, 420.0, 60.0, 150.0, 30.0, 50.0);
-    let (pw, ph) = (w - ml - mr, h - mt - mb);
+    let (w, ml, mr, mt, plot_h) = (900.0, 60.0, 150.0, 30.0, 340.0);
+    let pw = w - ml - mr;
     let span = (end_s - start_s).max(1.0);
     let x = |t: f64| ml + (t - start_s).clamp(0.0, span) / span * pw;
-    let y = |p: f64| mt + (1.0 - p.clamp(0.0, 1.0)) * ph;
+    // Marker rows: a circle goes to the first row where it clears the last one by 2 px.
+    let r_mark = 8.0;
+    let mut row_end: Vec<f64> = Vec::new();
+    let mut mark_rows = Vec::new();
+    for (t, _) in marks {
+        let cx = x(*t);
+        let row = match row_end.iter().position(|end| cx - r_mark >= *end + 2.0) {
+            Some(r) => r,
+            None => {
+                row_end.push(f64::NEG_INFINITY);
+                row_end.len() - 1
+            }
+        };
+        row_end[row] = cx + r_mark;
+        mark_rows.push(row);
+    }
+    let marks_h = row_end.len() as f64 * (2.0 * r_mark + 2.0);
+    let top = mt + marks_h;
+    let ph = plot_h - 50.0;
+    let y = |p: f64| top + (1.0 - p.clamp(0.0, 1.0)) * ph;
+    // Legend: two columns of numbered lines under the axis title.
+    let cols = 2usize;
+    let legend_rows = marks.len().div_ceil(cols);
+    let legend_top = top + ph + 56.0;
+    let h = legend_top + legend_rows as f64 * 16.0 + 10.0;
+    let col_w = (w - ml) / cols as f64;
     let mut s = String::new();
     let _ = write!(
         s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h:.0}" viewBox="0 0 {w} {h:.0}" font-family="sans-serif" font-size="12">"#
     );
-    let _ = write!(s, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
+    let _ = write!(s, r#"<rect width="{w}" height="{h:.0}" fill="white"/>"#);
     let _ = write!(
         s,
-        r#"<text x="{}" y="18" font-size="14">Belief over search strategies, P(s) (Eq. 2 updates)</text>"#,
-        ml
+        r#"<text x="{ml}" y="18" font-size="14">Belief over search strategies, P(s) (Eq. 2 updates)</text>"#
     );
     for i in 0..=5 {
         let p = i as f64 / 5.0;
         let _ = write!(
             s,
-            r##"<line x1="{ml}" y1="{0:.1}" x2="{1:.1}" y2="{0:.1}" stroke="#ddd"/><text x="{2:.1}" y="{3:.1}" text-anchor="end">{p:.1}</text>"##,
+            r##"<line x1="{ml}" y1="{0:.1}" x2="{1:.1}" y2="{0:.1}" stroke="#ddd"/><text class="tick-y" x="{2:.1}" y="{3:.1}" text-anchor="end">{p:.1}</text>"##,
             y(p),
             ml + pw,
             ml - 6.0,
             y(p) + 4.0
         );
     }
-    for i in 0..=6 {
-        let t = start_s + span * i as f64 / 6.0;
+    let (step, unit, unit_name) = time_ticks(span, 8);
+    let mut k = 0u32;
+    loop {
+        let dt = f64::from(k) * step;
+        if dt > span + 1e-9 {
+            break;
+        }
         let _ = write!(
             s,
-            r##"<line x1="{0:.1}" y1="{mt}" x2="{0:.1}" y2="{1:.1}" stroke="#eee"/><text x="{0:.1}" y="{2:.1}" text-anchor="middle">{3:.0}</text>"##,
-            x(t),
-            mt + ph,
-            mt + ph + 16.0,
-            (t - start_s) / 60.0
+            r##"<line x1="{0:.1}" y1="{top:.1}" x2="{0:.1}" y2="{1:.1}" stroke="#eee"/><text class="tick-x" x="{0:.1}" y="{2:.1}" text-anchor="middle">{3}</text>"##,
+            x(start_s + dt),
+            top + ph,
+            top + ph + 16.0,
+            (dt / unit).round() as i64
         );
+        k += 1;
     }
     let _ = write!(
         s,
-        r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">mission minutes since the swarm started</text>"#,
+        r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">mission time since the swarm started ({unit_name})</text>"#,
         ml + pw / 2.0,
-        h - 10.0
+        top + ph + 38.0
     );
-    for (t, label) in marks {
+    for (i, ((t, label), row)) in marks.iter().zip(&mark_rows).enumerate() {
+        let n = i + 1;
+        let cx = x(*t);
+        let cy = mt + r_mark + 1.0 + *row as f64 * (2.0 * r_mark + 2.0);
         let _ = write!(
             s,
-            r##"<line x1="{0:.1}" y1="{mt}" x2="{0:.1}" y2="{1:.1}" stroke="#999" stroke-dasharray="4 3"/><text x="{2:.1}" y="{3:.1}" font-size="10" fill="#555">{4}</text>"##,
-            x(*t),
-            mt + ph,
-            x(*t) + 3.0,
-            mt + 12.0,
-            esc(label)
+            r##"<line x1="{cx:.1}" y1="{0:.1}" x2="{cx:.1}" y2="{1:.1}" stroke="#999" stroke-dasharray="4 3"/><circle cx="{cx:.1}" cy="{cy:.1}" r="{r_mark}" fill="white" stroke="#555"/><text class="mark" x="{cx:.1}" y="{2:.1}" font-size="9" text-anchor="middle">{n}</text>"##,
+            cy + r_mark,
+            top + ph,
+            cy + 3.0,
+        );
+        let (col, line) = (i % cols, i / cols);
+        let lx = ml + col as f64 * col_w;
+        let ly = legend_top + line as f64 * 16.0;
+        // In the axis's unit, so a marker's time reads straight off the ticks.
+        let at = (t - start_s) / unit;
+        let text = if unit_name == "s" {
+            format!("{n}: {at:.0} s, {label}")
+        } else {
+            format!("{n}: {at:.1} {unit_name}, {label}")
+        };
+        // Cut a long label so it stays inside its column.
+        let max_chars = ((col_w - 10.0) / (11.0 * 0.62)) as usize;
+        let text: String = if text.chars().count() > max_chars {
+            let mut t: String = text.chars().take(max_chars.saturating_sub(1)).collect();
+            t.push('…');
+            t
+        } else {
+            text
+        };
+        let _ = write!(
+            s,
+            r##"<text class="legend" x="{lx:.1}" y="{ly:.1}" font-size="11" fill="#333">{}</text>"##,
+            esc(&text)
         );
     }
     for (k, strat) in Strategy::ALL.into_iter().enumerate() {
@@ -115,7 +199,7 @@ pub fn belief_svg(
             s,
             r#"<path d="{d}" fill="none" stroke="{c}" stroke-width="2"/>"#
         );
-        let ly = mt + 20.0 + 20.0 * k as f64;
+        let ly = top + 20.0 + 20.0 * k as f64;
         let _ = write!(
             s,
             r#"<line x1="{0:.1}" y1="{ly:.1}" x2="{1:.1}" y2="{ly:.1}" stroke="{c}" stroke-width="3"/><text x="{2:.1}" y="{3:.1}">{4}</text>"#,
@@ -349,4 +433,140 @@ pub fn paths_svg(o: &MissionOutcome) -> String {
     );
     s.push_str("</svg>\n");
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::BTreeMap;
+
+    /// A `<text>` element: its class, box (x0, y0, x1, y1) and content.
+    struct Text {
+        class: String,
+        bbox: (f64, f64, f64, f64),
+        content: String,
+    }
+
+    fn attr(tag: &str, name: &str) -> Option<String> {
+        let key = format!(" {name}=\"");
+        let at = tag.find(&key)? + key.len();
+        let end = tag[at..].find('"')? + at;
+        Some(tag[at..end].to_string())
+    }
+
+    fn texts(svg: &str) -> Vec<Text> {
+        svg.split("<text")
+            .skip(1)
+            .filter_map(|part| {
+                let (tag, rest) = part.split_once('>')?;
+                let content = rest.split("</text>").next()?.to_string();
+                let num = |n: &str| attr(tag, n).and_then(|v| v.parse::<f64>().ok());
+                let (x, y) = (num("x")?, num("y")?);
+                let size = num("font-size").unwrap_or(12.0);
+                let w = text_width(&content, size);
+                let x0 = match attr(tag, "text-anchor").as_deref() {
+                    Some("middle") => x - w / 2.0,
+                    Some("end") => x - w,
+                    _ => x,
+                };
+                Some(Text {
+                    class: attr(tag, "class").unwrap_or_default(),
+                    bbox: (x0, y - size * 0.8, x0 + w, y + size * 0.2),
+                    content,
+                })
+            })
+            .collect()
+    }
+
+    fn overlap(a: (f64, f64, f64, f64), b: (f64, f64, f64, f64)) -> bool {
+        a.0 < b.2 && b.0 < a.2 && a.1 < b.3 && b.1 < a.3
+    }
+
+    fn mission(span_s: f64, n_marks: usize) -> String {
+        let start = 120.0;
+        let samples: Vec<BeliefSample> = (0..20)
+            .map(|i| BeliefSample {
+                t_s: start + span_s * f64::from(i) / 20.0,
+                revision: u64::from(i as u32),
+                probabilities: BTreeMap::from([("region".to_string(), 0.5)]),
+                active: Strategy::Region,
+            })
+            .collect();
+        // Marks bunched in time, as approvals and a find often are.
+        let marks: Vec<(f64, String)> = (0..n_marks)
+            .map(|i| {
+                let t = start + span_s * 0.6 + i as f64 * span_s * 0.004;
+                (t, format!("approval a{i} approved by unattended-policy"))
+            })
+            .collect();
+        belief_svg(&samples, start, start + span_s, &marks)
+    }
+
+    fn assert_readable(svg: &str, unit: &str) {
+        let all = texts(svg);
+        let ticks: Vec<&Text> = all.iter().filter(|t| t.class == "tick-x").collect();
+        assert!(ticks.len() >= 3, "too few ticks: {}", ticks.len());
+        let labels: Vec<i64> = ticks.iter().map(|t| t.content.parse().unwrap()).collect();
+        let mut unique = labels.clone();
+        unique.dedup();
+        assert_eq!(unique, labels, "repeated tick labels");
+        let steps: Vec<i64> = labels.windows(2).map(|w| w[1] - w[0]).collect();
+        assert!(steps.iter().all(|s| *s == steps[0] && *s > 0), "{labels:?}");
+        assert!(
+            [1, 2, 5, 10, 15, 30].contains(&steps[0]),
+            "not a round step: {labels:?}"
+        );
+        assert!(svg.contains(&format!("({unit})")), "axis unit {unit}");
+        for (i, a) in all.iter().enumerate() {
+            for b in &all[i + 1..] {
+                assert!(
+                    !overlap(a.bbox, b.bbox),
+                    "text overlaps: {:?} {:?} / {:?} {:?}",
+                    a.content,
+                    a.bbox,
+                    b.content,
+                    b.bbox
+                );
+            }
+        }
+        assert!(all.iter().filter(|t| t.class == "legend").count() > 0);
+    }
+
+    #[test]
+    fn a_three_minute_mission_has_round_unique_ticks_and_no_overlapping_text() {
+        let svg = mission(180.0, 9);
+        assert_readable(&svg, "s");
+    }
+
+    #[test]
+    fn a_sixty_minute_mission_has_round_unique_ticks_and_no_overlapping_text() {
+        let svg = mission(3600.0, 14);
+        assert_readable(&svg, "min");
+        let ticks: Vec<String> = texts(&svg)
+            .into_iter()
+            .filter(|t| t.class == "tick-x")
+            .map(|t| t.content)
+            .collect();
+        assert_eq!(ticks.first().map(String::as_str), Some("0"));
+        assert_eq!(ticks.last().map(String::as_str), Some("60"));
+    }
+
+    #[test]
+    fn tick_steps_are_round_for_any_span() {
+        for span in [
+            1.0,
+            59.0,
+            61.0,
+            180.0,
+            599.0,
+            3600.0,
+            4000.0,
+            5.0 * 3600.0,
+            30.0 * 3600.0,
+        ] {
+            let (step, unit, _) = time_ticks(span, 8);
+            assert!(span / step <= 8.0 || step >= 86400.0, "{span}: {step}");
+            assert_eq!((step / unit).fract(), 0.0, "{span}: {step} / {unit}");
+        }
+    }
 }

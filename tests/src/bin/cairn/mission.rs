@@ -4,7 +4,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
-use cairn_gcs::mission::{EventKind, TimelineEvent};
+use std::io::IsTerminal as _;
+
+use cairn_gcs::mission::TimelineEvent;
 use cairn_tests::mission::{self, BrokerChoice, MissionOptions, Progress};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -23,6 +25,10 @@ pub struct MissionArgs {
     /// Mission minutes before the search is called off.
     #[arg(long, default_value_t = 60.0)]
     time_limit_min: f64,
+    /// Mission minutes the recalled swarm has to land after the search ends; exceeding it
+    /// fails the run (exit code 3).
+    #[arg(long, default_value_t = 15.0)]
+    recall_timeout_min: f64,
     /// Who answers approvals: `approve-after:SECS` (unattended, mission seconds) or `wait`
     /// (only a person, through the GCS HTTP API).
     #[arg(long, default_value = "approve-after:30")]
@@ -50,36 +56,11 @@ pub struct MissionArgs {
     log: String,
 }
 
+/// One key event as a terminal line: mission time, what happened, and why (shortened).
 fn describe(e: &TimelineEvent) -> String {
-    let t = e.at.as_secs_f64();
-    let what = match &e.kind {
-        EventKind::MissionStarted => "mission started".to_string(),
-        EventKind::ClueReceived { clue, label, drone } => {
-            format!("clue {label} ({clue}) from {drone}")
-        }
-        EventKind::ClueDecision {
-            label,
-            decision,
-            relevance,
-            strategy,
-            ..
-        } => format!(
-            "decision on {label}: {decision:?} (relevance {relevance}, strategy {strategy})"
-        ),
-        EventKind::ApprovalRequested { approval, .. } => format!("approval {approval} requested"),
-        EventKind::ApprovalDecided {
-            approval,
-            verdict,
-            operator,
-        } => format!("approval {approval}: {verdict:?} by {operator}"),
-        EventKind::DroneLost { drone } => format!("{drone} LOST"),
-        EventKind::DroneOnline { drone } => format!("{drone} back online"),
-        EventKind::TaskReassigned { task, from } => format!("task {task} taken from {from}"),
-        EventKind::PersonFound { clue, drone } => format!("PERSON FOUND: {clue} by {drone}"),
-        other => format!("{other:?}"),
-    };
     let why: String = e.rationale.chars().take(140).collect();
-    format!("[{:>7.1} s] {what} — {why}", t)
+    let sep = if why.is_empty() { "" } else { " — " };
+    format!("[{:>7.1} s] {}{sep}{why}", e.at.as_secs_f64(), e.sentence())
 }
 
 /// The console's settings from `--console` and `--console-config`.
@@ -120,6 +101,7 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
                 .with_context(|| format!("--log `{}`", a.log))?,
         )
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .init();
     let broker = match &a.broker {
         Some(u) => BrokerChoice::parse(u).map_err(anyhow::Error::msg)?,
@@ -127,6 +109,9 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
     };
     if !(a.time_limit_min.is_finite() && a.time_limit_min > 0.0) {
         anyhow::bail!("--time-limit-min {}: must be > 0", a.time_limit_min);
+    }
+    if !(a.recall_timeout_min.is_finite() && a.recall_timeout_min > 0.0) {
+        anyhow::bail!("--recall-timeout-min {}: must be > 0", a.recall_timeout_min);
     }
     let console = console_config(&a)?;
     let opts = MissionOptions {
@@ -140,30 +125,44 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
         work_dir: a.report.join("work"),
         kill: None,
         startup_timeout_s: 60.0,
+        recall_timeout: Duration::from_secs_f64(a.recall_timeout_min * 60.0),
         console,
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
-    let bar = ProgressBar::new(1000);
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} [{bar:40}] {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    bar.enable_steady_tick(Duration::from_millis(200));
+    // On a terminal: a progress bar with the events printed above it. Redirected (CI logs,
+    // `| tee`, a journal): no bar, every event as a plain line.
+    let bar = if std::io::stdout().is_terminal() {
+        let bar = ProgressBar::new(1000);
+        bar.set_style(
+            ProgressStyle::with_template("{spinner} [{bar:40}] {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        bar.enable_steady_tick(Duration::from_millis(200));
+        Some(bar)
+    } else {
+        None
+    };
+    let b = bar.clone();
+    let line = move |text: String| match &b {
+        Some(b) => b.println(text),
+        None => println!("{text}"),
+    };
     let b = bar.clone();
     let outcome = rt.block_on(mission::fly(opts, move |p| match p {
-        Progress::Starting(s) => b.println(format!("  {s}")),
-        Progress::Injected(s) => b.println(format!("! {s}")),
-        Progress::Console(url) => b.println(format!("  console: listening on {url}")),
-        Progress::Event(e) => b.println(describe(&e)),
+        Progress::Starting(s) => line(format!("  {s}")),
+        Progress::Injected(s) => line(format!("! {s}")),
+        Progress::Console(url) => line(format!("  console: listening on {url}")),
+        Progress::Event(e) => line(describe(&e)),
         Progress::Tick {
             now,
             limit,
             found,
             dominant,
         } => {
+            let Some(b) = &b else { return };
             let frac = (now.as_secs_f64() / limit.as_secs_f64().max(1.0)).clamp(0.0, 1.0);
             b.set_position((frac * 1000.0) as u64);
             b.set_message(format!(
@@ -174,7 +173,9 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
             ));
         }
     }))?;
-    bar.finish_and_clear();
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
     let files = mission::report::write(&outcome, &a.report)?;
     match &outcome.found {
         Some((clue, t)) => println!(
@@ -188,12 +189,31 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
             outcome.wall_s
         ),
     }
+    let r = &outcome.recall;
+    println!(
+        "Recall: {}/{} drones landed at home, {} lost{}.",
+        r.landed.len(),
+        outcome.drones.len(),
+        r.lost.len(),
+        if r.timed_out {
+            format!(
+                "; RECALL TIMED OUT after {:.0} mission minutes with {} still out ({})",
+                a.recall_timeout_min,
+                r.not_down.len(),
+                mission::drone_list(&r.not_down)
+            )
+        } else {
+            String::new()
+        }
+    );
     println!(
         "Report: {} ({} files: summary.md, timeline.md/json, belief.svg, paths.svg, logs/)",
         a.report.display(),
         files.len()
     );
-    if outcome.succeeded() {
+    if outcome.recall.timed_out {
+        std::process::exit(3)
+    } else if outcome.found.is_some() {
         Ok(())
     } else {
         std::process::exit(2)
