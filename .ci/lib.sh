@@ -60,11 +60,17 @@ ci_apt_install() {
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "$@"
 }
 
+# Whether dpkg has PKG installed (`dpkg -s` also succeeds for a removed package whose
+# configuration files remain).
+ci_dpkg_installed() {
+  [ "$(dpkg-query -W -f='${Status}' "$1" 2>/dev/null)" = "install ok installed" ]
+}
+
 # ci_apt_need WHY PKG...: installs the PKGs dpkg does not have.
 ci_apt_need() {
   local why="$1" p missing=()
   shift
-  for p in "$@"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
+  for p in "$@"; do ci_dpkg_installed "$p" || missing+=("$p"); done
   ci_apt_install "$why" "${missing[@]}"
 }
 
