@@ -7,7 +7,8 @@
 
 use std::path::{Path, PathBuf};
 
-use cairn_kb::KnowledgeBase;
+use cairn_kb::map::MapFeature as KbFeature;
+use cairn_kb::{Cover, KnowledgeBase, MapData, StructureCategory};
 use cairn_proto::{
     Daylight, DroneId, GeoPoint, GeoPolygon, LatLon, MissionBriefing, MissionId, MissionTime,
     Subject, Weather,
@@ -86,10 +87,8 @@ impl MissionSetup {
             .parent()
             .unwrap_or_else(|| Path::new("."))
             .join(&view.map);
-        let map_text = std::fs::read_to_string(&map_path)
-            .map_err(|e| bad("map", format!("{}: {e}", map_path.display())))?;
-        let map = SearchMap::parse(&map_path.display().to_string(), &map_text)
-            .map_err(|e| bad("map", e.to_string()))?;
+        let map_data = MapData::load(&map_path).map_err(|e| bad("map", e.to_string()))?;
+        let map = SearchMap::from_map(&map_data);
         let n = drones.unwrap_or(usize::from(view.briefing.drones));
         if n == 0 || n > 64 {
             return Err(bad("briefing.drones", format!("{n} must be in 1..=64")));
@@ -98,7 +97,7 @@ impl MissionSetup {
             .map_err(|(f, m)| bad(&format!("briefing.{f}"), m))?;
         let ctx = MissionContext {
             briefing,
-            map: map_facts(&map, &map_text),
+            map: map_facts(&map_data),
             mission_area: None,
             zones: Vec::new(),
             operations: Default::default(),
@@ -189,78 +188,87 @@ fn rings(
     .ok_or_else(|| format!("profile `{}` has no distance ring", s.profile))
 }
 
-/// Feature names in file order per `kind` (the planner's map keeps geometry only).
-fn names(map_text: &str, kind: &str) -> Vec<String> {
-    let v: serde_json::Value = serde_json::from_str(map_text).unwrap_or_default();
-    v["features"]
-        .as_array()
-        .map(|fs| {
-            fs.iter()
-                .filter(|f| f["properties"]["kind"] == kind)
-                .enumerate()
-                .map(|(i, f)| {
-                    f["properties"]["name"]
-                        .as_str()
-                        .map_or_else(|| format!("{kind} {}", i + 1), str::to_owned)
-                })
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-/// Map facts for Eq. 1 and the features stage 5 plans over, from the map.
-pub fn map_facts(map: &SearchMap, map_text: &str) -> MapFacts {
-    let name = |kind: &str, i: usize, names: &[String]| {
-        names
-            .get(i)
-            .cloned()
-            .unwrap_or_else(|| format!("{kind} {}", i + 1))
+/// Map facts for Eq. 1 and the features stage 5 plans over, from the map: lakes, then
+/// waterways, trails and roads, then structures, each kind in file order (unnamed ones are
+/// "lake 2", "trail 1", ...).
+pub fn map_facts(map: &MapData) -> MapFacts {
+    let fallback = |kind: &str, i: usize, name: &Option<String>| {
+        name.clone().unwrap_or_else(|| format!("{kind} {}", i + 1))
     };
     let mut features = Vec::new();
-    let lakes = names(map_text, "lake");
-    for (i, l) in map.lakes.iter().enumerate() {
+    let lakes = map.features.iter().filter_map(|f| match f {
+        KbFeature::Lake { name, outline } => Some((name, outline)),
+        _ => None,
+    });
+    for (i, (name, outline)) in lakes.enumerate() {
         features.push(MapFeature {
-            name: name("lake", i, &lakes),
+            name: fallback("lake", i, name),
             kind: FeatureKind::Water,
-            polygon: Some(l.clone()),
+            polygon: Some(outline.clone()),
             line: Vec::new(),
         });
     }
-    for (kind, fk, lines) in [
-        ("waterway", FeatureKind::Stream, &map.streams),
-        ("trail", FeatureKind::Trail, &map.trails),
-        ("road", FeatureKind::Road, &map.roads),
+    for (kind, fk) in [
+        ("waterway", FeatureKind::Stream),
+        ("trail", FeatureKind::Trail),
+        ("road", FeatureKind::Road),
     ] {
-        let n = names(map_text, kind);
-        for (i, l) in lines.iter().enumerate() {
+        let lines = map.features.iter().filter_map(|f| match f {
+            KbFeature::Waterway { name, line }
+            | KbFeature::Trail { name, line, .. }
+            | KbFeature::Road { name, line }
+                if f.kind() == kind =>
+            {
+                Some((name, line))
+            }
+            _ => None,
+        });
+        for (i, (name, line)) in lines.enumerate() {
             features.push(MapFeature {
-                name: name(kind, i, &n),
+                name: fallback(kind, i, name),
                 kind: fk,
                 polygon: None,
-                line: l.clone(),
+                line: line.clone(),
             });
         }
     }
-    for (i, s) in map.structures.iter().enumerate() {
-        let kind = if matches!(s.category.as_str(), "trailhead" | "parking") {
+    let structures = map.features.iter().filter_map(|f| match f {
+        KbFeature::Structure {
+            name,
+            category,
+            location,
+            ..
+        } => Some((name, category, location)),
+        _ => None,
+    });
+    for (i, (name, category, location)) in structures.enumerate() {
+        let kind = if matches!(
+            category,
+            StructureCategory::Trailhead | StructureCategory::Parking
+        ) {
             FeatureKind::Trailhead
         } else {
             FeatureKind::Structure
         };
         features.push(MapFeature {
-            name: s
-                .name
-                .clone()
-                .unwrap_or_else(|| format!("structure {}", i + 1)),
+            name: fallback("structure", i, name),
             kind,
             polygon: None,
-            line: vec![s.location],
+            line: vec![*location],
         });
     }
-    let forest = map_text.contains("\"cover\":\"forest\"");
-    let open = map_text.contains("\"cover\":\"open\"") || map_text.contains("\"cover\":\"shrub\"");
+    let covers = |c: &[Cover]| {
+        map.features
+            .iter()
+            .any(|f| matches!(f, KbFeature::Landcover { cover, .. } if c.contains(cover)))
+    };
+    let (forest, open) = (
+        covers(&[Cover::Forest]),
+        covers(&[Cover::Open, Cover::Shrub]),
+    );
+    let count = |kind: &str| map.count(kind);
     MapFacts {
-        terrain: map.terrain.map(|t| match t {
+        terrain: Some(match map.terrain {
             cairn_kb::Terrain::Mountainous => crate::context::Terrain::Mountainous,
             _ => crate::context::Terrain::Hilly,
         }),
@@ -269,13 +277,13 @@ pub fn map_facts(map: &SearchMap, map_text: &str) -> MapFacts {
             (true, false) => Vegetation::Dense,
             _ => Vegetation::Open,
         }),
-        water_nearby: Some(!map.lakes.is_empty() || !map.streams.is_empty()),
-        trails: Some(match map.trails.len() {
+        water_nearby: Some(count("lake") + count("waterway") > 0),
+        trails: Some(match count("trail") {
             0 => TrailDensity::None,
             1..=3 => TrailDensity::Some,
             _ => TrailDensity::Many,
         }),
-        structures: Some(!map.structures.is_empty()),
+        structures: Some(count("structure") + count("shelter") > 0),
         features,
     }
 }

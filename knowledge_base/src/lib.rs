@@ -9,6 +9,7 @@
 //! | `guidance/*.toml` | SAR guidance entries with tag paths, stages and citations | [`GuidanceEntry`] |
 //! | `clues/*.toml` | the clue library | [`ClueTemplate`] |
 //! | `scenarios/*.toml` | the paper's scenarios and their clue sets | [`Scenario`] |
+//! | `scenarios/maps/*.geojson` | search maps (the one map reader, [`map`]) | [`MapData`] |
 //! | `prompts/<stage>.txt` | prompt templates per pipeline stage | [`Prompts`] |
 //! | `network/` | the Bayesian network (owned by [`network`]) | |
 //!
@@ -58,6 +59,7 @@ mod embedded;
 pub mod error;
 pub mod guidance;
 pub mod kb;
+pub mod map;
 pub mod network;
 pub mod profile;
 pub mod prompts;
@@ -72,6 +74,7 @@ pub use clue::{
 pub use error::KbError;
 pub use guidance::GuidanceEntry;
 pub use kb::KnowledgeBase;
+pub use map::{Cover, ElevationGrid, MapData, MapError, MapFeature, StructureCategory};
 pub use profile::{
     AgeClass, Attraction, CitedFact, DistanceRing, EcoRegion, ElevationTendency, Experience,
     FindFeature, FindLocations, FindShare, MentalState, Mobility, Profile, Terrain,

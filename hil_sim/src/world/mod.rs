@@ -2,8 +2,8 @@
 //! the camera model and the seeded scenario generator. Sans-IO except the two file loaders
 //! ([`MapData::load`], [`ScenarioFile::load`]), which only read text and hand it to the parsers.
 //!
-//! - [`map`]: the map format (a GeoJSON FeatureCollection whose features carry a `kind`),
-//!   parsed and validated into [`MapData`].
+//! - [`map`]: the map format, `cairn_kb::map` (maps are knowledge-base data; the GCS planner
+//!   reads the same [`MapData`]).
 //! - [`scenario`]: a scenario TOML = map reference + briefing + hidden truth ([`ScenarioFile`]).
 //! - [`model`]: [`World`], the map indexed for fast queries (elevation, canopy, water, nearest
 //!   trail) plus the objects placed in it.
@@ -13,7 +13,8 @@
 
 pub mod camera;
 pub mod generator;
-pub mod map;
+/// The map format lives in the knowledge base (maps are KB data); re-exported here.
+pub use cairn_kb::map;
 pub mod model;
 pub mod render;
 pub mod scenario;

@@ -40,8 +40,7 @@ pub fn load_maps() -> Result<Vec<BenchMap>, BenchError> {
     MAPS.iter()
         .map(|(file, text)| {
             let data = MapData::parse(file, text).map_err(|e| BenchError::Setup(e.to_string()))?;
-            let search =
-                SearchMap::parse(file, text).map_err(|e| BenchError::Setup(e.to_string()))?;
+            let search = SearchMap::from_map(&data);
             Ok(BenchMap {
                 file,
                 text,
@@ -148,7 +147,7 @@ pub fn generate(
 fn gcs_context(s: &ScenarioFile, map: &BenchMap) -> MissionContext {
     MissionContext {
         briefing: s.briefing(&map.data),
-        map: cairn_gcs::setup::map_facts(&map.search, map.text),
+        map: cairn_gcs::setup::map_facts(&map.data),
         mission_area: None,
         zones: Vec::new(),
         operations: Default::default(),

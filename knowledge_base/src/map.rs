@@ -1,5 +1,5 @@
 //! The map format: a GeoJSON FeatureCollection (RFC 7946, WGS84 lon/lat) whose features carry
-//! a `kind` property. See the crate README section "Map format" for the full table; in short:
+//! a `kind` property:
 //!
 //! | `kind` | geometry | properties |
 //! |---|---|---|
@@ -15,8 +15,11 @@
 //!
 //! The collection itself has foreign members `name`, `source`, `eco_region` and `terrain`
 //! (ISRID classes, which pick the profile's distance-ring row).
+//!
+//! Maps are knowledge-base data (`knowledge_base/scenarios/maps/`): this is the one reader.
+//! The simulator builds its world from [`MapData`], the Global Planner its `SearchMap`.
 
-use cairn_kb::{EcoRegion, Terrain};
+use crate::{EcoRegion, Terrain};
 use cairn_proto::{GeoPolygon, LatLon};
 use geojson::{FeatureCollection, GeometryValue, JsonObject, JsonValue, Position};
 use serde::{Deserialize, Serialize};
