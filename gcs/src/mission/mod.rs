@@ -373,8 +373,6 @@ pub struct MissionControl {
     ended: Option<MissionTime>,
     /// Drones that landed after the search ended.
     landed: HashSet<DroneId>,
-    /// Drones marked lost and not heard again.
-    lost: HashSet<DroneId>,
 }
 
 impl std::fmt::Debug for MissionControl {
@@ -445,7 +443,6 @@ impl MissionControl {
             model: None,
             ended: None,
             landed: HashSet::new(),
-            lost: HashSet::new(),
         };
         let rationale = format!(
             "briefing for {} ({}), {} drones; initial belief dominant {} (Eq. 1)",
@@ -733,7 +730,7 @@ impl MissionControl {
         for d in &self.ctx.briefing.drones {
             if self.landed.contains(d) {
                 st.landed.push(d.clone());
-            } else if self.lost.contains(d) {
+            } else if self.drones.get(d).is_some_and(|i| !i.online) {
                 st.lost.push(d.clone());
             } else {
                 st.pending.push(d.clone());
@@ -1037,7 +1034,7 @@ impl MissionControl {
                 relevance: a.relevance.relevance,
                 strategy: a.plan.strategy,
             },
-            narrative::say_once(a.decision.rationale.iter().map(String::as_str)),
+            a.decision.rationale.join("; "),
         );
         if kind != DecisionKind::Ignore && is_person(&a, &c.label) {
             // The drones go to the sighting when that is autonomous; the find itself, and
@@ -1076,9 +1073,7 @@ impl MissionControl {
                                 "acted on {} ({}): {}",
                                 c.label,
                                 c.clue,
-                                narrative::say_once(
-                                    a.decision.rationale.iter().map(String::as_str)
-                                )
+                                a.decision.rationale.join("; ")
                             ),
                             clue: Some(c.clue.clone()),
                             task: None,
@@ -1100,7 +1095,7 @@ impl MissionControl {
             "possible sighting of the person ({}, C_cv {:.2}) by {}: is it the person?",
             c.clue, c.c_cv, c.drone
         );
-        let rationale = narrative::say_once(a.decision.rationale.iter().map(String::as_str));
+        let rationale = a.decision.rationale.join("; ");
         let note = format!("confirm the find: {rationale}");
         self.raise_approval(
             a,
@@ -1136,13 +1131,9 @@ impl MissionControl {
             a.plan.strategy,
             tasks.len()
         );
-        let rationale = narrative::say_once(
-            a.decision
-                .rationale
-                .iter()
-                .chain(&a.decision.concerns)
-                .map(String::as_str),
-        );
+        // The concerns repeat the guardrails' sentences that raised them: say each once.
+        let rationale =
+            narrative::say_once(a.decision.rationale.iter().chain(&a.decision.concerns));
         let note = rationale.clone();
         self.raise_approval(a, c, subject, question, rationale, note, tasks);
     }
@@ -1239,7 +1230,6 @@ impl MissionControl {
         d.last_heard = self.now;
         if !d.online {
             d.online = true;
-            self.lost.remove(drone);
             self.event(
                 EventKind::DroneOnline {
                     drone: drone.clone(),
@@ -1300,7 +1290,6 @@ impl MissionControl {
             );
             return;
         }
-        self.lost.insert(drone.clone());
         self.event(
             EventKind::DroneLost {
                 drone: drone.clone(),

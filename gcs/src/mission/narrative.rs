@@ -119,15 +119,12 @@ impl TimelineEvent {
     }
 }
 
-/// Joins reasons with "; ", each distinct one once (in first-seen order). A reason that is
-/// itself several "; "-joined reasons is split first, so nested repeats go too.
-pub fn say_once<'a>(reasons: impl IntoIterator<Item = &'a str>) -> String {
+/// Joins reasons with "; ", each distinct one once, in first-seen order.
+pub fn say_once<'a>(reasons: impl IntoIterator<Item = &'a String>) -> String {
     let mut seen: Vec<&str> = Vec::new();
     for r in reasons {
-        for part in r.split("; ").map(str::trim).filter(|p| !p.is_empty()) {
-            if !seen.contains(&part) {
-                seen.push(part);
-            }
+        if !r.trim().is_empty() && !seen.contains(&r.as_str()) {
+            seen.push(r);
         }
     }
     seen.join("; ")
@@ -185,18 +182,18 @@ mod tests {
 
     #[test]
     fn each_reason_is_said_once() {
-        let a = "entropy 1.2 > 0.9: human required; cost ok";
-        let joined = say_once([
-            a,
+        let reasons = [
+            "entropy 1.2 > 0.9: human required",
             "cost ok",
             "entropy 1.2 > 0.9: human required",
-            "advocates agree",
-        ]);
+            "",
+            "cost ok",
+        ]
+        .map(String::from);
         assert_eq!(
-            joined,
-            "entropy 1.2 > 0.9: human required; cost ok; advocates agree"
+            say_once(&reasons),
+            "entropy 1.2 > 0.9: human required; cost ok"
         );
-        assert_eq!(say_once(["", " ; "]), "");
     }
 
     #[test]
