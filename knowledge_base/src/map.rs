@@ -82,6 +82,25 @@ pub enum StructureCategory {
     Office,
 }
 
+impl StructureCategory {
+    /// The format's word for it, e.g. `ranger_station`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            StructureCategory::Parking => "parking",
+            StructureCategory::Trailhead => "trailhead",
+            StructureCategory::Building => "building",
+            StructureCategory::Restroom => "restroom",
+            StructureCategory::RangerStation => "ranger_station",
+            StructureCategory::Cabin => "cabin",
+            StructureCategory::PicnicShelter => "picnic_shelter",
+            StructureCategory::LeanTo => "lean_to",
+            StructureCategory::Tower => "tower",
+            StructureCategory::Shed => "shed",
+            StructureCategory::Office => "office",
+        }
+    }
+}
+
 /// One typed map feature.
 #[derive(Debug, Clone, PartialEq)]
 pub enum MapFeature {

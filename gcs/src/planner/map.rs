@@ -34,7 +34,8 @@ pub struct SearchMap {
     pub roads: Vec<Vec<LatLon>>,
     pub streams: Vec<Vec<LatLon>>,
     pub lakes: Vec<GeoPolygon>,
-    /// Explicit shorelines; when empty, lake outlines are used.
+    /// The explicit shorelines, or the lakes' closed outlines when the map has none
+    /// ([`MapData::shorelines`]).
     pub shorelines: Vec<Vec<LatLon>>,
     pub structures: Vec<Structure>,
     /// Contour lines with their elevations, metres AMSL.
@@ -60,6 +61,7 @@ impl SearchMap {
             eco_region: Some(m.eco_region),
             terrain: Some(m.terrain),
             elevation: m.elevation.clone(),
+            shorelines: m.shorelines(),
             ..SearchMap::default()
         };
         for f in &m.features {
@@ -67,7 +69,6 @@ impl SearchMap {
                 MapFeature::Trail { line, .. } => map.trails.push(line.clone()),
                 MapFeature::Road { line, .. } => map.roads.push(line.clone()),
                 MapFeature::Waterway { line, .. } => map.streams.push(line.clone()),
-                MapFeature::Shoreline { line, .. } => map.shorelines.push(line.clone()),
                 MapFeature::Lake { outline, .. } => map.lakes.push(outline.clone()),
                 MapFeature::Structure {
                     name,
@@ -79,35 +80,16 @@ impl SearchMap {
                     name: name.clone(),
                     location: *location,
                     shelter: *shelter,
-                    category: serde_json::to_value(category)
-                        .ok()
-                        .and_then(|v| v.as_str().map(str::to_owned))
-                        .unwrap_or_else(|| format!("{category:?}").to_lowercase()),
+                    category: category.as_str().to_owned(),
                 }),
                 MapFeature::Contour { elevation_m, line } => {
                     map.contours.push((*elevation_m, line.clone()))
                 }
-                MapFeature::Landcover { .. } => {}
+                // Shorelines come resolved from `MapData::shorelines`; cover is not planned on.
+                MapFeature::Shoreline { .. } | MapFeature::Landcover { .. } => {}
             }
         }
         map
-    }
-
-    /// Shorelines: explicit ones, else the lakes' closed outlines.
-    pub fn shoreline_lines(&self) -> Vec<Vec<LatLon>> {
-        if !self.shorelines.is_empty() {
-            return self.shorelines.clone();
-        }
-        self.lakes
-            .iter()
-            .map(|l| {
-                let mut r = l.exterior.clone();
-                if let Some(f) = r.first().copied() {
-                    r.push(f);
-                }
-                r
-            })
-            .collect()
     }
 
     /// Terrain elevation, when the map has a grid.

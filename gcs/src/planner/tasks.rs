@@ -390,7 +390,7 @@ impl Builder<'_> {
     /// Waterways: shorelines and streams followed from the LKP; small water bodies swept.
     pub fn waterways(&self) -> Vec<Candidate> {
         let mut lines: Vec<(Vec<Xy>, f64, String)> = Vec::new();
-        for (i, shore) in self.map.shoreline_lines().iter().enumerate() {
+        for (i, shore) in self.map.shorelines.iter().enumerate() {
             let ring = self.plane.line(shore);
             // Start the ring at the point nearest the LKP and go both ways round.
             let k = ring
