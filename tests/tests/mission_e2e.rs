@@ -112,9 +112,9 @@ fn assert_exactly_once(o: &MissionOutcome, only_live: bool) {
 fn assert_recalled(o: &MissionOutcome, lost: &[&str]) {
     let r = &o.recall;
     assert!(!r.timed_out, "the recall timed out: {r:?}");
-    let lost_now: Vec<&str> = r.lost.iter().map(|d| d.as_str()).collect();
+    let lost_now: Vec<&str> = r.status.lost.iter().map(|d| d.as_str()).collect();
     assert_eq!(lost_now, lost, "lost drones: {r:?}");
-    assert_eq!(r.landed.len() + lost.len(), o.drones.len(), "{r:?}");
+    assert_eq!(r.status.landed.len() + lost.len(), o.drones.len(), "{r:?}");
     for e in &o.timeline {
         if let EventKind::DroneLanded { drone, from_home_m } = &e.kind {
             // Home is the launch point of the first vehicle; the others start 4 m apart.

@@ -254,23 +254,16 @@ pub fn svg(run: &BenchRun) -> String {
         );
     }
     // Round ticks that fit the span (the same rule as the mission report's belief plot).
-    let (step_s, unit_s, unit) = crate::mission::svg::time_ticks(tmax * 60.0, 8);
-    let mut k = 0u32;
-    loop {
-        let m = f64::from(k) * step_s / 60.0;
-        if m > tmax + 1e-9 {
-            break;
-        }
+    let (ticks, _, unit) = crate::mission::svg::time_axis(tmax * 60.0, 8);
+    for (dt, label) in ticks {
         let _ = writeln!(
             s,
-            r##"<line x1="{0}" y1="{1}" x2="{0}" y2="{2}" stroke="#ddd"/><text x="{0}" y="{3}" text-anchor="middle">{4}</text>"##,
-            x(m),
+            r##"<line x1="{0}" y1="{1}" x2="{0}" y2="{2}" stroke="#ddd"/><text x="{0}" y="{3}" text-anchor="middle">{label}</text>"##,
+            x(dt / 60.0),
             t,
             h - b,
             h - b + 16.0,
-            (m * 60.0 / unit_s).round() as i64
         );
-        k += 1;
     }
     let _ = writeln!(
         s,

@@ -26,7 +26,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use cairn_gcs::mission::{
-    EventKind, MissionConfig, SearchOutcome, TimelineEvent, UnattendedPolicy,
+    EventKind, MissionConfig, RecallStatus, SearchOutcome, TimelineEvent, UnattendedPolicy,
 };
 use cairn_gcs::planner::PlannerConfig;
 use cairn_gcs::service::{MissionClock, MissionService};
@@ -326,16 +326,12 @@ pub struct EnvelopeBreach {
 /// How the swarm came home after the search ended.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct RecallOutcome {
-    /// Mission time the search ended and the recall went out.
-    pub started_s: f64,
+    /// The GCS's last view: when the recall went out, who landed, who is lost, who is still
+    /// out (`pending`, non-empty only when the recall timed out).
+    #[serde(flatten)]
+    pub status: RecallStatus,
     /// When the last drone was down (or accounted for as lost); `None` if it never was.
     pub done_s: Option<f64>,
-    /// Landed after the recall, as the GCS heard it from each agent.
-    pub landed: Vec<DroneId>,
-    /// Marked lost by the GCS (and not heard again).
-    pub lost: Vec<DroneId>,
-    /// Neither landed nor lost when the recall timeout ran out.
-    pub not_down: Vec<DroneId>,
     /// The recall timeout ran out: the run failed.
     pub timed_out: bool,
 }
@@ -642,8 +638,6 @@ pub async fn fly(
     let mut shown = 0usize;
     let mut last_rev = None;
     let mut last_path = MissionTime::ZERO;
-    // When the search ended: a confirmed find ends it in the GCS, the time limit here.
-    let mut ended_at: Option<MissionTime> = None;
     let mut recall = RecallOutcome::default();
     loop {
         let now = sim.now();
@@ -725,34 +719,31 @@ pub async fn fly(
             found: found.is_some(),
             dominant: dist.argmax(),
         });
-        if ended_at.is_none() && (found.is_some() || now >= limit) {
-            ended_at = Some(now);
-            if found.is_none() {
-                service.update(|mc, t| {
-                    mc.end_search(SearchOutcome::CalledOff, "the time limit passed", t)
-                });
-            }
-            recall.started_s = now.as_secs_f64();
+        // A confirmed find ends the search in the GCS; the time limit ends it here. Then the
+        // swarm flies home and lands (killed agents' drones count as lost).
+        let mut status = service.read(|mc| mc.recall_status());
+        if status.is_none() && now >= limit {
+            status = service.update(|mc, t| {
+                mc.end_search(SearchOutcome::CalledOff, "the time limit passed", t);
+                mc.recall_status()
+            });
         }
-        if let Some(e) = ended_at {
-            // The swarm flies home and lands; killed agents' drones count as lost.
-            if let Some(st) = service.read(|mc| mc.recall_status()) {
-                recall.landed = st.landed.clone();
-                recall.lost = st.lost.clone();
-                recall.not_down = st.pending.clone();
-                if st.complete() {
-                    recall.done_s = Some(now.as_secs_f64());
-                    break;
-                }
+        if let Some(st) = status {
+            let complete = st.complete();
+            let since = st.since;
+            recall.status = st;
+            if complete {
+                recall.done_s = Some(now.as_secs_f64());
+                break;
             }
-            if now.since(e) >= opts.recall_timeout {
+            if now.since(since) >= opts.recall_timeout {
                 recall.timed_out = true;
                 break;
             }
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    let ended = ended_at.unwrap_or_else(|| sim.now());
+    let ended = recall.status.since;
     // Every reliable record acknowledged (or 10 s wall), so nothing reported is cut off.
     let drain_until = Instant::now() + Duration::from_secs(10);
     while Instant::now() < drain_until

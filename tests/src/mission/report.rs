@@ -121,20 +121,20 @@ fn headline(o: &MissionOutcome) -> String {
     let _ = writeln!(
         s,
         "- Swarm: {}/{} drones landed at home, {} lost{}.",
-        r.landed.len(),
+        r.status.landed.len(),
         o.drones.len(),
-        r.lost.len(),
-        if r.lost.is_empty() {
+        r.status.lost.len(),
+        if r.status.lost.is_empty() {
             String::new()
         } else {
-            format!(" ({})", super::drone_list(&r.lost))
+            format!(" ({})", super::drone_list(&r.status.lost))
         }
     );
     if r.timed_out {
         let _ = writeln!(
             s,
             "- **Recall timed out**: still out after the recall timeout: {}.",
-            super::drone_list(&r.not_down)
+            super::drone_list(&r.status.pending)
         );
     }
     let failsafes: usize = o.per_drone.iter().map(|d| d.failsafes.len()).sum();

@@ -52,6 +52,18 @@ pub fn time_ticks(span_s: f64, max_ticks: usize) -> (f64, f64, &'static str) {
     (step, unit, name)
 }
 
+/// The ticks of a time axis of `span_s` seconds ([`time_ticks`]): each tick's offset in
+/// seconds from the start and its label in the unit; and the unit's length and name.
+pub fn time_axis(span_s: f64, max_ticks: usize) -> (Vec<(f64, i64)>, f64, &'static str) {
+    let (step, unit, name) = time_ticks(span_s, max_ticks);
+    let ticks = (0u32..)
+        .map(|k| f64::from(k) * step)
+        .take_while(|dt| *dt <= span_s + 1e-9)
+        .map(|dt| (dt, (dt / unit).round() as i64))
+        .collect();
+    (ticks, unit, name)
+}
+
 /// Text width estimate for the plots' sans-serif at `size` px (wide glyphs included).
 pub fn text_width(text: &str, size: f64) -> f64 {
     text.chars().count() as f64 * size * 0.62
@@ -117,22 +129,15 @@ pub fn belief_svg(
             y(p) + 4.0
         );
     }
-    let (step, unit, unit_name) = time_ticks(span, 8);
-    let mut k = 0u32;
-    loop {
-        let dt = f64::from(k) * step;
-        if dt > span + 1e-9 {
-            break;
-        }
+    let (ticks, unit, unit_name) = time_axis(span, 8);
+    for (dt, label) in ticks {
         let _ = write!(
             s,
-            r##"<line x1="{0:.1}" y1="{top:.1}" x2="{0:.1}" y2="{1:.1}" stroke="#eee"/><text class="tick-x" x="{0:.1}" y="{2:.1}" text-anchor="middle">{3}</text>"##,
+            r##"<line x1="{0:.1}" y1="{top:.1}" x2="{0:.1}" y2="{1:.1}" stroke="#eee"/><text class="tick-x" x="{0:.1}" y="{2:.1}" text-anchor="middle">{label}</text>"##,
             x(start_s + dt),
             top + ph,
             top + ph + 16.0,
-            (dt / unit).round() as i64
         );
-        k += 1;
     }
     let _ = write!(
         s,
@@ -162,7 +167,7 @@ pub fn belief_svg(
             format!("{n}: {at:.1} {unit_name}, {label}")
         };
         // Cut a long label so it stays inside its column.
-        let max_chars = ((col_w - 10.0) / (11.0 * 0.62)) as usize;
+        let max_chars = ((col_w - 10.0) / text_width("m", 11.0)) as usize;
         let text: String = if text.chars().count() > max_chars {
             let mut t: String = text.chars().take(max_chars.saturating_sub(1)).collect();
             t.push('…');

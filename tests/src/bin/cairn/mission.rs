@@ -192,15 +192,15 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
     let r = &outcome.recall;
     println!(
         "Recall: {}/{} drones landed at home, {} lost{}.",
-        r.landed.len(),
+        r.status.landed.len(),
         outcome.drones.len(),
-        r.lost.len(),
+        r.status.lost.len(),
         if r.timed_out {
             format!(
                 "; RECALL TIMED OUT after {:.0} mission minutes with {} still out ({})",
                 a.recall_timeout_min,
-                r.not_down.len(),
-                mission::drone_list(&r.not_down)
+                r.status.pending.len(),
+                mission::drone_list(&r.status.pending)
             )
         } else {
             String::new()
