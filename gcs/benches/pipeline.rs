@@ -20,7 +20,7 @@ fn benches(c: &mut Criterion) {
     let dense = std::env::var_os("CAIRN_MODELS").is_some();
     let cfg = PipelineConfig {
         retriever: if dense {
-            RetrieverConfig::default()
+            RetrieverConfig::default().with_paths_from(|k| std::env::var_os(k))
         } else {
             RetrieverConfig::bm25_only()
         },

@@ -288,13 +288,7 @@ pub fn safety(input: &AdvocateInput<'_>) -> AdvocateReport {
 /// Ethics advocate rules.
 pub fn ethics(input: &AdvocateInput<'_>) -> AdvocateReport {
     let mut concerns = Vec::new();
-    let is_person = input.clue.label == "person"
-        || input
-            .clue
-            .attributes
-            .get("kind")
-            .is_some_and(|v| v == "person");
-    if is_person {
+    if input.clue.is_person() {
         concerns.push(Concern {
             rule: "Red Cross Code of Conduct, art. 1 (humanitarian imperative)".into(),
             text: "a possible person: keep eyes on and notify human responders at once; only they make contact".into(),

@@ -144,7 +144,7 @@ struct GcsConfig {
 }
 
 fn load_config(path: Option<&Path>) -> Result<GcsConfig> {
-    let cfg: GcsConfig = match path {
+    let mut cfg: GcsConfig = match path {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
@@ -153,6 +153,12 @@ fn load_config(path: Option<&Path>) -> Result<GcsConfig> {
         None => GcsConfig::default(),
     };
     cfg.belief.validate()?;
+    // The library reads no environment: the model paths come from here.
+    cfg.pipeline.retriever = cfg
+        .pipeline
+        .retriever
+        .clone()
+        .with_paths_from(|k| std::env::var_os(k));
     cfg.pipeline.validate().map_err(anyhow::Error::msg)?;
     cfg.oversight.validate()?;
     cfg.local.validate().map_err(anyhow::Error::msg)?;

@@ -10,48 +10,10 @@
 use crate::mission::MissionControl;
 use cairn_proto::MissionTime;
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::{Duration, Instant};
 use tokio::sync::watch;
 
-/// Mission time from the wall clock: `speedup` mission seconds per wall second, counted from
-/// `start` (the instant the clock was made), plus `offset` mission time already elapsed.
-#[derive(Debug, Clone, Copy)]
-pub struct MissionClock {
-    start: Instant,
-    speedup: f64,
-    offset: MissionTime,
-}
-
-impl MissionClock {
-    /// A clock that starts at `offset` now and runs `speedup` times faster than real time.
-    /// A non-finite or non-positive `speedup` is treated as real time.
-    pub fn new(speedup: f64, offset: MissionTime) -> MissionClock {
-        let speedup = if speedup.is_finite() && speedup > 0.0 {
-            speedup
-        } else {
-            1.0
-        };
-        MissionClock {
-            start: Instant::now(),
-            speedup,
-            offset,
-        }
-    }
-
-    pub fn speedup(&self) -> f64 {
-        self.speedup
-    }
-
-    pub fn now(&self) -> MissionTime {
-        let elapsed = self.start.elapsed().as_secs_f64() * self.speedup;
-        self.offset + Duration::from_secs_f64(elapsed)
-    }
-
-    /// Wall time that covers `mission` of mission time at this clock's speed-up.
-    pub fn wall(&self, mission: Duration) -> Duration {
-        mission.div_f64(self.speedup)
-    }
-}
+/// The one mission clock (proto), shared with the onboard shell.
+pub use cairn_proto::MissionClock;
 
 /// The shared mission: see the module docs.
 pub struct MissionService {
@@ -111,22 +73,5 @@ impl MissionService {
 
     pub fn revision(&self) -> u64 {
         *self.revision.borrow()
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn clock_runs_at_its_speedup_and_rejects_nonsense() {
-        let c = MissionClock::new(100.0, MissionTime::from_millis(5_000));
-        assert!(c.now() >= MissionTime::from_millis(5_000));
-        assert_eq!(c.wall(Duration::from_secs(100)), Duration::from_secs(1));
-        assert_eq!(
-            MissionClock::new(f64::NAN, MissionTime::ZERO).speedup(),
-            1.0
-        );
-        assert_eq!(MissionClock::new(-3.0, MissionTime::ZERO).speedup(), 1.0);
     }
 }

@@ -8,54 +8,16 @@
 use std::path::{Path, PathBuf};
 
 use cairn_kb::map::MapFeature as KbFeature;
-use cairn_kb::{Cover, KnowledgeBase, MapData, StructureCategory};
-use cairn_proto::{
-    Daylight, DroneId, GeoPoint, GeoPolygon, LatLon, MissionBriefing, MissionId, MissionTime,
-    Subject, Weather,
-};
-use serde::Deserialize;
+use cairn_kb::scenario_file::MAX_DRONES;
+use cairn_kb::{Cover, KnowledgeBase, MapData, MissionFile, StructureCategory};
+use cairn_proto::MissionTime;
 
 use crate::context::{FeatureKind, MapFacts, MapFeature, MissionContext, TrailDensity, Vegetation};
 use crate::mission::{MissionConfig, MissionControl, MissionError};
 use crate::planner::{PlannerConfig, RingDistances, SearchMap};
 
 /// Why a mission could not be set up; names the file and the field.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{file}: {field}: {message}")]
-pub struct SetupError {
-    pub file: String,
-    pub field: String,
-    pub message: String,
-}
-
-/// The `[briefing]` of a scenario file (`knowledge_base/scenarios/missions/*.toml`).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct BriefingSpec {
-    pub mission: MissionId,
-    pub profile: String,
-    #[serde(default)]
-    pub age_years: Option<u8>,
-    pub description: String,
-    pub lkp: LatLon,
-    pub minutes_since_lkp: f64,
-    pub weather: Weather,
-    pub daylight: Daylight,
-    /// Drones `uav-1` .. `uav-N`.
-    pub drones: u8,
-    pub home: LatLon,
-    pub geofence: Vec<LatLon>,
-}
-
-/// The part of a scenario file the GCS may see. Other top-level keys (the hidden `[truth]`)
-/// are skipped unread.
-#[derive(Debug, Clone, Deserialize)]
-struct ScenarioView {
-    id: String,
-    /// Map file, relative to the scenario file.
-    map: String,
-    briefing: BriefingSpec,
-}
+pub type SetupError = cairn_kb::ScenarioError;
 
 /// Everything the GCS needs to start a mission.
 #[derive(Debug, Clone)]
@@ -75,29 +37,49 @@ impl MissionSetup {
         kb: &KnowledgeBase,
         drones: Option<usize>,
     ) -> Result<MissionSetup, SetupError> {
-        let file = path.display().to_string();
+        let (mission, map_data) = MissionFile::load(path, kb)?;
+        let map_path = mission.map_path(path);
+        MissionSetup::from_mission(
+            &path.display().to_string(),
+            mission,
+            &map_data,
+            map_path,
+            kb,
+            drones,
+        )
+    }
+
+    /// The setup for a parsed mission file and its map (`map_path` is where the map was
+    /// read from). The briefing is validated against the map and the knowledge base.
+    pub fn from_mission(
+        file: &str,
+        mission: MissionFile,
+        map_data: &MapData,
+        map_path: PathBuf,
+        kb: &KnowledgeBase,
+        drones: Option<usize>,
+    ) -> Result<MissionSetup, SetupError> {
         let bad = |field: &str, message: String| SetupError {
-            file: file.clone(),
+            file: file.to_owned(),
             field: field.into(),
             message,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| bad("file", e.to_string()))?;
-        let view: ScenarioView = toml::from_str(&text).map_err(|e| bad("toml", e.to_string()))?;
-        let map_path = path
-            .parent()
-            .unwrap_or_else(|| Path::new("."))
-            .join(&view.map);
-        let map_data = MapData::load(&map_path).map_err(|e| bad("map", e.to_string()))?;
-        let map = SearchMap::from_map(&map_data);
-        let n = drones.unwrap_or(usize::from(view.briefing.drones));
-        if n == 0 || n > 64 {
-            return Err(bad("briefing.drones", format!("{n} must be in 1..=64")));
+        mission.briefing.validate(file, map_data, kb)?;
+        if mission.has_truth() {
+            tracing::debug!(file = %file, "the file's [truth] section is for the simulator; not read");
         }
-        let briefing = briefing(&view.briefing, &map, &view.map, n)
-            .map_err(|(f, m)| bad(&format!("briefing.{f}"), m))?;
+        let map = SearchMap::from_map(map_data);
+        let n = drones.unwrap_or(usize::from(mission.briefing.drones));
+        if n == 0 || n > MAX_DRONES {
+            return Err(bad(
+                "briefing.drones",
+                format!("{n} must be in 1..={MAX_DRONES}"),
+            ));
+        }
+        let briefing = mission.briefing.to_briefing(map_data, &mission.map, n);
         let ctx = MissionContext {
             briefing,
-            map: map_facts(&map_data),
+            map: map_facts(map_data),
             mission_area: None,
             zones: Vec::new(),
             operations: Default::default(),
@@ -106,7 +88,7 @@ impl MissionSetup {
         ctx.validate().map_err(|m| bad("briefing", m))?;
         let rings = rings(&ctx, &map, kb).map_err(|m| bad("briefing.profile", m))?;
         Ok(MissionSetup {
-            scenario: view.id,
+            scenario: mission.id,
             ctx,
             map,
             map_path,
@@ -131,43 +113,6 @@ impl MissionSetup {
             now,
         )
     }
-}
-
-fn briefing(
-    b: &BriefingSpec,
-    map: &SearchMap,
-    map_ref: &str,
-    drones: usize,
-) -> Result<MissionBriefing, (String, String)> {
-    for (f, p) in [("lkp", &b.lkp), ("home", &b.home)] {
-        if !p.is_valid() {
-            return Err((f.into(), "not a WGS84 position".into()));
-        }
-    }
-    let fence = GeoPolygon::new(b.geofence.clone());
-    fence.check().map_err(|m| ("geofence".to_string(), m))?;
-    let ground = |p: &LatLon| map.elevation_at(*p).unwrap_or(0.0);
-    let (home_alt, lkp_alt) = (ground(&b.home), ground(&b.lkp));
-    let drones = (1..=drones)
-        .map(|i| DroneId::new(format!("uav-{i}")))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| ("drones".to_string(), e.to_string()))?;
-    Ok(MissionBriefing {
-        mission: b.mission.clone(),
-        subject: Subject {
-            profile: b.profile.clone(),
-            age_years: b.age_years,
-            description: b.description.clone(),
-        },
-        lkp: GeoPoint::new(b.lkp.lat, b.lkp.lon, lkp_alt, lkp_alt - home_alt),
-        minutes_since_lkp: b.minutes_since_lkp,
-        weather: b.weather,
-        daylight: b.daylight,
-        map_ref: map_ref.to_owned(),
-        home: GeoPoint::new(b.home.lat, b.home.lon, home_alt, 0.0),
-        drones,
-        geofence: Some(fence),
-    })
 }
 
 fn rings(

@@ -92,39 +92,13 @@ pub struct ShellStats {
     pub ticks: u64,
 }
 
-/// Why a publication was refused.
-pub fn check(mission: &MissionId, topic: &str, payload: &[u8]) -> Result<Envelope, String> {
-    let t = topics::parse(topic).map_err(|e| e.to_string())?;
-    if &t.mission != mission {
-        return Err(format!("mission {} is not ours ({mission})", t.mission));
-    }
-    let NodeId::Drone(drone) = &t.node else {
-        return Err("a GCS topic (our own echo)".into());
-    };
-    let env = cairn_proto::decode(payload).map_err(|e| format!("undecodable payload: {e}"))?;
-    if env.sender != t.node {
-        return Err(format!(
-            "sender {} does not match the topic's drone {drone}",
-            env.sender
-        ));
-    }
-    let expected = match &env.message {
-        Message::Telemetry(_) => Channel::Telemetry,
-        Message::ClueReport(_) => Channel::Clues,
-        Message::TaskStatus(_) => Channel::TaskStatus,
-        Message::Presence(_) => Channel::Presence,
-        Message::ApprovalRequest(_) => Channel::ApprovalRequests,
-        Message::Alert(_) => Channel::Alerts,
-        other => return Err(format!("a drone does not send `{}` messages", other.kind())),
-    };
-    if t.channel != expected {
-        return Err(format!(
-            "`{}` message on the `{}` channel",
-            env.message.kind(),
-            t.channel
-        ));
-    }
-    Ok(env)
+/// The envelope in a drone's publication, or why it was refused ([`topics::accept`]).
+pub fn check(
+    mission: &MissionId,
+    topic: &str,
+    payload: &[u8],
+) -> Result<Envelope, topics::Refusal> {
+    topics::accept(mission, &NodeId::Gcs, topic, payload).map(|(_, env)| env)
 }
 
 fn qos_of(topic: &str) -> (QoS, bool) {
@@ -256,17 +230,14 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
                     }
                     Some(Incoming::Publish(topic, payload)) => {
                         bump(&|s| s.received += 1);
-                        if topics::parse(&topic).is_ok_and(|t| t.mission == mission && t.node == NodeId::Gcs) {
-                            bump(&|s| s.own_echoes += 1);
-                            continue;
-                        }
                         match check(&mission, &topic, &payload) {
                             Ok(env) => out = service.update(|mc, now| {
                                 mc.handle(env, now);
                                 std::iter::from_fn(|| mc.poll_outgoing()).collect()
                             }),
+                            Err(topics::Refusal::OwnEcho) => bump(&|s| s.own_echoes += 1),
                             Err(reason) => {
-                                tracing::warn!(topic, reason, "rejected MQTT message");
+                                tracing::warn!(topic, %reason, "rejected MQTT message");
                                 bump(&|s| {
                                     s.rejected += 1;
                                     s.recent_rejections.push_back(format!("{topic}: {reason}"));
@@ -342,13 +313,14 @@ mod tests {
         });
         let ok = topics::drone_topic(&m, &d, Channel::Presence);
         assert!(check(&m, &ok, &env("uav-1", presence.clone())).is_ok());
+        use topics::Refusal;
         let e = check(&m, &ok, b"{not json").unwrap_err();
-        assert!(e.contains("undecodable"), "{e}");
+        assert!(matches!(e, Refusal::Undecodable(_)), "{e}");
         let e = check(&m, &ok, &env("uav-2", presence.clone())).unwrap_err();
-        assert!(e.contains("does not match"), "{e}");
+        assert!(matches!(e, Refusal::SenderNotTopicDrone { .. }), "{e}");
         let wrong = topics::drone_topic(&m, &d, Channel::Clues);
         let e = check(&m, &wrong, &env("uav-1", presence.clone())).unwrap_err();
-        assert!(e.contains("channel"), "{e}");
+        assert!(e.to_string().contains("channel"), "{e}");
         let other = MissionId::new("other").unwrap();
         let e = check(
             &m,
@@ -356,9 +328,9 @@ mod tests {
             b"{}",
         )
         .unwrap_err();
-        assert!(e.contains("not ours"), "{e}");
+        assert!(e.to_string().contains("not ours"), "{e}");
         let e = check(&m, "cairn/v1/m/gcs/belief", b"{}").unwrap_err();
-        assert!(e.contains("GCS"), "{e}");
+        assert_eq!(e, Refusal::OwnEcho);
         assert!(check(&m, "garbage", b"").is_err());
     }
 

@@ -92,8 +92,9 @@ impl Wind {
     }
 }
 
-/// Standard normal sample (Box-Muller), so no extra distribution crate is needed.
-pub fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
+/// Standard normal sample (Box-Muller), so no extra distribution crate is needed. The one
+/// Gaussian sampler of the simulator (sensor noise, gusts, camera position error).
+pub fn gaussian(rng: &mut impl Rng) -> f64 {
     let u1: f64 = rng.random::<f64>().max(1e-12);
     let u2: f64 = rng.random::<f64>();
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()

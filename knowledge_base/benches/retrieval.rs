@@ -24,7 +24,10 @@ fn benches(c: &mut Criterion) {
         b.iter(|| black_box(bm25.search(black_box(QUERY), Stage::Tactics, &[], 5)))
     });
 
-    let hybrid = Retriever::new(&kb, RetrieverConfig::default());
+    let hybrid = Retriever::new(
+        &kb,
+        RetrieverConfig::default().with_paths_from(|k| std::env::var_os(k)),
+    );
     if hybrid.mode() == &RetrievalMode::Hybrid {
         c.bench_function("search_hybrid_k5", |b| {
             b.iter(|| black_box(hybrid.search(black_box(QUERY), Stage::Tactics, &[], 5)))

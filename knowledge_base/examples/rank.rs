@@ -8,7 +8,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .parse()?;
     let query = args.get(1..).map(|a| a.join(" ")).unwrap_or_default();
     let kb = cairn_kb::KnowledgeBase::embedded()?;
-    let r = cairn_kb::Retriever::new(&kb, cairn_kb::RetrieverConfig::default());
+    let r = cairn_kb::Retriever::new(
+        &kb,
+        cairn_kb::RetrieverConfig::default().with_paths_from(|k| std::env::var_os(k)),
+    );
     println!("mode: {:?}", r.mode());
     for h in r.search(&query, stage, &[], 12) {
         println!(

@@ -10,6 +10,7 @@
 //! | `clues/*.toml` | the clue library | [`ClueTemplate`] |
 //! | `scenarios/*.toml` | the paper's scenarios and their clue sets | [`Scenario`] |
 //! | `scenarios/maps/*.geojson` | search maps (the one map reader, [`map`]) | [`MapData`] |
+//! | `scenarios/missions/*.toml` | mission files and scenarios with hidden truth (the one reader, [`scenario_file`]) | [`MissionFile`], [`ScenarioFile`] |
 //! | `prompts/<stage>.txt` | prompt templates per pipeline stage | [`Prompts`] |
 //! | `network/` | the Bayesian network (owned by [`network`]) | |
 //!
@@ -21,7 +22,9 @@
 //! sentence vectors (int8 ONNX, run by ONNX Runtime through `ort`), fused by reciprocal rank
 //! fusion, among the entries that serve the stage and match the tag prefixes. The model folder
 //! is `$CAIRN_MODELS/minilm` and the runtime `$ORT_DYLIB_PATH` (both set by
-//! `.ci/setup.d/kb.sh`); without them it warns and ranks by BM25 alone ([`RetrievalMode`]).
+//! `.ci/setup.d/kb.sh`), which the binaries read and pass in
+//! ([`RetrieverConfig::with_paths_from`]; the library reads no environment); without them it
+//! warns and ranks by BM25 alone ([`RetrievalMode`]).
 //! [`Retriever::prepare`] embeds a query once for several stages.
 //!
 //! # Prompts
@@ -42,7 +45,8 @@
 //! # fn main() -> Result<(), cairn_kb::KbError> {
 //! let kb = KnowledgeBase::embedded()?;              // or KnowledgeBase::load("knowledge_base")?
 //! let girl = kb.profile("child_4_6").expect("profile");
-//! let retriever = Retriever::new(&kb, RetrieverConfig::default()); // BM25-only fallback, warns
+//! let config = RetrieverConfig::default().with_paths_from(|k| std::env::var_os(k));
+//! let retriever = Retriever::new(&kb, config); // without the model: BM25 only, warns
 //! for hit in retriever.search("red hat floating in the lake", Stage::Tactics, &["tactics/water"], 5) {
 //!     let entry = kb.entry(&hit.entry_id).expect("hit names an entry");
 //!     println!("{} ({:.3}): {} [{}]", entry.id, hit.score, entry.text, entry.source);
@@ -64,6 +68,7 @@ pub mod network;
 pub mod profile;
 pub mod prompts;
 pub mod retrieval;
+pub mod scenario_file;
 mod source;
 pub mod stage;
 
@@ -81,5 +86,10 @@ pub use profile::{
 };
 pub use prompts::{PromptVars, Prompts, Template};
 pub use retrieval::embed::{EmbedError, Embedder};
-pub use retrieval::{Hit, Query, RetrievalMode, Retriever, RetrieverConfig};
+pub use retrieval::{
+    Hit, MODELS_ENV, ORT_DYLIB_ENV, Query, RetrievalMode, Retriever, RetrieverConfig,
+};
+pub use scenario_file::{
+    BriefingSpec, ClueTruth, GroundTruth, MissionFile, ScenarioError, ScenarioFile, TrajectoryPoint,
+};
 pub use stage::Stage;

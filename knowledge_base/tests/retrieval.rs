@@ -20,6 +20,11 @@ fn require_external() -> bool {
 }
 
 /// The hybrid retriever, or `None` (after printing why) when the model is not installed.
+/// The default config with the model paths from the environment, as the binaries pass them.
+fn from_env() -> RetrieverConfig {
+    RetrieverConfig::default().with_paths_from(|k| std::env::var_os(k))
+}
+
 fn hybrid() -> Option<&'static Retriever> {
     static R: OnceLock<Option<Retriever>> = OnceLock::new();
     R.get_or_init(|| {
@@ -34,7 +39,7 @@ fn hybrid() -> Option<&'static Retriever> {
             );
             return None;
         }
-        let r = Retriever::new(kb(), RetrieverConfig::default());
+        let r = Retriever::new(kb(), from_env());
         assert_eq!(
             r.mode(),
             &RetrievalMode::Hybrid,
@@ -350,7 +355,7 @@ fn each_stage_retrieves_its_guidance() {
 #[test]
 fn retrievers_in_one_process_share_the_loaded_model() {
     let Some(first) = hybrid() else { return };
-    let second = Retriever::new(kb(), RetrieverConfig::default());
+    let second = Retriever::new(kb(), from_env());
     assert!(std::ptr::eq(
         first.embedder().unwrap(),
         second.embedder().unwrap()

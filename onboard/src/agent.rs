@@ -706,49 +706,11 @@ impl Agent {
 
     pub fn handle_mqtt(&mut self, topic: &str, payload: &[u8], now: MissionTime) {
         self.stats.mqtt_in += 1;
-        let t = match topics::parse(topic) {
-            Ok(t) => t,
+        let me = NodeId::Drone(self.cfg.drone.clone());
+        let env = match topics::accept(&self.cfg.mission, &me, topic, payload) {
+            Ok((_, env)) => env,
             Err(e) => return self.reject_mqtt(topic, e.to_string(), now),
         };
-        if t.mission != self.cfg.mission {
-            return self.reject_mqtt(
-                topic,
-                format!("mission {} is not ours ({})", t.mission, self.cfg.mission),
-                now,
-            );
-        }
-        let env = match cairn_proto::decode(payload) {
-            Ok(e) => e,
-            Err(e) => return self.reject_mqtt(topic, format!("undecodable payload: {e}"), now),
-        };
-        if env.sender != NodeId::Gcs {
-            return self.reject_mqtt(topic, format!("sender {} is not the GCS", env.sender), now);
-        }
-        let expected = match &env.message {
-            Message::TaskAssignment(_) => Channel::Tasks,
-            Message::MissionCommand(_) => Channel::Commands,
-            Message::OperatorDecision(_) => Channel::Decisions,
-            Message::Ack(_) => Channel::Acks,
-            Message::MissionBriefing(_) => Channel::Briefing,
-            other => {
-                return self.reject_mqtt(
-                    topic,
-                    format!("a drone does not accept `{}` messages", other.kind()),
-                    now,
-                );
-            }
-        };
-        if t.channel != expected {
-            return self.reject_mqtt(
-                topic,
-                format!(
-                    "`{}` message on the `{}` channel",
-                    env.message.kind(),
-                    t.channel
-                ),
-                now,
-            );
-        }
         if !self.dedup.first_time(env.id) {
             self.stats.mqtt_duplicates += 1;
             self.log(

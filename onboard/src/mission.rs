@@ -8,11 +8,12 @@
 use crate::config::FlightConfig;
 use crate::safety::{FailsafeAction, SafetyEnvelope};
 use crate::vehicle_state::{LandedState, VehicleState};
+use cairn_proto::sweep;
 use cairn_proto::{
-    DroneId, Enu, EnuFrame, GeoPoint, GeoPolygon, GpsFix, LatLon, MissionCommand, MissionTime,
-    SweepPattern, TaskAssignment, TaskId, TaskKind, TaskState, TaskStatus,
+    DroneId, Enu, EnuFrame, GeoPoint, GpsFix, LatLon, MissionCommand, MissionTime, TaskAssignment,
+    TaskId, TaskKind, TaskState, TaskStatus,
 };
-use geo::{Area, BoundingRect, Centroid, Contains, LineString, Polygon, coord};
+use geo::Area;
 use serde::Serialize;
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -343,7 +344,7 @@ impl Mission {
                     let is_hold = matches!(task.kind, TaskKind::Hold { .. });
                     let area_cap_m2 = match &task.kind {
                         TaskKind::AreaSweep { area, .. } => {
-                            Some(polygon_enu(env.frame(), area).unsigned_area())
+                            Some(sweep::polygon_enu(env.frame(), area).unsigned_area())
                         }
                         _ => None,
                     };
@@ -761,21 +762,6 @@ fn area_of(t: &ActiveTask, swath_m: f64) -> f64 {
     }
 }
 
-fn polygon_enu(frame: &EnuFrame, p: &GeoPolygon) -> Polygon<f64> {
-    Polygon::new(
-        LineString::new(
-            p.exterior
-                .iter()
-                .map(|ll| {
-                    let e = frame.latlon_to_enu(ll);
-                    coord! { x: e.e, y: e.n }
-                })
-                .collect(),
-        ),
-        vec![],
-    )
-}
-
 fn at(frame: &EnuFrame, e: f64, n: f64, alt_rel_m: f64) -> GeoPoint {
     let mut g = frame.to_geo(&Enu::new(e, n, alt_rel_m));
     g.alt_rel_m = alt_rel_m;
@@ -818,17 +804,7 @@ pub fn plan(
             ..
         } => {
             area.check().map_err(|e| format!("sweep area: {e}"))?;
-            let poly = polygon_enu(frame, area);
-            let pts = match pattern {
-                SweepPattern::Lawnmower {
-                    spacing_m,
-                    heading_deg,
-                } => lawnmower(&poly, *spacing_m, *heading_deg)?,
-                SweepPattern::ExpandingSquare { spacing_m } => expanding_square(&poly, *spacing_m)?,
-            };
-            if pts.is_empty() {
-                return Err("sweep pattern has no track inside the area".into());
-            }
+            let pts = sweep::track_enu(frame, area, pattern)?;
             Ok(pts
                 .into_iter()
                 .map(|(e, n)| at(frame, e, n, *altitude_rel_m))
@@ -919,112 +895,12 @@ fn offset_polyline(pts: &[(f64, f64)], off: f64) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// Parallel tracks `spacing` apart along bearing `heading_deg`, serpentine, clipped to the
-/// polygon and inset by half a spacing at the ends.
-fn lawnmower(
-    poly: &Polygon<f64>,
-    spacing: f64,
-    heading_deg: f64,
-) -> Result<Vec<(f64, f64)>, String> {
-    if !(spacing.is_finite() && spacing >= 1.0) {
-        return Err(format!("sweep spacing {spacing} m is below 1 m"));
-    }
-    // Rotate so the tracks run along +x: track direction (sin h, cos h) in ENU maps to x.
-    let h = heading_deg.to_radians();
-    let (ux, uy) = (h.sin(), h.cos());
-    let to_local = |x: f64, y: f64| (x * ux + y * uy, -x * uy + y * ux);
-    let to_world = |a: f64, b: f64| (a * ux - b * uy, a * uy + b * ux);
-    let ring: Vec<(f64, f64)> = poly
-        .exterior()
-        .coords()
-        .map(|c| to_local(c.x, c.y))
-        .collect();
-    let (ymin, ymax) = ring.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
-        (lo.min(p.1), hi.max(p.1))
-    });
-    let tracks = ((ymax - ymin) / spacing).floor() as usize + 1;
-    if tracks > 2000 {
-        return Err(format!(
-            "sweep would need {tracks} tracks; spacing too small for the area"
-        ));
-    }
-    let mut out = Vec::new();
-    for k in 0..tracks {
-        let y = ymin + spacing * (k as f64 + 0.5);
-        if y > ymax {
-            break;
-        }
-        let mut xs: Vec<f64> = ring
-            .windows(2)
-            .filter_map(|w| {
-                let (a, b) = (w[0], w[1]);
-                if (a.1 <= y) != (b.1 <= y) {
-                    Some(a.0 + (y - a.1) / (b.1 - a.1) * (b.0 - a.0))
-                } else {
-                    None
-                }
-            })
-            .collect();
-        xs.sort_by(f64::total_cmp);
-        let mut segs: Vec<(f64, f64)> = xs
-            .chunks_exact(2)
-            .filter_map(|c| {
-                let inset = (spacing / 2.0).min((c[1] - c[0]) / 2.0);
-                (c[1] - c[0] > 1.0).then_some((c[0] + inset, c[1] - inset))
-            })
-            .collect();
-        if k % 2 == 1 {
-            segs.reverse();
-            for s in segs.iter_mut() {
-                *s = (s.1, s.0);
-            }
-        }
-        for (x0, x1) in segs {
-            out.push(to_world(x0, y));
-            out.push(to_world(x1, y));
-        }
-    }
-    Ok(out)
-}
-
-/// A square spiral outward from the centroid (legs s, s, 2s, 2s, ...), keeping only the
-/// corners that lie inside the polygon.
-fn expanding_square(poly: &Polygon<f64>, spacing: f64) -> Result<Vec<(f64, f64)>, String> {
-    if !(spacing.is_finite() && spacing >= 1.0) {
-        return Err(format!("sweep spacing {spacing} m is below 1 m"));
-    }
-    let c = poly.centroid().ok_or("sweep area has no centroid")?;
-    let bb = poly.bounding_rect().ok_or("sweep area is empty")?;
-    let reach = (bb.width().max(bb.height())) * 0.75 + spacing;
-    let (mut x, mut y) = (c.x(), c.y());
-    let mut out = Vec::new();
-    if poly.contains(&geo::Point::new(x, y)) {
-        out.push((x, y));
-    }
-    let dirs = [(0.0, 1.0), (1.0, 0.0), (0.0, -1.0), (-1.0, 0.0)];
-    let mut leg = 0usize;
-    loop {
-        let len = spacing * ((leg / 2) + 1) as f64;
-        if len > 2.0 * reach || leg > 4000 {
-            break;
-        }
-        let (dx, dy) = dirs[leg % 4];
-        x += dx * len;
-        y += dy * len;
-        if poly.contains(&geo::Point::new(x, y)) {
-            out.push((x, y));
-        }
-        leg += 1;
-    }
-    Ok(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::safety::SafetyConfig;
     use crate::vehicle_state::{Flavour, FlightMode, TelemetryUpdate};
-    use cairn_proto::Strategy;
+    use cairn_proto::{GeoPolygon, Strategy, SweepPattern};
 
     const HOME: GeoPoint = GeoPoint::new(47.3977, 8.5456, 488.0, 0.0);
 
@@ -1295,10 +1171,13 @@ mod tests {
         let route = plan(&kind, &f, &HOME, &FlightConfig::default()).unwrap();
         // 200 m wide / 40 m = 5 tracks, 2 points each, all inside.
         assert_eq!(route.len(), 10);
-        let poly = polygon_enu(&f, &area);
+        let poly = sweep::polygon_enu(&f, &area);
         for w in &route {
             let e = f.latlon_to_enu(&w.latlon());
-            assert!(poly.contains(&geo::Point::new(e.e, e.n)), "{e:?}");
+            assert!(
+                geo::Contains::contains(&poly, &geo::Point::new(e.e, e.n)),
+                "{e:?}"
+            );
             assert_eq!(w.alt_rel_m, 40.0);
         }
         // Heading 0 = tracks run north-south: first track's ends differ in northing.

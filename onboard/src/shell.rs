@@ -21,7 +21,7 @@ use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
 
 /// Normalises a connection string to the `mavlink` crate's form (`tcp:` means `tcpout:`),
@@ -70,28 +70,8 @@ pub enum ShellError {
     Perception(String),
 }
 
-/// The mission clock: monotonic, scaled for a sped-up simulator.
-#[derive(Debug, Clone, Copy)]
-pub struct Clock {
-    start: Instant,
-    speedup: f64,
-}
-
-impl Clock {
-    pub fn new(speedup: f64) -> Self {
-        Self {
-            start: Instant::now(),
-            speedup,
-        }
-    }
-    pub fn now(&self) -> MissionTime {
-        MissionTime::from_secs_f64(self.start.elapsed().as_secs_f64() * self.speedup)
-    }
-    /// Real time until mission time `t`.
-    pub fn until(&self, t: MissionTime) -> Duration {
-        Duration::from_secs_f64(t.since(self.now()).as_secs_f64() / self.speedup)
-    }
-}
+/// The mission clock: monotonic, scaled for a sped-up simulator (the one in proto).
+pub use cairn_proto::MissionClock;
 
 /// Counts process starts in `dir/boot_count` (write, fsync, rename) and returns this start's
 /// number, 1 for the first. The agent's envelope `seq` starts at `boot << 32`, so it never
@@ -401,7 +381,7 @@ impl PerceptionLink {
 /// Starts the detector thread when `[perception]` is enabled; errors say what is missing.
 fn start_perception(
     cfg: &OnboardConfig,
-    clock: Clock,
+    clock: MissionClock,
     boot: u64,
 ) -> Result<Option<PerceptionLink>, ShellError> {
     if !cfg.perception.enabled {
@@ -452,7 +432,7 @@ pub fn spawn(
 ) -> Result<(AgentHandle, tokio::task::JoinHandle<Result<(), ShellError>>), ShellError> {
     cfg.validate()?;
     let address = mavlink_address(&cfg.autopilot.url).map_err(ShellError::Mavlink)?;
-    let clock = Clock::new(cfg.clock_speedup);
+    let clock = MissionClock::new(cfg.clock_speedup, MissionTime::ZERO);
     let detections = match &cfg.detections.sim_feed {
         Some(feed) => Some(bind_detections(feed)?),
         None => None,
@@ -490,7 +470,7 @@ async fn run_loop(
     mut agent: Agent,
     cfg: OnboardConfig,
     address: String,
-    clock: Clock,
+    clock: MissionClock,
     mut journal: Journal,
     flight_log: FlightLog,
     mut ctl_rx: mpsc::UnboundedReceiver<Control>,

@@ -4,6 +4,7 @@
 //! - [`time`]: the mission clock.
 //! - [`geometry`]: WGS84 positions, the local ENU frame, distance and bearing.
 //! - [`strategy`]: the five search strategies and distributions over them.
+//! - [`sweep`]: lawnmower and expanding-square tracks over an area (the one generator).
 //! - [`messages`]: what drones and the GCS say to each other.
 //! - [`envelope`]: the header every message travels in.
 //! - [`codec`]: JSON encoding with size limits and typed errors.
@@ -19,6 +20,7 @@ pub mod geometry;
 pub mod ids;
 pub mod messages;
 pub mod strategy;
+pub mod sweep;
 pub mod time;
 pub mod topics;
 pub mod validate;
@@ -29,4 +31,4 @@ pub use geometry::{Enu, EnuFrame, GeoPoint, GeoPolygon, LatLon};
 pub use ids::{ApprovalId, ClueId, DroneId, MessageId, MissionId, NodeId, TaskId};
 pub use messages::*;
 pub use strategy::{Level, Strategy, StrategyDistribution};
-pub use time::MissionTime;
+pub use time::{MissionClock, MissionTime};

@@ -131,6 +131,27 @@ pub struct ClueReport {
     pub frames: u32,
 }
 
+/// The detector class (and structured `kind` attribute) that marks a sighting of a person.
+pub const PERSON: &str = "person";
+
+/// The one rule for "is this a person?" on a label: the class [`PERSON`], in any case.
+/// Free text (descriptions, writing on objects) never makes a clue a person.
+pub fn is_person_label(label: &str) -> bool {
+    label.trim().eq_ignore_ascii_case(PERSON)
+}
+
+impl ClueReport {
+    /// Whether the detector reports a person: its label, or the structured `kind`
+    /// attribute, is [`PERSON`].
+    pub fn is_person(&self) -> bool {
+        is_person_label(&self.label)
+            || self
+                .attributes
+                .get("kind")
+                .is_some_and(|k| is_person_label(k))
+    }
+}
+
 /// How an area is swept.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "pattern", rename_all = "snake_case", deny_unknown_fields)]

@@ -62,14 +62,14 @@ pub fn drone_id() -> DroneId {
 /// embedded broker settings).
 pub use cairn_gcs::broker::broker_config;
 
-/// Starts an in-process broker on a thread (it runs until the test process exits).
+/// Starts the GCS's embedded broker on `127.0.0.1:port` (it runs until the test process
+/// exits) and returns once it answers MQTT CONNECT; panics if it never does.
 pub fn spawn_broker(port: u16) {
-    std::thread::spawn(move || {
-        let mut b = rumqttd::Broker::new(broker_config(port));
-        if let Err(e) = b.start() {
-            tracing::error!(error = %e, "broker stopped");
-        }
-    });
+    let listen = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+    assert!(
+        cairn_gcs::broker::spawn(listen, std::time::Duration::from_secs(20)),
+        "the embedded broker did not come up on {listen}"
+    );
 }
 
 /// A free TCP port on loopback (bind to 0, read, release).

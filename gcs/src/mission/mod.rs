@@ -1036,7 +1036,7 @@ impl MissionControl {
             },
             a.decision.rationale.join("; "),
         );
-        if kind != DecisionKind::Ignore && is_person(&a, &c.label) {
+        if kind != DecisionKind::Ignore && is_sighting(&a, &c) {
             // The drones go to the sighting when that is autonomous; the find itself, and
             // anything the guardrails held back, wait for the operator.
             let tasks = self.tasks_for(&a, &c);
@@ -1425,9 +1425,10 @@ fn secs(t: MissionTime) -> f64 {
     t.as_secs_f64()
 }
 
-/// Whether an accepted clue is a sighting of the person themself.
-fn is_person(a: &Assessment, label: &str) -> bool {
-    label == "person" && a.relevance.relevance == cairn_proto::Level::High
+/// Whether an accepted clue is a sighting of the person themself: a person
+/// ([`ClueReport::is_person`]) judged highly relevant.
+fn is_sighting(a: &Assessment, c: &ClueReport) -> bool {
+    c.is_person() && a.relevance.relevance == cairn_proto::Level::High
 }
 
 /// A circle as a 16-gon.

@@ -10,22 +10,24 @@
 //! report where that clue lies, as the drone that saw it would; the GCS core never sees it.
 //! [`ReplayDrones`] is sans-IO (time in, envelopes out); [`run_console`] is its shell.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use cairn_kb::KnowledgeBase;
+use cairn_kb::{KnowledgeBase, MapData, MissionFile, ScenarioFile};
+use cairn_proto::sweep;
 use cairn_proto::{
-    ClueReport, DroneId, Envelope, GeoPoint, GpsFix, LatLon, Message, MessageId, MissionBriefing,
-    MissionCommand, MissionTime, NodeId, SweepPattern, TaskAssignment, TaskKind, TaskState,
-    TaskStatus, Telemetry,
+    ClueReport, DroneId, Enu, EnuFrame, Envelope, GeoPoint, GeoPolygon, GpsFix, LatLon, Message,
+    MessageId, MissionBriefing, MissionCommand, MissionTime, NodeId, SweepPattern, TaskAssignment,
+    TaskKind, TaskState, TaskStatus, Telemetry,
 };
-use serde::Deserialize;
 
-use crate::context::{FeatureKind, MapFacts, MapFeature, MissionContext, Terrain};
+use crate::context::MissionContext;
 use crate::mission::{MissionConfig, MissionControl, UnattendedPolicy};
 use crate::planner::{PlannerConfig, RingDistances, SearchMap};
 use crate::service::{MissionClock, MissionService};
+use crate::setup::MissionSetup;
 
 use super::{MapLayers, OversightConfig, OversightError};
 
@@ -54,56 +56,8 @@ pub struct Scenario {
     pub clues: Vec<ClueReport>,
 }
 
-#[derive(Debug, Deserialize)]
-struct MissionFile {
-    kb_scenario: String,
-    briefing: BriefingSection,
-    #[serde(default)]
-    truth: Option<Truth>,
-}
-
-#[derive(Debug, Deserialize)]
-struct BriefingSection {
-    mission: String,
-    profile: String,
-    age_years: Option<u8>,
-    description: String,
-    lkp: LatLon,
-    minutes_since_lkp: f64,
-    daylight: cairn_proto::Daylight,
-    drones: u32,
-    home: LatLon,
-    geofence: Vec<LatLon>,
-    weather: cairn_proto::Weather,
-}
-
-#[derive(Debug, Deserialize)]
-struct Truth {
-    #[serde(default)]
-    person_clue: Option<String>,
-    #[serde(default)]
-    final_location: Option<LatLon>,
-    #[serde(default)]
-    clues: Vec<TruthClue>,
-}
-
-#[derive(Debug, Deserialize)]
-struct TruthClue {
-    clue: String,
-    lat: f64,
-    lon: f64,
-}
-
 fn err(m: impl std::fmt::Display) -> OversightError {
     OversightError::Config(format!("replay scenario: {m}"))
-}
-
-/// The lost-girl example briefing (gcs/examples/lost_girl), for its map facts.
-const LOST_GIRL_EXAMPLE: &str = include_str!("../../examples/lost_girl/briefing.json");
-
-fn paper_facts() -> Result<MapFacts, OversightError> {
-    let c: MissionContext = serde_json::from_str(LOST_GIRL_EXAMPLE).map_err(err)?;
-    Ok(c.map)
 }
 
 /// The scenarios the console can replay, by CLI name.
@@ -121,119 +75,34 @@ impl Scenario {
         }
     }
 
-    /// Builds the mission context from a mission file's `[briefing]` and the map's
-    /// features (lakes → water, waterways → streams, trails, roads, structures; the LKP is
-    /// the trailhead), and the clue reports of its knowledge-base scenario.
+    /// The mission as `cairn mission` sets it up ([`MissionSetup`]: the file's briefing, the
+    /// map's features and facts), and the clue reports of its knowledge-base scenario, each
+    /// placed where the scenario's `[truth]` puts that clue.
     pub fn from_mission(mission: &str, map_text: &'static str) -> Result<Scenario, OversightError> {
-        let f: MissionFile = toml::from_str(mission).map_err(err)?;
-        let map = SearchMap::parse("replay map", map_text).map_err(err)?;
-        let b = &f.briefing;
-        let z = map.elevation_at(b.lkp).unwrap_or(0.0);
-        let drones = (1..=b.drones)
-            .map(|i| DroneId::new(format!("uav-{i}")).map_err(err))
-            .collect::<Result<Vec<_>, _>>()?;
-        let briefing = MissionBriefing {
-            mission: cairn_proto::MissionId::new(b.mission.clone()).map_err(err)?,
-            subject: cairn_proto::Subject {
-                profile: b.profile.clone(),
-                age_years: b.age_years,
-                description: b.description.clone(),
-            },
-            lkp: GeoPoint::new(b.lkp.lat, b.lkp.lon, z, 0.0),
-            minutes_since_lkp: b.minutes_since_lkp,
-            weather: b.weather,
-            daylight: b.daylight,
-            map_ref: "rocky_lake.geojson".into(),
-            home: GeoPoint::new(b.home.lat, b.home.lon, z, 0.0),
-            drones,
-            geofence: Some(cairn_proto::GeoPolygon::new(b.geofence.clone())),
-        };
-        let mut features = Vec::new();
-        let line = |name: &str, kind, line: &Vec<LatLon>| MapFeature {
-            name: name.into(),
-            kind,
-            polygon: None,
-            line: line.clone(),
-        };
-        features.push(MapFeature {
-            name: "trailhead parking lot (LKP)".into(),
-            kind: FeatureKind::Trailhead,
-            polygon: None,
-            line: vec![b.lkp],
-        });
-        for (i, l) in map.lakes.iter().enumerate() {
-            features.push(MapFeature {
-                name: format!("lake {}", i + 1),
-                kind: FeatureKind::Water,
-                polygon: Some(l.clone()),
-                line: Vec::new(),
-            });
-        }
-        for (i, s) in map.streams.iter().enumerate() {
-            features.push(line(&format!("stream {}", i + 1), FeatureKind::Stream, s));
-        }
-        for (i, t) in map.trails.iter().enumerate() {
-            features.push(line(&format!("trail {}", i + 1), FeatureKind::Trail, t));
-        }
-        for (i, r) in map.roads.iter().enumerate() {
-            features.push(line(&format!("road {}", i + 1), FeatureKind::Road, r));
-        }
-        for s in &map.structures {
-            features.push(MapFeature {
-                name: s.name.clone().unwrap_or_else(|| s.category.clone()),
-                kind: FeatureKind::Structure,
-                polygon: None,
-                line: vec![s.location],
-            });
-        }
-        // Eq. 1's map evidence is the paper's Sec. 4.1 setting as the GCS example states it
-        // (mountainous, mixed cover, water nearby, some trails, no structures to shelter
-        // in); the features to plan over come from the map itself.
-        let facts = paper_facts()?;
-        let ctx = MissionContext {
-            briefing,
-            map: MapFacts {
-                terrain: facts.terrain.or(map.terrain.and_then(|t| match t {
-                    cairn_kb::Terrain::Flat => Some(Terrain::Flat),
-                    cairn_kb::Terrain::Mountainous => Some(Terrain::Mountainous),
-                    cairn_kb::Terrain::Any => None,
-                })),
-                vegetation: facts.vegetation,
-                water_nearby: facts.water_nearby,
-                trails: facts.trails,
-                structures: facts.structures,
-                features,
-            },
-            mission_area: None,
-            zones: Vec::new(),
-            operations: Default::default(),
-            subject_facts: Default::default(),
-        };
-        ctx.validate().map_err(err)?;
+        const FILE: &str = "lost_girl_bear_lake.toml";
         let kb = KnowledgeBase::embedded().map_err(err)?;
-        let profile = kb
-            .profile(&b.profile)
-            .ok_or_else(|| err(format!("no profile `{}`", b.profile)))?;
-        let rings = RingDistances::from_profile(
-            profile,
-            map.eco_region.unwrap_or(cairn_kb::EcoRegion::Any),
-            map.terrain.unwrap_or(cairn_kb::Terrain::Any),
-            b.age_years,
+        let scenario = ScenarioFile::parse(FILE, mission).map_err(err)?;
+        let map_data = MapData::parse(&scenario.map, map_text).map_err(err)?;
+        scenario.validate(FILE, &map_data, &kb).map_err(err)?;
+        let setup = MissionSetup::from_mission(
+            FILE,
+            MissionFile::parse(FILE, mission).map_err(err)?,
+            &map_data,
+            PathBuf::from(&scenario.map),
+            &kb,
+            None,
         )
-        .ok_or_else(|| err(format!("profile `{}` has no distance rings", b.profile)))?;
+        .map_err(err)?;
+        let ctx = setup.ctx;
+        let kb_scenario = scenario
+            .kb_scenario
+            .as_deref()
+            .ok_or_else(|| err("the mission names no knowledge-base scenario"))?;
         let s = kb
-            .scenario(&f.kb_scenario)
-            .ok_or_else(|| err(format!("no knowledge-base scenario `{}`", f.kb_scenario)))?;
-        let truth: HashMap<&str, LatLon> = f
-            .truth
-            .as_ref()
-            .map(|t| {
-                t.clues
-                    .iter()
-                    .map(|c| (c.clue.as_str(), LatLon::new(c.lat, c.lon)))
-                    .collect()
-            })
-            .unwrap_or_default();
+            .scenario(kb_scenario)
+            .ok_or_else(|| err(format!("no knowledge-base scenario `{kb_scenario}`")))?;
+        let truth = &scenario.truth;
+        let z = ctx.briefing.lkp.alt_amsl_m;
         let mut clues = Vec::new();
         for (n, c) in s.clues.iter().enumerate() {
             let t = kb
@@ -247,21 +116,22 @@ impl Scenario {
                 c.inspection_minutes,
                 n as u64 + 1,
             );
-            let person = f
-                .truth
-                .as_ref()
-                .filter(|t| t.person_clue.as_deref() == Some(c.clue.as_str()))
-                .and_then(|t| t.final_location);
-            if let Some(p) = truth.get(c.clue.as_str()).or(person.as_ref()) {
+            let placed = truth
+                .clues
+                .iter()
+                .find(|p| p.clue == c.clue)
+                .map(|p| p.latlon());
+            let person = (truth.person_clue == c.clue).then_some(truth.final_location);
+            if let Some(p) = placed.or(person) {
                 r.position = GeoPoint::new(p.lat, p.lon, z, 0.0);
             }
             clues.push(r);
         }
         Ok(Scenario {
             ctx,
-            map,
+            map: setup.map,
             map_text,
-            rings,
+            rings: setup.rings,
             clues,
         })
     }
@@ -359,87 +229,32 @@ pub struct ReplayDrones {
     now: MissionTime,
 }
 
-/// Equirectangular metres around a reference point (short distances only).
-fn to_xy(o: LatLon, p: LatLon) -> [f64; 2] {
-    let k = o.lat.to_radians().cos();
-    [
-        (p.lon - o.lon).to_radians() * 6_371_000.0 * k,
-        (p.lat - o.lat).to_radians() * 6_371_000.0,
-    ]
-}
-
-fn from_xy(o: LatLon, xy: [f64; 2]) -> LatLon {
-    let k = o.lat.to_radians().cos();
-    LatLon::new(
-        o.lat + (xy[1] / 6_371_000.0).to_degrees(),
-        o.lon + (xy[0] / (6_371_000.0 * k)).to_degrees(),
-    )
-}
-
-fn inside(poly: &[[f64; 2]], p: [f64; 2]) -> bool {
-    let mut c = false;
-    let n = poly.len();
-    for i in 0..n {
-        let (a, b) = (poly[i], poly[(i + n - 1) % n]);
-        if (a[1] > p[1]) != (b[1] > p[1])
-            && p[0] < (b[0] - a[0]) * (p[1] - a[1]) / (b[1] - a[1]) + a[0]
-        {
-            c = !c;
-        }
-    }
-    c
-}
-
-/// Boustrophedon tracks over a polygon, `spacing` apart, east-west lines.
-fn lawnmower(area: &[LatLon], spacing: f64) -> Vec<LatLon> {
-    let Some(&o) = area.first() else {
+/// The drone's sweep track over `area`, as the onboard mission would fly it
+/// ([`cairn_proto::sweep`]); the model's spacing when the task's is unusable, the outline
+/// when no track fits.
+fn sweep_path(area: &GeoPolygon, pattern: &SweepPattern, spacing: f64) -> Vec<LatLon> {
+    let Some(o) = area.exterior.first() else {
         return Vec::new();
     };
-    let poly: Vec<[f64; 2]> = area.iter().map(|p| to_xy(o, *p)).collect();
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for p in &poly {
-        x0 = x0.min(p[0]);
-        x1 = x1.max(p[0]);
-        y0 = y0.min(p[1]);
-        y1 = y1.max(p[1]);
-    }
-    let spacing = spacing.max(5.0);
-    let mut out = Vec::new();
-    let mut y = y0 + spacing / 2.0;
-    let mut east = true;
-    while y < y1 {
-        let mut row = Vec::new();
-        let mut x = x0;
-        while x <= x1 {
-            if inside(&poly, [x, y]) {
-                row.push([x, y]);
-            }
-            x += spacing;
-        }
-        if let (Some(a), Some(b)) = (row.first().copied(), row.last().copied()) {
-            let (a, b) = if east { (a, b) } else { (b, a) };
-            out.push(from_xy(o, a));
-            out.push(from_xy(o, b));
-            east = !east;
-        }
-        y += spacing;
-    }
-    if out.is_empty() {
-        out.extend_from_slice(area);
-    }
-    out
+    let frame = EnuFrame::new(GeoPoint::new(o.lat, o.lon, 0.0, 0.0));
+    let fallback = SweepPattern::Lawnmower {
+        spacing_m: spacing,
+        heading_deg: 90.0,
+    };
+    sweep::track_enu(&frame, area, pattern)
+        .or_else(|_| sweep::track_enu(&frame, area, &fallback))
+        .map(|pts| {
+            pts.into_iter()
+                .map(|(e, n)| frame.enu_to_latlon(&Enu { e, n, u: 0.0 }))
+                .collect()
+        })
+        .unwrap_or_else(|_| area.exterior.clone())
 }
 
 fn path_for(kind: &TaskKind, from: LatLon, home: LatLon, spacing: f64) -> Vec<LatLon> {
     match kind {
         TaskKind::WaypointPath { waypoints, .. } => waypoints.iter().map(|p| p.latlon()).collect(),
-        TaskKind::AreaSweep { area, pattern, .. } => {
-            let s = match pattern {
-                SweepPattern::Lawnmower { spacing_m, .. }
-                | SweepPattern::ExpandingSquare { spacing_m } => *spacing_m,
-            };
-            lawnmower(&area.exterior, if s > 0.0 { s } else { spacing })
-        }
+        TaskKind::AreaSweep { area, pattern, .. } => sweep_path(area, pattern, spacing),
         TaskKind::Orbit {
             center,
             radius_m,

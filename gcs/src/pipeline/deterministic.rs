@@ -287,7 +287,7 @@ impl Deterministic {
                 f.clue.c_cv
             ));
             Level::Low
-        } else if kind == "person" || label == "person" {
+        } else if f.is_person() {
             matches.push("a person: possibly the subject".into());
             Level::High
         } else if let Some(owner) = attrs
@@ -353,7 +353,7 @@ impl Deterministic {
             ));
             Level::Low
         };
-        if attrs.condition.as_deref() == Some("old") && level != Level::Low && kind != "person" {
+        if attrs.condition.as_deref() == Some("old") && level != Level::Low && !f.is_person() {
             mismatches
                 .push("weathered: probably there long before the subject went missing".into());
             level = down(level);
@@ -478,7 +478,7 @@ impl Deterministic {
                 }
             };
         let drones = f.ctx.briefing.drones.len().clamp(1, 255) as u8;
-        let person = f.clue.label == "person";
+        let person = f.is_person();
         if relevance != Level::High || person {
             // Verify first: a close-up look, then resume; no strategy change yet. A possible
             // sighting is watched from above while responders come.

@@ -34,6 +34,17 @@ pub struct StageFacts<'a> {
     pub plan: Option<&'a PlanOutput>,
 }
 
+impl StageFacts<'_> {
+    /// Whether the clue is a person: the detector says so, or stage 2 re-classified it as
+    /// one ([`cairn_proto::is_person_label`]).
+    pub fn is_person(&self) -> bool {
+        self.clue.is_person()
+            || self
+                .reclassified
+                .is_some_and(|r| cairn_proto::is_person_label(&r.label))
+    }
+}
+
 /// Distance from `p` to segment `a`-`b` in a plane, m.
 fn seg_dist(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
     let (dx, dy) = (b.0 - a.0, b.1 - a.1);

@@ -654,8 +654,7 @@ impl Pipeline {
         };
         let alpha = input.belief.alpha(&evidence);
         let inspect_only = plan.tasks.iter().all(|t| t.action == TaskAction::Inspect);
-        let is_person =
-            clue.label == "person" || clue.attributes.get("kind").is_some_and(|v| v == "person");
+        let is_person = clue.is_person();
         // A verify-first inspection defers the update to the close-up; a sighting does not.
         let updates_belief = relevance.relevance != Level::Low && (!inspect_only || is_person);
         let mut cited: Vec<String> = Vec::new();

@@ -253,10 +253,7 @@ impl CameraModel {
     }
 
     fn gauss(&mut self) -> f64 {
-        // Box-Muller.
-        let u1: f64 = self.rng.random::<f64>().max(1e-12);
-        let u2: f64 = self.rng.random();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        crate::vehicle::gaussian(&mut self.rng)
     }
 
     /// One frame: rolls detection for every object in view and adds false positives.

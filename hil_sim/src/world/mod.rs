@@ -4,7 +4,8 @@
 //!
 //! - [`map`]: the map format, `cairn_kb::map` (maps are knowledge-base data; the GCS planner
 //!   reads the same [`MapData`]).
-//! - [`scenario`]: a scenario TOML = map reference + briefing + hidden truth ([`ScenarioFile`]).
+//! - [`scenario`]: a scenario TOML = map reference + briefing + hidden truth ([`ScenarioFile`]),
+//!   `cairn_kb::scenario_file` (the GCS reads the same file's briefing).
 //! - [`model`]: [`World`], the map indexed for fast queries (elevation, canopy, water, nearest
 //!   trail) plus the objects placed in it.
 //! - [`camera`]: [`CameraModel`], which objects a drone's camera sees and with what confidence.
@@ -17,7 +18,8 @@ pub mod generator;
 pub use cairn_kb::map;
 pub mod model;
 pub mod render;
-pub mod scenario;
+/// The scenario format lives in the knowledge base too; re-exported here.
+pub use cairn_kb::scenario_file as scenario;
 
 pub use camera::{CameraModel, CameraPose, CameraSpec, Detection, DetectionSource, InView};
 pub use generator::{GeneratedMission, GeneratorConfig, MissionGenerator};

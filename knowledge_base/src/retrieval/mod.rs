@@ -6,6 +6,7 @@
 pub mod bm25;
 pub mod embed;
 
+use std::ffi::OsString;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -18,15 +19,21 @@ use crate::stage::Stage;
 use bm25::Bm25Index;
 use embed::{Embedder, cosine};
 
+/// Environment variable naming the models root (`<root>/minilm`), read by the binaries.
+pub const MODELS_ENV: &str = "CAIRN_MODELS";
+/// Environment variable naming the ONNX Runtime shared library, read by the binaries.
+pub const ORT_DYLIB_ENV: &str = "ORT_DYLIB_PATH";
+
 /// Retriever settings (TOML section `[retriever]` of whoever embeds it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RetrieverConfig {
     /// Use dense embeddings when the model loads (false: BM25 only, no warning).
     pub dense: bool,
-    /// Folder with `model.onnx` and `tokenizer.json`. Default: `$CAIRN_MODELS/minilm`.
+    /// Folder with `model.onnx` and `tokenizer.json`. The binaries default it to
+    /// `$CAIRN_MODELS/minilm` ([`RetrieverConfig::with_paths_from`]).
     pub model_dir: Option<PathBuf>,
-    /// ONNX Runtime shared library. Default: `$ORT_DYLIB_PATH`.
+    /// ONNX Runtime shared library. The binaries default it to `$ORT_DYLIB_PATH`.
     pub ort_dylib_path: Option<PathBuf>,
     /// ONNX Runtime intra-op threads, >= 1.
     pub threads: usize,
@@ -96,16 +103,17 @@ impl RetrieverConfig {
         Ok(())
     }
 
-    fn resolved_model_dir(&self) -> Option<PathBuf> {
-        self.model_dir
-            .clone()
-            .or_else(|| std::env::var_os("CAIRN_MODELS").map(|m| PathBuf::from(m).join("minilm")))
-    }
-
-    fn resolved_dylib(&self) -> Option<PathBuf> {
-        self.ort_dylib_path
-            .clone()
-            .or_else(|| std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from))
+    /// Fills the paths left unset from variables looked up with `var`: `model_dir` from
+    /// [`MODELS_ENV`] (`<root>/minilm`), `ort_dylib_path` from [`ORT_DYLIB_ENV`]. The library
+    /// reads no environment itself; a binary passes `|k| std::env::var_os(k)`.
+    pub fn with_paths_from(mut self, var: impl Fn(&str) -> Option<OsString>) -> Self {
+        if self.model_dir.is_none() {
+            self.model_dir = var(MODELS_ENV).map(|m| PathBuf::from(m).join("minilm"));
+        }
+        if self.ort_dylib_path.is_none() {
+            self.ort_dylib_path = var(ORT_DYLIB_ENV).map(PathBuf::from);
+        }
+        self
     }
 }
 
@@ -208,10 +216,12 @@ impl Retriever {
 
     fn load_dense(config: &RetrieverConfig, docs: &[String]) -> Result<DenseIndex, String> {
         let dir = config
-            .resolved_model_dir()
+            .model_dir
+            .clone()
             .ok_or("no model folder: set CAIRN_MODELS or `model_dir` (see .ci/setup.d/kb.sh)")?;
         let dylib = config
-            .resolved_dylib()
+            .ort_dylib_path
+            .clone()
             .ok_or_else(|| embed::EmbedError::NoRuntime.to_string())?;
         let embedder = Embedder::shared(&dir, &dylib, config.max_tokens, config.threads)
             .map_err(|e| e.to_string())?;

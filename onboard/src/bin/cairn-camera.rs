@@ -90,7 +90,7 @@ fn main() -> anyhow::Result<()> {
             s2.store(true, Ordering::Relaxed);
         }
     });
-    let clock = cairn_onboard::shell::Clock::new(cfg.clock_speedup);
+    let clock = cairn_proto::MissionClock::new(cfg.clock_speedup, cairn_proto::MissionTime::ZERO);
     let every = std::time::Duration::from_secs_f64(1.0 / p.source.frame_hz);
     let mut next = std::time::Instant::now();
     let mut n = 0;

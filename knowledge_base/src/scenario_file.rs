@@ -1,11 +1,13 @@
-//! A scenario file (TOML): the map it uses, the briefing the GCS gets (E0 of the paper's
-//! Eq. 1) and the hidden ground truth only the simulator sees (the person's trajectory and
-//! final location, the clues placed along and around it, by clue library id).
+//! The one reader of scenario and mission files (TOML), shared by the simulator and the GCS.
 //!
-//! Paths in `map` are relative to the scenario file. Clue ids refer to
+//! A scenario file names the map it uses, the briefing the GCS gets (E0 of the paper's
+//! Eq. 1) and the hidden ground truth only the simulator sees (the person's trajectory and
+//! final location, the clues placed along and around it, by clue library id). Its
+//! `[briefing]` and `map` alone are a mission file ([`MissionFile`]): what the GCS may read.
+//!
+//! Paths in `map` are relative to the file. Clue ids refer to
 //! `knowledge_base/clues/library.toml`; the profile to `knowledge_base/profiles/`.
 
-use cairn_kb::KnowledgeBase;
 use cairn_proto::{
     Daylight, DroneId, GeoPoint, GeoPolygon, LatLon, MissionBriefing, MissionId, Subject, Weather,
 };
@@ -14,7 +16,8 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use super::map::MapData;
+use crate::KnowledgeBase;
+use crate::map::MapData;
 
 /// A scenario that could not be read or is inconsistent; names the file, the entry and the
 /// field.
@@ -24,6 +27,15 @@ pub struct ScenarioError {
     /// Dotted path of the offending entry, e.g. `truth.clues[2].clue`.
     pub field: String,
     pub message: String,
+}
+
+/// A maker of errors for `file`: `bad(field, message)`.
+fn errors_in(file: &str) -> impl Fn(&str, String) -> ScenarioError + '_ {
+    move |field, message| ScenarioError {
+        file: file.to_owned(),
+        field: field.to_owned(),
+        message,
+    }
 }
 
 impl fmt::Display for ScenarioError {
@@ -54,6 +66,159 @@ pub struct BriefingSpec {
     pub home: LatLon,
     /// Geofence vertices (the flight area), at least 3.
     pub geofence: Vec<LatLon>,
+}
+
+/// Most drones one mission file may name (`uav-1` .. `uav-64`).
+pub const MAX_DRONES: usize = 64;
+
+impl BriefingSpec {
+    /// Checks the briefing against its map and the knowledge base: a known profile, valid
+    /// positions, a valid geofence holding the LKP and home, and the LKP on the map.
+    pub fn validate(
+        &self,
+        file: &str,
+        map: &MapData,
+        kb: &KnowledgeBase,
+    ) -> Result<(), ScenarioError> {
+        let bad = errors_in(file);
+        if kb.profile(&self.profile).is_none() {
+            return Err(bad(
+                "briefing.profile",
+                format!("no profile `{}` in the knowledge base", self.profile),
+            ));
+        }
+        if !(self.minutes_since_lkp.is_finite() && self.minutes_since_lkp >= 0.0) {
+            return Err(bad(
+                "briefing.minutes_since_lkp",
+                format!("{} must be >= 0", self.minutes_since_lkp),
+            ));
+        }
+        if self.drones == 0 || usize::from(self.drones) > MAX_DRONES {
+            return Err(bad(
+                "briefing.drones",
+                format!("{} must be in 1..={MAX_DRONES}", self.drones),
+            ));
+        }
+        let fence = GeoPolygon::new(self.geofence.clone());
+        fence.check().map_err(|m| bad("briefing.geofence", m))?;
+        let fence_geo = fence.to_geo();
+        for (field, p) in [("briefing.lkp", &self.lkp), ("briefing.home", &self.home)] {
+            if !p.is_valid() {
+                return Err(bad(field, "not a WGS84 position".into()));
+            }
+            if !fence_geo.contains(&p.to_geo()) {
+                return Err(bad(field, "outside the geofence".into()));
+            }
+        }
+        let (s, w, n, e) = map.bounds();
+        if !((s..=n).contains(&self.lkp.lat) && (w..=e).contains(&self.lkp.lon)) {
+            return Err(bad("briefing.lkp", "outside the map".into()));
+        }
+        Ok(())
+    }
+
+    /// Drone ids `uav-1` .. `uav-N`.
+    pub fn drone_ids(&self, n: usize) -> Vec<DroneId> {
+        (1..=n)
+            .filter_map(|i| DroneId::new(format!("uav-{i}")).ok())
+            .collect()
+    }
+
+    /// The wire briefing (the one briefing builder): altitudes from the map's terrain, `n`
+    /// drones, `map_ref` as the map's name on the wire.
+    pub fn to_briefing(&self, map: &MapData, map_ref: &str, n: usize) -> MissionBriefing {
+        let ground = |p: &LatLon| {
+            map.elevation
+                .as_ref()
+                .and_then(|g| g.elevation_at(*p))
+                .unwrap_or(0.0)
+        };
+        let home_alt = ground(&self.home);
+        let lkp_alt = ground(&self.lkp);
+        MissionBriefing {
+            mission: self.mission.clone(),
+            subject: Subject {
+                profile: self.profile.clone(),
+                age_years: self.age_years,
+                description: self.description.clone(),
+            },
+            lkp: GeoPoint::new(self.lkp.lat, self.lkp.lon, lkp_alt, lkp_alt - home_alt),
+            minutes_since_lkp: self.minutes_since_lkp,
+            weather: self.weather,
+            daylight: self.daylight,
+            map_ref: map_ref.to_owned(),
+            home: GeoPoint::new(self.home.lat, self.home.lon, home_alt, 0.0),
+            drones: self.drone_ids(n),
+            geofence: Some(GeoPolygon::new(self.geofence.clone())),
+        }
+    }
+}
+
+/// The part of a scenario file the GCS may read: its id, map and `[briefing]`. Any other
+/// top-level section (the hidden `[truth]`) is skipped unread; [`MissionFile::has_truth`]
+/// says whether there was one.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct MissionFile {
+    pub id: String,
+    /// Map file, relative to the mission file.
+    pub map: String,
+    pub briefing: BriefingSpec,
+    #[serde(skip)]
+    has_truth: bool,
+}
+
+impl MissionFile {
+    /// Parses a mission file (or a scenario file's mission part).
+    pub fn parse(file: &str, text: &str) -> Result<MissionFile, ScenarioError> {
+        let bad = errors_in(file);
+        let table: toml::Table = toml::from_str(text).map_err(|e| bad("toml", e.to_string()))?;
+        let has_truth = table.contains_key("truth");
+        let mut m: MissionFile = table
+            .try_into()
+            .map_err(|e: toml::de::Error| bad("toml", e.to_string()))?;
+        m.has_truth = has_truth;
+        Ok(m)
+    }
+
+    /// Reads a mission file and its map and validates the briefing against both and the
+    /// knowledge base.
+    pub fn load(
+        path: impl AsRef<Path>,
+        kb: &KnowledgeBase,
+    ) -> Result<(MissionFile, MapData), ScenarioError> {
+        let path = path.as_ref();
+        let file = path.display().to_string();
+        let text = read(&file, path)?;
+        let m = MissionFile::parse(&file, &text)?;
+        let map = load_map(&file, &map_path(path, &m.map))?;
+        m.briefing.validate(&file, &map, kb)?;
+        Ok((m, map))
+    }
+
+    /// Whether the file also held a `[truth]` section (which was not read).
+    pub fn has_truth(&self) -> bool {
+        self.has_truth
+    }
+
+    /// The map's path, resolved against the mission file's folder.
+    pub fn map_path(&self, mission_path: &Path) -> PathBuf {
+        map_path(mission_path, &self.map)
+    }
+}
+
+fn read(file: &str, path: &Path) -> Result<String, ScenarioError> {
+    std::fs::read_to_string(path).map_err(|e| errors_in(file)("file", e.to_string()))
+}
+
+fn load_map(file: &str, map_path: &Path) -> Result<MapData, ScenarioError> {
+    MapData::load(map_path).map_err(|e| errors_in(file)("map", e.to_string()))
+}
+
+fn map_path(file_path: &Path, map: &str) -> PathBuf {
+    file_path
+        .parent()
+        .unwrap_or_else(|| Path::new("."))
+        .join(map)
 }
 
 /// One point of the person's path.
@@ -144,37 +309,21 @@ impl ScenarioFile {
     ) -> Result<(ScenarioFile, MapData), ScenarioError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
-            file: file.clone(),
-            field: "file".into(),
-            message: e.to_string(),
-        })?;
+        let text = read(&file, path)?;
         let scenario = ScenarioFile::parse(&file, &text)?;
-        let map_path = scenario.map_path(path);
-        let map = MapData::load(&map_path).map_err(|e| ScenarioError {
-            file: file.clone(),
-            field: "map".into(),
-            message: e.to_string(),
-        })?;
+        let map = load_map(&file, &scenario.map_path(path))?;
         scenario.validate(&file, &map, kb)?;
         Ok((scenario, map))
     }
 
     /// Parses the TOML (structure only; [`ScenarioFile::validate`] checks consistency).
     pub fn parse(file: &str, text: &str) -> Result<ScenarioFile, ScenarioError> {
-        toml::from_str(text).map_err(|e| ScenarioError {
-            file: file.to_owned(),
-            field: "toml".into(),
-            message: e.to_string(),
-        })
+        toml::from_str(text).map_err(|e| errors_in(file)("toml", e.to_string()))
     }
 
     /// The map's path, resolved against the scenario file's folder.
     pub fn map_path(&self, scenario_path: &Path) -> PathBuf {
-        scenario_path
-            .parent()
-            .unwrap_or_else(|| Path::new("."))
-            .join(&self.map)
+        map_path(scenario_path, &self.map)
     }
 
     /// Checks the scenario against its map and the knowledge base.
@@ -184,18 +333,7 @@ impl ScenarioFile {
         map: &MapData,
         kb: &KnowledgeBase,
     ) -> Result<(), ScenarioError> {
-        let bad = |field: &str, message: String| ScenarioError {
-            file: file.to_owned(),
-            field: field.to_owned(),
-            message,
-        };
-        let b = &self.briefing;
-        if kb.profile(&b.profile).is_none() {
-            return Err(bad(
-                "briefing.profile",
-                format!("no profile `{}` in the knowledge base", b.profile),
-            ));
-        }
+        let bad = errors_in(file);
         if let Some(s) = &self.kb_scenario
             && kb.scenario(s).is_none()
         {
@@ -204,32 +342,12 @@ impl ScenarioFile {
                 format!("no scenario `{s}` in knowledge_base/scenarios/"),
             ));
         }
-        if !(b.minutes_since_lkp.is_finite() && b.minutes_since_lkp >= 0.0) {
-            return Err(bad(
-                "briefing.minutes_since_lkp",
-                format!("{} must be >= 0", b.minutes_since_lkp),
-            ));
-        }
-        if b.drones == 0 {
-            return Err(bad("briefing.drones", "at least one drone".into()));
-        }
-        let fence = GeoPolygon::new(b.geofence.clone());
-        fence.check().map_err(|m| bad("briefing.geofence", m))?;
-        let fence_geo = fence.to_geo();
+        self.briefing.validate(file, map, kb)?;
+        let b = &self.briefing;
+        let fence_geo = GeoPolygon::new(b.geofence.clone()).to_geo();
         let inside = |p: &LatLon| fence_geo.contains(&p.to_geo());
-        for (field, p) in [("briefing.lkp", &b.lkp), ("briefing.home", &b.home)] {
-            if !p.is_valid() {
-                return Err(bad(field, "not a WGS84 position".into()));
-            }
-            if !inside(p) {
-                return Err(bad(field, "outside the geofence".into()));
-            }
-        }
         let (s, w, n, e) = map.bounds();
         let on_map = |p: &LatLon| (s..=n).contains(&p.lat) && (w..=e).contains(&p.lon);
-        if !on_map(&b.lkp) {
-            return Err(bad("briefing.lkp", "outside the map".into()));
-        }
         let t = &self.truth;
         if kb.clue(&t.person_clue).is_none() {
             return Err(bad(
@@ -317,37 +435,52 @@ impl ScenarioFile {
 
     /// The drones' ids, `uav-1` .. `uav-N`.
     pub fn drone_ids(&self) -> Vec<DroneId> {
-        (1..=self.briefing.drones)
-            .filter_map(|i| DroneId::new(format!("uav-{i}")).ok())
-            .collect()
+        self.briefing.drone_ids(usize::from(self.briefing.drones))
     }
 
     /// The wire briefing (`cairn_proto::MissionBriefing`); altitudes from the map's terrain.
     pub fn briefing(&self, map: &MapData) -> MissionBriefing {
-        let b = &self.briefing;
-        let ground = |p: &LatLon| {
-            map.elevation
-                .as_ref()
-                .and_then(|g| g.elevation_at(*p))
-                .unwrap_or(0.0)
-        };
-        let home_alt = ground(&b.home);
-        let lkp_alt = ground(&b.lkp);
-        MissionBriefing {
-            mission: b.mission.clone(),
-            subject: Subject {
-                profile: b.profile.clone(),
-                age_years: b.age_years,
-                description: b.description.clone(),
-            },
-            lkp: GeoPoint::new(b.lkp.lat, b.lkp.lon, lkp_alt, lkp_alt - home_alt),
-            minutes_since_lkp: b.minutes_since_lkp,
-            weather: b.weather,
-            daylight: b.daylight,
-            map_ref: map.file.clone(),
-            home: GeoPoint::new(b.home.lat, b.home.lon, home_alt, 0.0),
-            drones: self.drone_ids(),
-            geofence: Some(GeoPolygon::new(b.geofence.clone())),
-        }
+        self.briefing
+            .to_briefing(map, &map.file, usize::from(self.briefing.drones))
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    const DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/missions");
+
+    #[test]
+    fn a_scenarios_briefing_is_a_mission_file_and_its_truth_is_not_read() {
+        let kb = KnowledgeBase::embedded().unwrap();
+        let path = Path::new(DIR).join("lost_girl_bear_lake.toml");
+        let (m, map) = MissionFile::load(&path, &kb).unwrap();
+        assert!(m.has_truth());
+        let (s, _) = ScenarioFile::load(&path, &kb).unwrap();
+        assert_eq!(m.briefing, s.briefing);
+        // The one briefing builder: both readers give the same wire briefing.
+        assert_eq!(
+            m.briefing
+                .to_briefing(&map, &map.file, usize::from(m.briefing.drones)),
+            s.briefing(&map)
+        );
+    }
+
+    #[test]
+    fn a_briefing_with_the_lkp_outside_the_geofence_is_refused_naming_the_field() {
+        let kb = KnowledgeBase::embedded().unwrap();
+        let path = Path::new(DIR).join("lost_girl_bear_lake.toml");
+        let (mut m, map) = MissionFile::load(&path, &kb).unwrap();
+        m.briefing.lkp = m.briefing.lkp.destination(0.0, 50_000.0);
+        let e = m.briefing.validate("x.toml", &map, &kb).unwrap_err();
+        assert_eq!(
+            (e.file.as_str(), e.field.as_str()),
+            ("x.toml", "briefing.lkp")
+        );
+        m.briefing.profile = "astronaut".into();
+        let e = m.briefing.validate("x.toml", &map, &kb).unwrap_err();
+        assert_eq!(e.field, "briefing.profile");
     }
 }
