@@ -4,7 +4,14 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-const DATA_DIRS: [&str; 5] = ["profiles", "guidance", "clues", "scenarios", "prompts"];
+const DATA_DIRS: [&str; 6] = [
+    "profiles",
+    "guidance",
+    "clues",
+    "scenarios",
+    "prompts",
+    "taxonomy",
+];
 
 fn main() {
     let root = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| ".".into());

@@ -8,6 +8,7 @@
 //! | [`reasoner`] | Sec. 3 | backends behind one trait: deterministic, OpenAI-compatible HTTP |
 //! | [`advocates`] | Sec. 4.1.3, stage 6 | safety (MIL-STD-882E), ethics, regulatory (Part 107) |
 //! | [`guardrails`] | Sec. 4.1, stage 7 | belief entropy (Table 2), cost-benefit, the [`guardrails::Decision`] |
+//! | [`eval`] | Sec. 3-4 | `cairn-gcs eval`: a reasoner scored on `knowledge_base/eval/` |
 //! | [`scenario`] | Sec. 4.1 | clue reports for the knowledge base's scenarios (tests, examples, replays) |
 //! | [`service`] | — | the running mission shared by the MQTT shell and the oversight HTTP API |
 //! | [`oversight`] | Sec. 4.1 (human on the loop) | the HTTP API, sign-in, audit log and operator console |
@@ -23,6 +24,7 @@ pub mod advocates;
 pub mod belief;
 pub mod broker;
 pub mod context;
+pub mod eval;
 pub mod guardrails;
 pub mod mission;
 pub mod oversight;

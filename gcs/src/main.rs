@@ -7,6 +7,8 @@
 //!   stage-1 clue report for a knowledge-base clue placed on the mission map.
 //! - `cairn-gcs console --scenario lost-girl --policy wait --replay` serves the operator
 //!   console over a replayed scenario (`[oversight]` in `--config`).
+//! - `cairn-gcs eval [DIR] [--reasoner ...] [--out FILE] [--min-agreement PCT]` scores a
+//!   reasoner on the evaluation set (`knowledge_base/eval/`) and prints the report.
 //! - `cairn-gcs hash-password` reads a password on stdin and prints its argon2 hash.
 
 use std::path::{Path, PathBuf};
@@ -77,6 +79,22 @@ enum Cmd {
     },
     /// Print the default configuration as TOML (a starting point for `--config`).
     DefaultConfig,
+    /// Score a reasoner on the evaluation set: agreement per profile, confusion tables and
+    /// every disagreement (markdown on stdout).
+    Eval {
+        /// Folder of `<profile>.toml` case files.
+        #[arg(default_value = "knowledge_base/eval")]
+        dir: PathBuf,
+        /// `deterministic`, `openai:URL`, `local:PATH` or `local`, as for `assess`.
+        #[arg(long, default_value = "deterministic")]
+        reasoner: String,
+        /// Also write the report to this file.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Exit 1 when agreement is below this percentage.
+        #[arg(long)]
+        min_agreement: Option<f64>,
+    },
     /// Serve the operator console over a replayed knowledge-base scenario.
     Console {
         /// Scenario to run: `lost-girl`.
@@ -252,6 +270,37 @@ fn main() -> Result<()> {
                     "state": belief,
                 });
                 println!("{}", serde_json::to_string_pretty(&out)?);
+            }
+        }
+        Cmd::Eval {
+            dir,
+            reasoner,
+            out,
+            min_agreement,
+        } => {
+            let cases = cairn_gcs::eval::load_cases(&dir)?;
+            let model = BeliefModel::embedded(cfg.belief.clone())?;
+            let kb = load_kb(cli.kb.as_deref())?;
+            let pipeline = Pipeline::new(kb, backend(&reasoner, &cfg)?, cfg.pipeline.clone())?;
+            let t0 = std::time::Instant::now();
+            let results =
+                cairn_gcs::eval::run(&pipeline, &model, &cases).map_err(anyhow::Error::msg)?;
+            let mut text = cairn_gcs::eval::report(&results, &reasoner);
+            text.push_str(&format!(
+                "\n{} cases in {:.1} s ({}).\n",
+                results.len(),
+                t0.elapsed().as_secs_f64(),
+                dir.display()
+            ));
+            print!("{text}");
+            if let Some(p) = out {
+                std::fs::write(&p, &text).with_context(|| format!("writing {}", p.display()))?;
+            }
+            let got = cairn_gcs::eval::agreement(&results);
+            if let Some(min) = min_agreement
+                && got < min
+            {
+                bail!("agreement {got:.1} % is below --min-agreement {min} %");
             }
         }
         Cmd::Assess {

@@ -58,6 +58,16 @@ pub fn place(ctx: &MissionContext, location: LocationType) -> LatLon {
     })
 }
 
+/// The image box of clue reports made up without a camera (scenarios, evaluation cases).
+pub const STAND_IN_BBOX: BoundingBox = BoundingBox {
+    x: 300.0,
+    y: 200.0,
+    width: 60.0,
+    height: 40.0,
+    image_width: 1280,
+    image_height: 720,
+};
+
 /// Stage 1's report of `template` found at `location` with detector confidence `c_cv`.
 /// The location type and the onboard planner's detour estimate travel as attributes.
 pub fn clue_report(
@@ -88,14 +98,7 @@ pub fn clue_report(
         drone,
         detected_at: MissionTime::from_millis(60_000 * n),
         label: template.label.clone(),
-        bbox: BoundingBox {
-            x: 300.0,
-            y: 200.0,
-            width: 60.0,
-            height: 40.0,
-            image_width: 1280,
-            image_height: 720,
-        },
+        bbox: STAND_IN_BBOX,
         c_cv,
         position: GeoPoint::new(at.lat, at.lon, ctx.briefing.lkp.alt_amsl_m, 0.0),
         error_radius_m: 5.0,

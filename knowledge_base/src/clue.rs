@@ -141,8 +141,10 @@ impl ClueTemplate {
         if let Some(c) = self.colours.first() {
             v.push(("colour".to_owned(), c.as_str().to_owned()));
         }
-        for c in self.colours.iter().skip(1) {
-            v.push(("secondary_colour".to_owned(), c.as_str().to_owned()));
+        // One key for the rest: the attributes travel as a map.
+        let rest: Vec<&str> = self.colours.iter().skip(1).map(|c| c.as_str()).collect();
+        if !rest.is_empty() {
+            v.push(("secondary_colour".to_owned(), rest.join(", ")));
         }
         v.push(("size".to_owned(), enum_word(&self.size)));
         if let Some(a) = self.owner_age {

@@ -9,10 +9,18 @@ use crate::guidance::GuidanceEntry;
 use crate::profile::Profile;
 use crate::prompts::Prompts;
 use crate::source::{Located, SourceFile, parse_entries};
+use crate::taxonomy::{ColourFamily, ItemCategory, LocationWords, Taxonomy};
 
 /// The data folders the loader reads, relative to the knowledge-base root. (`network/`
 /// belongs to the Bayesian network loader in [`crate::network`].)
-pub const DATA_DIRS: [&str; 5] = ["profiles", "guidance", "clues", "scenarios", "prompts"];
+pub const DATA_DIRS: [&str; 6] = [
+    "profiles",
+    "guidance",
+    "clues",
+    "scenarios",
+    "prompts",
+    "taxonomy",
+];
 
 /// Profiles, guidance, clue library, scenarios and prompts, validated.
 #[derive(Debug, Clone)]
@@ -22,6 +30,7 @@ pub struct KnowledgeBase {
     clues: Vec<ClueTemplate>,
     scenarios: Vec<Scenario>,
     prompts: Prompts,
+    taxonomy: Taxonomy,
     entry_files: HashMap<String, String>,
 }
 
@@ -84,6 +93,9 @@ impl KnowledgeBase {
         let mut clues: Vec<Located<ClueTemplate>> = Vec::new();
         let mut scenarios: Vec<Located<Scenario>> = Vec::new();
         let mut prompts = Prompts::default();
+        let mut categories: Vec<Located<ItemCategory>> = Vec::new();
+        let mut colours: Vec<Located<ColourFamily>> = Vec::new();
+        let mut locations: Vec<Located<LocationWords>> = Vec::new();
         for f in &files {
             let (dir, name) = f.path.split_once('/').unwrap_or(("", f.path.as_str()));
             match dir {
@@ -95,6 +107,20 @@ impl KnowledgeBase {
                     let stem = name.strip_suffix(".txt").unwrap_or(name);
                     prompts.insert(&f.path, stem, &f.text)?;
                 }
+                "taxonomy" => match name {
+                    "items.toml" => categories.extend(parse_entries(&f.path, &f.text, "category")?),
+                    "colours.toml" => colours.extend(parse_entries(&f.path, &f.text, "family")?),
+                    "locations.toml" => {
+                        locations.extend(parse_entries(&f.path, &f.text, "location")?)
+                    }
+                    _ => {
+                        return Err(KbError::Missing {
+                            file: f.path.clone(),
+                            message: "taxonomy/ holds items.toml, colours.toml and locations.toml"
+                                .into(),
+                        });
+                    }
+                },
                 _ => {
                     return Err(KbError::Missing {
                         file: f.path.clone(),
@@ -130,6 +156,15 @@ impl KnowledgeBase {
             )?;
         }
         prompts.validate()?;
+        unique(
+            "category",
+            categories.iter().map(|c| (&c.value.id, &c.file)),
+        )?;
+        unique(
+            "colour family",
+            colours.iter().map(|c| (&c.value.id, &c.file)),
+        )?;
+        let taxonomy = Taxonomy::from_located(categories, colours, locations)?;
 
         Ok(KnowledgeBase {
             profiles: profiles.into_iter().map(|l| l.value).collect(),
@@ -137,6 +172,7 @@ impl KnowledgeBase {
             clues: clues.into_iter().map(|l| l.value).collect(),
             scenarios: scenarios.into_iter().map(|l| l.value).collect(),
             prompts,
+            taxonomy,
             entry_files,
         })
     }
@@ -182,6 +218,11 @@ impl KnowledgeBase {
 
     pub fn prompts(&self) -> &Prompts {
         &self.prompts
+    }
+
+    /// Item categories, colour families and location words (`taxonomy/`).
+    pub fn taxonomy(&self) -> &Taxonomy {
+        &self.taxonomy
     }
 }
 

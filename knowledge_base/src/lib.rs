@@ -12,6 +12,7 @@
 //! | `scenarios/maps/*.geojson` | search maps (the one map reader, [`map`]) | [`MapData`] |
 //! | `scenarios/missions/*.toml` | mission files and scenarios with hidden truth (the one reader, [`scenario_file`]) | [`MissionFile`], [`ScenarioFile`] |
 //! | `prompts/<stage>.txt` | prompt templates per pipeline stage | [`Prompts`] |
+//! | `taxonomy/*.toml` | item categories, colour families, location words | [`Taxonomy`] |
 //! | `network/` | the Bayesian network (owned by [`network`]) | |
 //!
 //! Every load error names the file, the entry and the field ([`KbError`]).
@@ -71,6 +72,7 @@ pub mod retrieval;
 pub mod scenario_file;
 mod source;
 pub mod stage;
+pub mod taxonomy;
 
 pub use clue::{
     ClueKind, ClueTemplate, Colour, Condition, ExpectedAction, LocationType, Material, Scenario,
@@ -93,3 +95,4 @@ pub use scenario_file::{
     BriefingSpec, ClueTruth, GroundTruth, MissionFile, ScenarioError, ScenarioFile, TrajectoryPoint,
 };
 pub use stage::Stage;
+pub use taxonomy::{EvidenceKind, ItemCategory, Taxonomy};

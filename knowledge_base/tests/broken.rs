@@ -7,7 +7,7 @@ use std::path::Path;
 
 use cairn_kb::{KbError, KnowledgeBase};
 
-const DIRS: [&str; 5] = ["profiles", "guidance", "clues", "scenarios", "prompts"];
+use cairn_kb::kb::DATA_DIRS as DIRS;
 
 /// A copy of the shipped knowledge base in a temporary folder.
 fn copy_kb() -> tempfile::TempDir {
@@ -225,4 +225,35 @@ fn stage_prompt_must_be_present_and_warn_about_untrusted_data() {
         msg.contains("prompts/tactics.txt") && msg.contains("line 2"),
         "{msg}"
     );
+}
+
+#[test]
+fn a_taxonomy_category_with_an_unknown_parent_or_generic_word_is_named() {
+    let kb = copy_kb();
+    let items = std::fs::read_to_string(kb.path().join("taxonomy/items.toml")).unwrap();
+    write(
+        &kb,
+        "taxonomy/items.toml",
+        &format!(
+            "{items}\n[[category]]\nid = \"snowshoes\"\nparent = \"footgear\"\nkind = \"belonging\"\nwords = [\"snowshoe\"]\nsource = \"test\"\n"
+        ),
+    );
+    let (e, msg) = load_err(&kb);
+    assert!(matches!(e, KbError::Invalid { .. }), "{e:?}");
+    assert!(
+        msg.contains("taxonomy/items.toml") && msg.contains("snowshoes") && msg.contains("parent"),
+        "{msg}"
+    );
+    write(
+        &kb,
+        "taxonomy/items.toml",
+        &format!(
+            "{items}\n[[category]]\nid = \"snowshoes\"\nkind = \"belonging\"\ndistinct = true\ngeneric = [\"gear\"]\nwords = [\"snowshoe\"]\nsource = \"test\"\n"
+        ),
+    );
+    let (_, msg) = load_err(&kb);
+    assert!(msg.contains("generic") && msg.contains("`gear`"), "{msg}");
+    write(&kb, "taxonomy/extra.toml", "[[category]]\n");
+    let (_, msg) = load_err(&kb);
+    assert!(msg.contains("taxonomy/extra.toml"), "{msg}");
 }

@@ -1,7 +1,7 @@
 //! What a stage knows: the mission, the clue, the belief, the retrieved guidance and the
 //! earlier stages' outputs; plus the geometry helpers the reasoners share.
 
-use cairn_kb::{AgeClass, LocationType, Profile};
+use cairn_kb::{AgeClass, KnowledgeBase, LocationType, Profile};
 use cairn_proto::{ClueReport, EnuFrame, GeoPolygon, LatLon, Strategy, StrategyDistribution};
 use geo::Contains;
 
@@ -21,6 +21,8 @@ pub struct RetrievedEntry {
 /// Everything a stage may use.
 #[derive(Debug, Clone, Copy)]
 pub struct StageFacts<'a> {
+    /// The knowledge base (taxonomy, profiles) the deterministic stages read.
+    pub kb: &'a KnowledgeBase,
     pub ctx: &'a MissionContext,
     pub clue: &'a ClueReport,
     pub profile: Option<&'a Profile>,
@@ -104,49 +106,67 @@ impl<'a> StageFacts<'a> {
         best
     }
 
-    /// Where the clue lies: the `location` attribute if given, else from the map.
+    /// Where the clue lies: the strongest location type of [`super::whereabouts::locate`]
+    /// (its words, its description, the map at its position, the LKP).
     pub fn location(&self) -> Option<LocationType> {
-        if let Some(v) = self.clue.attributes.get("location") {
-            return serde_json::from_value(serde_json::Value::String(
-                v.trim().to_ascii_lowercase(),
-            ))
-            .ok();
-        }
-        let p = self.clue.position.latlon();
-        let near = |kind: FeatureKind, within: f64| {
-            self.ctx
-                .map
-                .features
-                .iter()
-                .filter(|f| f.kind == kind)
-                .map(|f| self.distance_to_feature(p, f))
-                .any(|d| d <= within)
+        self.whereabouts().locations.first().copied()
+    }
+
+    /// The weighed whereabouts of the clue and the strategy they raise.
+    pub fn whereabouts(&self) -> super::whereabouts::Whereabouts {
+        let item = self.clue_item();
+        let spans: Vec<(usize, usize)> = self
+            .clue
+            .description
+            .as_deref()
+            .map(|d| {
+                self.kb
+                    .taxonomy()
+                    .items_in(d)
+                    .into_iter()
+                    .filter(|m| m.category.kind != cairn_kb::EvidenceKind::Structure)
+                    .map(|m| (m.start, m.end))
+                    .collect()
+            })
+            .unwrap_or_default();
+        let occupied = !item.occupancy.is_empty()
+            && item.category.is_some_and(|c| {
+                matches!(
+                    c.kind,
+                    cairn_kb::EvidenceKind::Structure | cairn_kb::EvidenceKind::Trace
+                )
+            });
+        super::whereabouts::locate(self, &spans, occupied)
+    }
+
+    /// What the clue is (stage 2's label when it re-classified it).
+    pub fn clue_item(&self) -> super::evidence::ClueItem<'a> {
+        let attrs = super::deterministic::ClueAttributes::from_map(&self.clue.attributes);
+        let label = self
+            .reclassified
+            .map_or(self.clue.label.as_str(), |r| r.label.as_str());
+        super::evidence::identify(
+            self.kb.taxonomy(),
+            label,
+            self.clue.description.as_deref().unwrap_or(""),
+            &attrs.colours,
+            attrs.kind.as_deref(),
+        )
+    }
+
+    /// The profile's ISRID distance rings for this map's terrain (any eco-region).
+    pub fn rings(&self) -> Option<crate::planner::RingDistances> {
+        let terrain = match self.ctx.map.terrain {
+            Some(crate::context::Terrain::Mountainous) => cairn_kb::Terrain::Mountainous,
+            Some(crate::context::Terrain::Flat) => cairn_kb::Terrain::Flat,
+            _ => cairn_kb::Terrain::Any,
         };
-        let inside_water = self.ctx.map.features.iter().any(|f| {
-            f.kind == FeatureKind::Water
-                && f.polygon
-                    .as_ref()
-                    .is_some_and(|poly| poly.to_geo().contains(&p.to_geo()))
-        });
-        if inside_water {
-            Some(LocationType::Water)
-        } else if near(FeatureKind::Water, 30.0) {
-            Some(LocationType::Shoreline)
-        } else if near(FeatureKind::Stream, 30.0) {
-            Some(LocationType::Stream)
-        } else if near(FeatureKind::Trailhead, 50.0) {
-            Some(LocationType::Trailhead)
-        } else if near(FeatureKind::Trail, 25.0) {
-            Some(LocationType::Trail)
-        } else if near(FeatureKind::Structure, 30.0) {
-            Some(LocationType::Structure)
-        } else if near(FeatureKind::Ridge, 40.0) {
-            Some(LocationType::Ridge)
-        } else if self.clue.position.distance_m(&self.ctx.briefing.lkp) <= 150.0 {
-            Some(LocationType::NearLkp)
-        } else {
-            None
-        }
+        crate::planner::RingDistances::from_profile(
+            self.profile?,
+            cairn_kb::EcoRegion::Any,
+            terrain,
+            self.ctx.briefing.subject.age_years,
+        )
     }
 
     /// The nearest feature of `kind` within `within` m of the clue: name, centre and the

@@ -12,9 +12,11 @@
 //! (stage 9) is the caller's decision. IO happens only inside model backends.
 
 pub mod deterministic;
+pub mod evidence;
 pub mod facts;
 pub mod repair;
 pub mod types;
+pub mod whereabouts;
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -384,6 +386,7 @@ impl Pipeline {
             ctx.briefing.subject.profile.replace('_', " ")
         );
         let mut facts = StageFacts {
+            kb: &self.kb,
             ctx,
             clue,
             profile,
