@@ -65,6 +65,8 @@ pub struct MapFeature {
 #[serde(deny_unknown_fields, default)]
 pub struct MapFacts {
     pub terrain: Option<Terrain>,
+    /// ISRID eco-region of the area (temperate, dry, urban), for the distance rings.
+    pub eco_region: Option<cairn_kb::EcoRegion>,
     pub vegetation: Option<Vegetation>,
     pub water_nearby: Option<bool>,
     pub trails: Option<TrailDensity>,

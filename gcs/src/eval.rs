@@ -205,6 +205,22 @@ pub fn case_mission(c: &EvalCase) -> (MissionContext, ClueReport) {
     } else {
         None
     };
+    // The ISRID eco-region the setting names (temperate when it names none).
+    let eco_region = Some(
+        if ["desert", "arid", "dry "]
+            .iter()
+            .any(|w| setting.contains(w))
+        {
+            cairn_kb::EcoRegion::Dry
+        } else if ["urban", "town", "city", "suburb", "street", "village"]
+            .iter()
+            .any(|w| setting.contains(w))
+        {
+            cairn_kb::EcoRegion::Urban
+        } else {
+            cairn_kb::EcoRegion::Temperate
+        },
+    );
     let drones: Vec<DroneId> = (1..=3)
         .filter_map(|i| DroneId::new(format!("uav-{i}")).ok())
         .collect();
@@ -233,6 +249,7 @@ pub fn case_mission(c: &EvalCase) -> (MissionContext, ClueReport) {
         },
         map: MapFacts {
             terrain,
+            eco_region,
             features,
             ..MapFacts::default()
         },

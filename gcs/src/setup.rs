@@ -213,6 +213,7 @@ pub fn map_facts(map: &MapData) -> MapFacts {
     );
     let count = |kind: &str| map.count(kind);
     MapFacts {
+        eco_region: Some(map.eco_region),
         terrain: Some(match map.terrain {
             cairn_kb::Terrain::Mountainous => crate::context::Terrain::Mountainous,
             _ => crate::context::Terrain::Hilly,

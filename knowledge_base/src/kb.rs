@@ -9,7 +9,7 @@ use crate::guidance::GuidanceEntry;
 use crate::profile::Profile;
 use crate::prompts::Prompts;
 use crate::source::{Located, SourceFile, parse_entries};
-use crate::taxonomy::{ColourFamily, ItemCategory, LocationWords, Taxonomy};
+use crate::taxonomy::{ColourFamily, ItemCategory, LocationWords, OwnerWords, Taxonomy};
 
 /// The data folders the loader reads, relative to the knowledge-base root. (`network/`
 /// belongs to the Bayesian network loader in [`crate::network`].)
@@ -96,6 +96,7 @@ impl KnowledgeBase {
         let mut categories: Vec<Located<ItemCategory>> = Vec::new();
         let mut colours: Vec<Located<ColourFamily>> = Vec::new();
         let mut locations: Vec<Located<LocationWords>> = Vec::new();
+        let mut owners: Vec<Located<OwnerWords>> = Vec::new();
         for f in &files {
             let (dir, name) = f.path.split_once('/').unwrap_or(("", f.path.as_str()));
             match dir {
@@ -113,10 +114,11 @@ impl KnowledgeBase {
                     "locations.toml" => {
                         locations.extend(parse_entries(&f.path, &f.text, "location")?)
                     }
+                    "owners.toml" => owners.extend(parse_entries(&f.path, &f.text, "owner")?),
                     _ => {
                         return Err(KbError::Missing {
                             file: f.path.clone(),
-                            message: "taxonomy/ holds items.toml, colours.toml and locations.toml"
+                            message: "taxonomy/ holds items.toml, colours.toml, locations.toml and owners.toml"
                                 .into(),
                         });
                     }
@@ -164,7 +166,7 @@ impl KnowledgeBase {
             "colour family",
             colours.iter().map(|c| (&c.value.id, &c.file)),
         )?;
-        let taxonomy = Taxonomy::from_located(categories, colours, locations)?;
+        let taxonomy = Taxonomy::from_located(categories, colours, locations, owners)?;
 
         Ok(KnowledgeBase {
             profiles: profiles.into_iter().map(|l| l.value).collect(),

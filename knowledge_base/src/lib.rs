@@ -95,4 +95,4 @@ pub use scenario_file::{
     BriefingSpec, ClueTruth, GroundTruth, MissionFile, ScenarioError, ScenarioFile, TrajectoryPoint,
 };
 pub use stage::Stage;
-pub use taxonomy::{EvidenceKind, ItemCategory, Taxonomy};
+pub use taxonomy::{EvidenceKind, ItemCategory, SemanticMatch, Taxonomy};

@@ -42,6 +42,9 @@ pub struct ItemCategory {
     /// Words naming the category itself ("stuffed toy"); they match any member.
     #[serde(default)]
     pub generic: Vec<String>,
+    /// Groups of words that name one object in a distinct category.
+    #[serde(default)]
+    pub synonyms: Vec<Vec<String>>,
     /// Synonyms and hyponyms, lower case.
     pub words: Vec<String>,
     /// Age classes that own or use it; empty means any.
@@ -51,6 +54,25 @@ pub struct ItemCategory {
     #[serde(default)]
     pub typical_for: Vec<String>,
     pub source: String,
+}
+
+/// Words that say whose age or size an object is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OwnerWords {
+    pub id: String,
+    pub words: Vec<String>,
+    #[serde(default)]
+    pub min_age: Option<u8>,
+    #[serde(default)]
+    pub max_age: Option<u8>,
+}
+
+impl OwnerWords {
+    /// Whether a person of `age` years can own it.
+    pub fn fits(&self, age: u8) -> bool {
+        self.min_age.is_none_or(|m| age >= m) && self.max_age.is_none_or(|m| age <= m)
+    }
 }
 
 /// One colour family.
@@ -104,12 +126,27 @@ pub struct LocationMention {
     pub start: usize,
 }
 
+/// A category found by meaning rather than by word: the closest taxonomy word to a text by
+/// the cosine of their MiniLM sentence vectors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SemanticMatch<'a> {
+    pub category: &'a ItemCategory,
+    /// The taxonomy word it is closest to.
+    pub word: String,
+    pub cosine: f32,
+}
+
+/// Cosine at or above which a semantic match counts (all-MiniLM-L6-v2: near-synonyms of
+/// short object names score about 0.6-0.8; unrelated objects below 0.45).
+pub const SEMANTIC_THRESHOLD: f32 = 0.6;
+
 /// The loaded taxonomy.
 #[derive(Debug, Clone, Default)]
 pub struct Taxonomy {
     categories: Vec<ItemCategory>,
     colours: Vec<ColourFamily>,
     locations: Vec<LocationWords>,
+    owners: Vec<OwnerWords>,
 }
 
 /// Lower-case words of `text`: letters and digits, possessive `'s` dropped, everything else
@@ -174,6 +211,7 @@ impl Taxonomy {
         categories: Vec<Located<ItemCategory>>,
         colours: Vec<Located<ColourFamily>>,
         locations: Vec<Located<LocationWords>>,
+        owners: Vec<Located<OwnerWords>>,
     ) -> Result<Taxonomy, KbError> {
         for c in &categories {
             let bad = |field: &str, m: String| KbError::invalid(&c.file, &c.value.id, field, m);
@@ -184,6 +222,18 @@ impl Taxonomy {
                 && !categories.iter().any(|o| &o.value.id == p)
             {
                 return Err(bad("parent", format!("no category `{p}`")));
+            }
+            if let Some(s) = c
+                .value
+                .synonyms
+                .iter()
+                .flatten()
+                .find(|s| !c.value.words.contains(s))
+            {
+                return Err(bad(
+                    "synonyms",
+                    format!("`{s}` is not one of the category's words"),
+                ));
             }
             if let Some(g) = c.value.generic.iter().find(|g| !c.value.words.contains(g)) {
                 return Err(bad(
@@ -229,6 +279,7 @@ impl Taxonomy {
             categories: categories.into_iter().map(|l| l.value).collect(),
             colours: colours.into_iter().map(|l| l.value).collect(),
             locations: locations.into_iter().map(|l| l.value).collect(),
+            owners: owners.into_iter().map(|l| l.value).collect(),
         })
     }
 
@@ -292,6 +343,67 @@ impl Taxonomy {
                 end,
             })
             .collect()
+    }
+
+    /// The category whose words are closest in meaning to `text` (an object name the
+    /// taxonomy does not list, e.g. "moccasin"), if the closest is at least
+    /// [`SEMANTIC_THRESHOLD`]. Taxonomy words are embedded once per embedder (cached).
+    pub fn semantic_match(
+        &self,
+        embedder: &crate::Embedder,
+        text: &str,
+    ) -> Result<Option<SemanticMatch<'_>>, crate::EmbedError> {
+        let q = embedder.embed(text)?;
+        let mut best: Option<(f32, &ItemCategory, &str)> = None;
+        for c in &self.categories {
+            for w in &c.words {
+                let v = embedder.embed_cached(w)?;
+                let cos = crate::retrieval::embed::cosine(&q, &v);
+                if best.is_none_or(|(b, _, _)| cos > b) {
+                    best = Some((cos, c, w));
+                }
+            }
+        }
+        Ok(best
+            .filter(|(cos, _, _)| *cos >= SEMANTIC_THRESHOLD)
+            .map(|(cosine, category, word)| SemanticMatch {
+                category,
+                word: word.to_owned(),
+                cosine,
+            }))
+    }
+
+    /// The owner words in `text` (e.g. "a toddler's trainer"), in order.
+    pub fn owners_in(&self, text: &str) -> Vec<&OwnerWords> {
+        let w = words(text);
+        let phrases: Vec<(Vec<String>, usize)> = self
+            .owners
+            .iter()
+            .enumerate()
+            .flat_map(|(i, o)| o.words.iter().map(move |p| (phrase_words(p), i)))
+            .collect();
+        find(&w, &phrases)
+            .into_iter()
+            .map(|(_, _, i)| &self.owners[i])
+            .collect()
+    }
+
+    /// Whether `a` and `b` name one object of category `c`: the same words, a synonym group
+    /// holding both, or the same head word ("reliever inhaler", "inhaler").
+    pub fn same_object(&self, c: &ItemCategory, a: &str, b: &str) -> bool {
+        let norm = |p: &str| phrase_words(p).join(" ");
+        let (a, b) = (norm(a), norm(b));
+        let head = |p: &str| {
+            let w = p.rsplit(' ').next().unwrap_or(p).to_owned();
+            w.strip_suffix('s').map(str::to_owned).unwrap_or(w)
+        };
+        a == b
+            || head(&a) == head(&b)
+            || c.synonyms.iter().any(|g| {
+                let g: Vec<String> = g.iter().map(|x| norm(x)).collect();
+                g.contains(&a) && g.contains(&b)
+            })
+            || c.generic.iter().any(|g| norm(g) == a || norm(g) == b)
     }
 
     /// Every colour named in `text`, in order.

@@ -366,3 +366,41 @@ fn retrievers_in_one_process_share_the_loaded_model() {
         second.search(q, Stage::Tactics, &[], 5)
     );
 }
+
+#[test]
+fn objects_the_taxonomy_does_not_name_are_matched_by_meaning() {
+    let Some(r) = hybrid() else { return };
+    let e = r.embedder().unwrap();
+    let t = kb().taxonomy();
+    let family = |text: &str| {
+        t.semantic_match(e, text).unwrap().map(|m| {
+            (
+                t.ancestry(&m.category.id)
+                    .iter()
+                    .map(|c| c.id.clone())
+                    .collect::<Vec<_>>(),
+                m.word,
+                m.cosine,
+            )
+        })
+    };
+    // MiniLM reads compounds well and rare single words poorly (measured: "rain poncho" 0.79
+    // to "poncho", "bootee" 0.72 to "boot"; "moccasins" at best 0.46, to "boughs").
+    for (text, want) in [
+        ("bootee", "footwear"),
+        ("rain poncho", "outerwear"),
+    ] {
+        let got = family(text);
+        println!("{text}: {got:?}");
+        assert!(
+            got.as_ref()
+                .is_some_and(|(ids, _, _)| ids.iter().any(|i| i == want)),
+            "{text}: {got:?}"
+        );
+    }
+    // Nothing lost people carry: no match above the threshold.
+    for text in ["nuclear submarine", "stroller"] {
+        let none = family(text);
+        assert!(none.is_none(), "{text}: {none:?}");
+    }
+}

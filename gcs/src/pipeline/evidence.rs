@@ -78,25 +78,6 @@ pub fn parse_belongings<'a>(tax: &'a Taxonomy, description: &str) -> Vec<Belongi
     out
 }
 
-/// Whether two phrases of a distinct category name the same object: the same head word
-/// ("reliever inhaler" and "inhaler"), or either is the category's own generic word ("a
-/// stuffed toy" is the stuffed rabbit).
-fn same_item(c: &ItemCategory, a: &str, b: &str) -> bool {
-    same_words(a, b)
-        || [a, b]
-            .iter()
-            .any(|p| c.generic.iter().any(|g| words(g).join(" ") == *p))
-}
-
-/// Whether two phrases are equal or share their head word ("hearing aids", "hearing aid").
-fn same_words(a: &str, b: &str) -> bool {
-    let head = |p: &str| {
-        let w = p.rsplit(' ').next().unwrap_or(p).to_owned();
-        w.strip_suffix('s').map(str::to_owned).unwrap_or(w)
-    };
-    a == b || head(a) == head(b)
-}
-
 fn is_clothing(tax: &Taxonomy, c: &ItemCategory) -> bool {
     tax.ancestry(&c.id).iter().any(|a| a.id == "clothing")
 }
@@ -112,8 +93,14 @@ pub struct ClueItem<'a> {
     pub colours: Vec<String>,
     /// Other belongings the description shows (category id, phrase, colours).
     pub also: Vec<(String, String, Vec<String>)>,
+    /// Whose age or size the label and description say it is.
+    pub owners: Vec<&'a cairn_kb::taxonomy::OwnerWords>,
     /// The description says the colour cannot be told.
     pub colour_hedged: bool,
+    /// How the category was found when no taxonomy word names it: by meaning (the closest
+    /// taxonomy word and its cosine), or not at all for want of the embedding model.
+    pub by_meaning: Option<(String, f32)>,
+    pub no_model: bool,
 }
 
 /// Identifies the clue: the label's last item (its head noun: "fishing rod", "trekking
@@ -203,11 +190,18 @@ pub fn identify<'a>(
     }
     ClueItem {
         category: item.as_ref().map(|m| m.category).or(hinted),
-        phrase: item.map(|m| m.phrase).unwrap_or(label),
+        phrase: item.map(|m| m.phrase).unwrap_or_else(|| label.clone()),
         occupancy,
         colours,
         also,
+        owners: if is_writing {
+            Vec::new()
+        } else {
+            tax.owners_in(&format!("{label}. {description}"))
+        },
         colour_hedged: hedged,
+        by_meaning: None,
+        no_model: false,
     }
 }
 
@@ -334,7 +328,7 @@ pub fn judge(
     // (angling kit: a rod, a bait bucket) only the same word is the same item.
     let same = item.category.and_then(|c| {
         belongings.iter().find(|b| {
-            b.category.id == c.id && (!c.distinct || same_item(c, &item.phrase, &b.phrase))
+            b.category.id == c.id && (!c.distinct || tax.same_object(c, &item.phrase, &b.phrase))
         })
     });
     let like = item.category.and_then(|c| {
@@ -349,12 +343,51 @@ pub fn judge(
             .cloned()
     };
 
+    if let Some((word, cos)) = &item.by_meaning {
+        factors.push(Factor::add(
+            "identity",
+            0.0,
+            format!(
+                "identified by meaning: \"{}\" is closest to \"{word}\" (cosine {cos:.2})",
+                item.phrase
+            ),
+        ));
+    } else if item.no_model {
+        factors.push(Factor::add(
+            "identity",
+            0.0,
+            format!(
+                "\"{}\" is not in the taxonomy and no embedding model is loaded: words only",
+                item.phrase
+            ),
+        ));
+    }
     if let Some(o) = owner
         && !age_compatible(o, age)
     {
         factors.push(Factor::veto(
             "owner",
             format!("belongs to an {o}, the subject is a {}", age_word(age)),
+        ));
+    }
+    // Whose size or age the description says it is ("a toddler's", "adult-size").
+    let ages = f.subject_age_range();
+    if let Some(o) = item
+        .owners
+        .iter()
+        .find(|o| !(ages.0..=ages.1).any(|a| o.fits(a)))
+    {
+        factors.push(Factor::veto(
+            "owner",
+            format!(
+                "described as a {}'s, the subject is {}",
+                o.id,
+                if ages.0 == ages.1 {
+                    format!("{} years old", ages.0)
+                } else {
+                    format!("{}-{} years old", ages.0, ages.1)
+                }
+            ),
         ));
     }
     if let Some(c) = item.category
@@ -463,7 +496,10 @@ pub fn judge(
             1.5,
             format!("a {} is like the described {}", item.phrase, b.phrase),
         ));
-        if !b.colours.is_empty() && !item.colours.is_empty() {
+        // Colours compare only garments alike (boots and trainers), not different objects
+        // of one kit (a black inner tube and a white helmet).
+        let distinct = item.category.is_some_and(|c| c.distinct);
+        if !distinct && !b.colours.is_empty() && !item.colours.is_empty() {
             if let Some(c) = colour_hit(b) {
                 factors.push(Factor::add("colour", 1.5, format!("colour {c} matches")));
             } else {
@@ -484,7 +520,7 @@ pub fn judge(
         // wearing gains nothing from matching another garment's colour.
         let unspecific = item
             .category
-            .is_none_or(|c| c.parent.is_none() && is_clothing(tax, c));
+            .is_some_and(|c| c.parent.is_none() && is_clothing(tax, c));
         if unspecific
             && matches!(kind, None | Some(EvidenceKind::Belonging))
             && let Some((b, c)) = belongings
@@ -578,10 +614,9 @@ pub fn judge(
         )),
         _ => {}
     }
-    if matches!(kind, Some(EvidenceKind::Trace | EvidenceKind::Structure))
-        && !item.occupancy.is_empty()
-        && hours >= NIGHT_OUT_HOURS
-    {
+    // An improvised shelter (a fire, boughs, a den) is made by someone who needed one; a
+    // hut in use may be anyone's.
+    if kind == Some(EvidenceKind::Trace) && !item.occupancy.is_empty() && hours >= NIGHT_OUT_HOURS {
         factors.push(Factor::add(
             "trace",
             1.0,

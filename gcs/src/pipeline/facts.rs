@@ -23,6 +23,9 @@ pub struct RetrievedEntry {
 pub struct StageFacts<'a> {
     /// The knowledge base (taxonomy, profiles) the deterministic stages read.
     pub kb: &'a KnowledgeBase,
+    /// The sentence embedder, when the retriever loaded one: semantic matching of objects
+    /// the taxonomy does not name.
+    pub embedder: Option<&'a cairn_kb::Embedder>,
     pub ctx: &'a MissionContext,
     pub clue: &'a ClueReport,
     pub profile: Option<&'a Profile>,
@@ -145,16 +148,41 @@ impl<'a> StageFacts<'a> {
         let label = self
             .reclassified
             .map_or(self.clue.label.as_str(), |r| r.label.as_str());
-        super::evidence::identify(
-            self.kb.taxonomy(),
+        let tax = self.kb.taxonomy();
+        let mut item = super::evidence::identify(
+            tax,
             label,
             self.clue.description.as_deref().unwrap_or(""),
             &attrs.colours,
             attrs.kind.as_deref(),
-        )
+        );
+        let named = !tax.items_in(&label.replace('_', " ")).is_empty();
+        if !named {
+            match self.embedder {
+                Some(e) => match tax.semantic_match(e, &label.replace('_', " ")) {
+                    Ok(Some(m)) => {
+                        item.category = Some(m.category);
+                        item.by_meaning = Some((m.word, m.cosine));
+                    }
+                    Ok(None) => {}
+                    Err(err) => tracing::warn!(error = %err, "semantic match failed: words only"),
+                },
+                None => item.no_model = item.category.is_none(),
+            }
+        }
+        item
     }
 
-    /// The profile's ISRID distance rings for this map's terrain (any eco-region).
+    /// The subject's age in years (the briefing's), else the profile's range.
+    pub fn subject_age_range(&self) -> (u8, u8) {
+        match (self.ctx.briefing.subject.age_years, self.profile) {
+            (Some(a), _) => (a, a),
+            (None, Some(p)) => (p.age_min, p.age_max),
+            (None, None) => (0, 120),
+        }
+    }
+
+    /// The profile's ISRID distance rings for this map's eco-region and terrain.
     pub fn rings(&self) -> Option<crate::planner::RingDistances> {
         let terrain = match self.ctx.map.terrain {
             Some(crate::context::Terrain::Mountainous) => cairn_kb::Terrain::Mountainous,
@@ -163,7 +191,7 @@ impl<'a> StageFacts<'a> {
         };
         crate::planner::RingDistances::from_profile(
             self.profile?,
-            cairn_kb::EcoRegion::Any,
+            self.ctx.map.eco_region.unwrap_or(cairn_kb::EcoRegion::Any),
             terrain,
             self.ctx.briefing.subject.age_years,
         )

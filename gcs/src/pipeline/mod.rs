@@ -387,6 +387,7 @@ impl Pipeline {
         );
         let mut facts = StageFacts {
             kb: &self.kb,
+            embedder: self.retriever.embedder(),
             ctx,
             clue,
             profile,
