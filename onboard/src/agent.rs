@@ -55,6 +55,8 @@ pub struct AgentStats {
     pub mqtt_duplicates: u64,
     pub commands_approved: u64,
     pub commands_refused: u64,
+    /// Inspections ended because the envelope refused to fly them.
+    pub inspections_abandoned: u64,
     pub failsafes: u64,
 }
 
@@ -660,6 +662,16 @@ impl Agent {
             Ok(cmd) => self.execute(cmd, now),
             Err(refusal) => {
                 self.refuse(&req, &refusal, now);
+                // A refused inspection ends at once: the clue goes to the GCS as not
+                // inspected and the drone returns to its task (never a loop of refusals).
+                if matches!(req, FlightRequest::Goto { .. })
+                    && self.mission.abandon_inspection(&refusal.to_string())
+                {
+                    self.stats.inspections_abandoned += 1;
+                    for d in self.planner.inspections_refused(&refusal.to_string()) {
+                        self.carry_out(&d, now);
+                    }
+                }
                 // Flying home on a refused straight line: let the autopilot's RTL do it.
                 if self.mission.state() == MissionState::ReturningHome
                     && !matches!(refusal, Refusal::FailsafeActive { .. })

@@ -491,6 +491,25 @@ impl Mission {
         }
     }
 
+    /// Ends an inspection the safety envelope will not fly (the look-point is outside the
+    /// geofence or in its margin, or any other refusal): the drone goes back to what it was
+    /// doing instead of repeating a refused move. Returns whether one was abandoned.
+    pub fn abandon_inspection(&mut self, reason: &str) -> bool {
+        if self.state != MissionState::Inspecting {
+            return false;
+        }
+        let resume = self.inspection.take().map(|i| i.resume);
+        let back = match resume {
+            Some(s) if self.current.is_some() => s,
+            _ => MissionState::AwaitingTask,
+        };
+        self.transition(back, format!("inspection abandoned: {reason}"));
+        if back == MissionState::AwaitingTask {
+            self.hold();
+        }
+        true
+    }
+
     /// Advances the machine with fresh vehicle state.
     pub fn tick(
         &mut self,

@@ -737,6 +737,20 @@ impl LocalPlanner {
         })
     }
 
+    /// The envelope refused to fly the inspection under way: every inspecting track is
+    /// reported as not inspected, and the swarm asked instead.
+    pub fn inspections_refused(&mut self, reason: &str) -> Vec<LocalDecision> {
+        let ids: Vec<TrackId> = self
+            .tracks
+            .iter()
+            .filter(|t| matches!(t.state, TrackState::Inspecting { .. }))
+            .map(|t| t.id)
+            .collect();
+        ids.into_iter()
+            .filter_map(|id| self.inspection_refused(id, reason))
+            .collect()
+    }
+
     /// Deadlines: inspections without a closer look are reported; unanswered deferrals are
     /// dropped (the clue is already with the GCS).
     pub fn handle_timeout(&mut self, now: MissionTime) -> Vec<LocalDecision> {

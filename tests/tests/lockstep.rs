@@ -376,3 +376,62 @@ fn malformed_and_misrouted_mqtt_is_rejected_with_reason() {
     h.agent.handle_mqtt(&topic, &cairn_proto::encode(&t), now);
     assert_eq!(h.agent.stats.mqtt_duplicates, 1);
 }
+
+/// An inspection the envelope will not fly (the look-point is outside the geofence) ends at
+/// once and the drone goes back to its task, instead of repeating a refused move until the
+/// battery sends it home (seen on real maps: 234 refusals in 20 minutes).
+#[test]
+fn a_refused_inspection_ends_and_the_drone_resumes_its_task() {
+    for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+        let mut h = Lockstep::new(flavour, |_| {}, |_, _| {});
+        let wps = vec![h.geo.at(-300.0, 0.0, 25.0), h.geo.at(-300.0, 300.0, 25.0)];
+        h.send(task(
+            "t1",
+            TaskKind::WaypointPath {
+                waypoints: wps,
+                speed_m_s: Some(8.0),
+            },
+            false,
+        ));
+        assert!(
+            h.run_until(120.0, |h| h.agent.mission_state()
+                == MissionState::ExecutingTask),
+            "{flavour:?}: {:?}",
+            h.transitions()
+        );
+        // 600 m north: outside the ±400 m inclusion area.
+        let outside = h.geo.at(0.0, 600.0, 25.0).latlon();
+        let now = h.now();
+        h.agent.request_inspect(outside, now).unwrap();
+        let refused_before = h.agent.stats.commands_refused;
+        h.run_until(10.0, |_| false);
+        assert_ne!(
+            h.agent.mission_state(),
+            MissionState::Inspecting,
+            "{flavour:?}: {:?}",
+            h.transitions()
+        );
+        assert_eq!(h.agent.stats.inspections_abandoned, 1, "{flavour:?}");
+        assert!(
+            h.agent.stats.commands_refused - refused_before <= 2,
+            "{flavour:?}: {} refusals",
+            h.agent.stats.commands_refused - refused_before
+        );
+        let abandoned = h.logs.iter().any(|r| {
+            r.topic == "/mission/transition"
+                && r.data["cause"].as_str().is_some_and(|c| {
+                    c.starts_with("inspection abandoned") && c.contains("geofence")
+                })
+        });
+        assert!(abandoned, "{flavour:?}: {:?}", h.transitions());
+        // Back on the task, which completes.
+        assert!(
+            h.run_until(200.0, |h| h
+                .task_statuses()
+                .iter()
+                .any(|s| s.task.as_str() == "t1" && s.state == TaskState::Completed)),
+            "{flavour:?}: t1 never completed: {:?}",
+            h.transitions()
+        );
+    }
+}
