@@ -386,10 +386,7 @@ fn objects_the_taxonomy_does_not_name_are_matched_by_meaning() {
     };
     // MiniLM reads compounds well and rare single words poorly (measured: "rain poncho" 0.79
     // to "poncho", "bootee" 0.72 to "boot"; "moccasins" at best 0.46, to "boughs").
-    for (text, want) in [
-        ("bootee", "footwear"),
-        ("rain poncho", "outerwear"),
-    ] {
+    for (text, want) in [("bootee", "footwear"), ("rain poncho", "outerwear")] {
         let got = family(text);
         println!("{text}: {got:?}");
         assert!(
