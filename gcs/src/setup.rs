@@ -133,6 +133,27 @@ fn rings(
     .ok_or_else(|| format!("profile `{}` has no distance ring", s.profile))
 }
 
+/// The relief: the map's ISRID terrain class, else its elevation grid's range (< 50 m flat,
+/// < 300 m hilly), else unknown (the node stays unobserved).
+fn terrain_of(map: &MapData) -> Option<crate::context::Terrain> {
+    use crate::context::Terrain as T;
+    match map.terrain {
+        cairn_kb::Terrain::Mountainous => Some(T::Mountainous),
+        cairn_kb::Terrain::Flat => Some(T::Flat),
+        cairn_kb::Terrain::Any => map.elevation.as_ref().and_then(|g| {
+            let (lo, hi) = g
+                .elevations_m
+                .iter()
+                .fold((f64::MAX, f64::MIN), |(lo, hi), e| (lo.min(*e), hi.max(*e)));
+            (hi >= lo).then_some(match hi - lo {
+                r if r < 50.0 => T::Flat,
+                r if r < 300.0 => T::Hilly,
+                _ => T::Mountainous,
+            })
+        }),
+    }
+}
+
 /// Map facts for Eq. 1 and the features stage 5 plans over, from the map: lakes, then
 /// waterways, trails and roads, then structures, each kind in file order (unnamed ones are
 /// "lake 2", "trail 1", ...).
@@ -214,10 +235,7 @@ pub fn map_facts(map: &MapData) -> MapFacts {
     let count = |kind: &str| map.count(kind);
     MapFacts {
         eco_region: Some(map.eco_region),
-        terrain: Some(match map.terrain {
-            cairn_kb::Terrain::Mountainous => crate::context::Terrain::Mountainous,
-            _ => crate::context::Terrain::Hilly,
-        }),
+        terrain: terrain_of(map),
         vegetation: Some(match (forest, open) {
             (true, true) => Vegetation::Mixed,
             (true, false) => Vegetation::Dense,
@@ -267,5 +285,29 @@ mod tests {
         assert_eq!(mc.active_strategy(), cairn_proto::Strategy::Region);
         let e = MissionSetup::from_scenario_file(path, &kb, Some(0)).unwrap_err();
         assert_eq!(e.field, "briefing.drones");
+    }
+
+    #[test]
+    fn a_flat_map_is_flat_and_the_eco_region_comes_along() {
+        let dir = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../knowledge_base/scenarios/maps/"
+        );
+        let quarry = MapData::load(format!("{dir}quarry_ponds.geojson")).unwrap();
+        let f = map_facts(&quarry);
+        assert_eq!(f.terrain, Some(crate::context::Terrain::Flat));
+        assert_eq!(f.eco_region, Some(cairn_kb::EcoRegion::Temperate));
+        let mut unknown = quarry.clone();
+        unknown.terrain = cairn_kb::Terrain::Any;
+        // Its elevation grid spans under 50 m.
+        assert_eq!(
+            map_facts(&unknown).terrain,
+            Some(crate::context::Terrain::Flat)
+        );
+        let lake = MapData::load(format!("{dir}rocky_lake.geojson")).unwrap();
+        assert_eq!(
+            map_facts(&lake).terrain,
+            Some(crate::context::Terrain::Mountainous)
+        );
     }
 }

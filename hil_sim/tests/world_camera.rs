@@ -220,3 +220,33 @@ fn world_without_truth_has_no_objects() {
     let w = World::new(map);
     assert!(w.objects().is_empty());
 }
+
+/// The scenario's own description of its person replaces the library's picture (a child),
+/// so the camera does not report a 78-year-old man as "a small child in a yellow shirt".
+#[test]
+fn the_person_is_described_as_the_scenario_says() {
+    let kb = KnowledgeBase::load(kb_dir()).unwrap();
+    let (mut s, map) = ScenarioFile::load(
+        kb_dir().join("scenarios/missions/lost_girl_bear_lake.toml"),
+        &kb,
+    )
+    .unwrap();
+    let person = |w: &World| {
+        w.objects()
+            .iter()
+            .find(|o| matches!(o.kind, cairn_sim::world::WorldObjectKind::Person))
+            .cloned()
+            .unwrap()
+    };
+    let girl = person(&World::with_truth(map.clone(), &s.truth, &kb).unwrap());
+    assert!(girl.description.contains("child"), "{}", girl.description);
+    s.truth.person_description =
+        Some("An elderly man in a grey tweed coat sitting against a boulder.".into());
+    let man = person(&World::with_truth(map, &s.truth, &kb).unwrap());
+    assert_eq!(man.description, s.truth.person_description.clone().unwrap());
+    assert!(
+        !man.attributes.contains_key("owner_age"),
+        "{:?}",
+        man.attributes
+    );
+}

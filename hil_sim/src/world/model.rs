@@ -212,13 +212,19 @@ impl World {
                 field: "truth.person_clue".into(),
                 id: truth.person_clue.clone(),
             })?;
-        w.place(
+        let p = w.place(
             person,
             truth.final_location,
             WorldObjectKind::Person,
             None,
             0.0,
         );
+        // The scenario's own description of this person (an adult, an elderly man): the
+        // camera must not report the library's picture (a child) with its owner age.
+        if let Some(d) = &truth.person_description {
+            w.objects[p].description = d.clone();
+            w.objects[p].attributes.remove("owner_age");
+        }
         for (i, c) in truth.clues.iter().enumerate() {
             let t = kb.clue(&c.clue).ok_or_else(|| WorldError::UnknownClue {
                 field: format!("truth.clues[{i}].clue"),
