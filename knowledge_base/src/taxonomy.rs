@@ -466,7 +466,15 @@ impl Taxonomy {
             .enumerate()
             .flat_map(|(i, l)| l.words.iter().map(move |p| (phrase_words(p), i)))
             .collect();
-        find(&masked, &phrases)
+        let found = find(&masked, &phrases);
+        // A place word right before another modifies it: a "forest trail" is a trail.
+        let heads: Vec<(usize, usize, usize)> = found
+            .iter()
+            .enumerate()
+            .filter(|(k, (_, end, _))| found.get(k + 1).is_none_or(|n| n.0 != *end))
+            .map(|(_, m)| *m)
+            .collect();
+        heads
             .into_iter()
             .filter(|(start, _, _)| !negated(&masked, *start))
             .map(|(start, end, i)| {
@@ -522,5 +530,9 @@ mod tests {
                 .iter()
                 .all(|l| l.location != crate::LocationType::Trail)
         );
+        // A place word before another modifies it: a "forest trail" is a trail.
+        let forest_trail = t.locations_in("a sandy forest trail", &[]);
+        assert_eq!(forest_trail.len(), 1);
+        assert_eq!(forest_trail[0].location, crate::LocationType::Trail);
     }
 }

@@ -7,7 +7,8 @@
 //!    weighing most ("a drainage ditch beside a farm road" is in the ditch, by the road);
 //! 2. location words in the clue's description (the vision model describes the scene);
 //! 3. every mapped feature at the clue's position (in water, by water, on a trail, at a
-//!    structure, on a ridge);
+//!    structure, on a ridge): the evidence when the report names no place, a lighter
+//!    confirmation when it does;
 //! 4. within 150 m of the LKP: the area around it;
 //! 5. nothing known: open terrain, search the region around the find.
 //!
@@ -161,9 +162,11 @@ pub fn locate(f: &StageFacts<'_>, item_spans: &[(usize, usize)], occupied: bool)
             }
         }
     }
-    // 3. The map at the clue's position.
+    // 3. The map at the clue's position: the evidence when the report names no place, a
+    // confirmation (lighter) when it does.
+    let map_weight = if seen.is_empty() { 0.6 } else { 0.3 };
     for (l, why) in f.map_locations() {
-        push(Some(l), false, 0.6, why, &mut ev);
+        push(Some(l), false, map_weight, why, &mut ev);
     }
     // 4. Near the LKP.
     let d = f.clue.position.distance_m(&f.ctx.briefing.lkp);
