@@ -1,4 +1,4 @@
-//! `cairn-tests`: end-to-end tests of the onboard agent against the `cairn-sim` flight
+//! `cairn`: end-to-end tests of the onboard agent against the `cairn-sim` flight
 //! controllers. Two ways to fly:
 //! - [`Lockstep`]: the agent core and the simulator's [`Swarm`] on one virtual clock, MAVLink
 //!   messages passed in memory (no sockets), so a test flies minutes of mission in a second

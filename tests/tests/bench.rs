@@ -1,8 +1,8 @@
 //! A handful of benchmark missions through the in-process harness (`cairn bench missions`
 //! flies 300 per method in release; this checks the harness's behaviour quickly).
 
-use cairn_tests::bench::methods::Method;
-use cairn_tests::bench::{self, BenchConfig, report};
+use cairn::bench::methods::Method;
+use cairn::bench::{self, BenchConfig, report};
 
 #[test]
 fn six_missions_per_method_terminate_safely_and_finds_are_timed() {

@@ -3,10 +3,10 @@
 //! margin. Lockstep with the simulator, so each case flies minutes of mission in well under a
 //! second.
 
+use cairn::{Lockstep, task};
 use cairn_onboard::mission::MissionState;
 use cairn_proto::{Message, MissionCommand, TaskKind};
 use cairn_sim::config::Flavour;
-use cairn_tests::{Lockstep, task};
 use geo::{Contains, Distance, Euclidean, LineString, Polygon, coord};
 use proptest::prelude::*;
 
@@ -59,7 +59,7 @@ proptest! {
             s.wind.gust_std_mps = gust;
             s.seed = seed;
         }, |_, _| {});
-        // The same fence as cairn_tests::test_safety, in its own ENU frame.
+        // The same fence as cairn::test_safety, in its own ENU frame.
         let inclusion = rect(-400.0, -400.0, 400.0, 400.0);
         let exclusion = rect(150.0, -50.0, 250.0, 50.0);
         let max_alt = h.agent.config().safety.max_alt_rel_m;

@@ -1,10 +1,10 @@
 //! The agent core against the simulated PX4 and ArduPilot autopilots, lockstep on one
 //! virtual clock (MAVLink in memory, no sockets).
 
+use cairn::{Lockstep, task};
 use cairn_onboard::mission::MissionState;
 use cairn_proto::{Message, MissionCommand, TaskKind, TaskState};
 use cairn_sim::config::Flavour;
-use cairn_tests::{Lockstep, task};
 
 fn dist_home(h: &Lockstep) -> f64 {
     let t = h.truth();
@@ -336,14 +336,14 @@ fn malformed_and_misrouted_mqtt_is_rejected_with_reason() {
     let mut h = Lockstep::new(Flavour::Px4, |_| {}, |_, _| {});
     let now = h.now();
     let topic = cairn_proto::topics::drone_topic(
-        &cairn_tests::mission_id(),
-        &cairn_tests::drone_id(),
+        &cairn::mission_id(),
+        &cairn::drone_id(),
         cairn_proto::topics::Channel::Tasks,
     );
     h.agent.handle_mqtt(&topic, b"{not json", now);
     h.agent
         .handle_mqtt("cairn/v1/other-mission/uav-1/tasks", b"{}", now);
-    let cmd = cairn_tests::gcs_envelope(99, 1, Message::MissionCommand(MissionCommand::Start));
+    let cmd = cairn::gcs_envelope(99, 1, Message::MissionCommand(MissionCommand::Start));
     h.agent.handle_mqtt(&topic, &cairn_proto::encode(&cmd), now); // right message, wrong channel
     h.step();
     let reasons: Vec<String> = h
@@ -367,7 +367,7 @@ fn malformed_and_misrouted_mqtt_is_rejected_with_reason() {
     );
     assert_eq!(h.agent.stats.mqtt_rejected, 3);
     // A repeated message id is processed once.
-    let t = cairn_tests::gcs_envelope(
+    let t = cairn::gcs_envelope(
         1234,
         2,
         task("dup", TaskKind::Hold { duration_s: None }, false),

@@ -7,9 +7,9 @@
 
 use std::time::Duration;
 
+use cairn::mission::{self, BrokerChoice, KillPlan, MissionOptions, MissionOutcome};
 use cairn_gcs::mission::{EventKind, UnattendedPolicy};
 use cairn_proto::{MissionTime, Strategy, Verdict};
-use cairn_tests::mission::{self, BrokerChoice, KillPlan, MissionOptions, MissionOutcome};
 
 const SPEEDUP: f64 = 20.0;
 

@@ -1,15 +1,13 @@
 //! The agent's real shell against `cairn-sim` over real sockets (PX4 over UDP, ArduPilot over
 //! TCP) and a real MQTT broker, sped up 5x.
 
+use cairn::{GcsClient, Geo, agent_config, drone_id, free_port, spawn_broker, task, test_safety};
 use cairn_onboard::mission::MissionState;
 use cairn_onboard::shell::{self, AgentHandle, AgentStatus};
 use cairn_proto::topics::Channel;
 use cairn_proto::{BoundingBox, ClueId, ClueReport, Message, MissionTime, TaskKind};
 use cairn_sim::config::Flavour;
 use cairn_sim::{SimConfig, runner};
-use cairn_tests::{
-    GcsClient, Geo, agent_config, drone_id, free_port, spawn_broker, task, test_safety,
-};
 use std::collections::{HashMap, HashSet};
 use std::time::{Duration, Instant};
 

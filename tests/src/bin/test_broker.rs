@@ -9,7 +9,7 @@ fn main() {
             std::process::exit(2);
         }
     };
-    let mut broker = rumqttd::Broker::new(cairn_tests::broker_config(port));
+    let mut broker = rumqttd::Broker::new(cairn::broker_config(port));
     if let Err(e) = broker.start() {
         eprintln!("broker failed: {e}");
         std::process::exit(1);

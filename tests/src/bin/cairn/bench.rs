@@ -5,8 +5,8 @@ use std::io::Write as _;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use cairn_tests::bench::methods::Method;
-use cairn_tests::bench::{self, BenchConfig, report};
+use cairn::bench::methods::Method;
+use cairn::bench::{self, BenchConfig, report};
 use clap::{Args, Subcommand};
 
 #[derive(Subcommand, Debug)]

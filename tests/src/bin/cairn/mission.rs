@@ -6,8 +6,8 @@ use std::time::Duration;
 use anyhow::Context;
 use std::io::IsTerminal as _;
 
+use cairn::mission::{self, BrokerChoice, MissionOptions, Progress};
 use cairn_gcs::mission::TimelineEvent;
-use cairn_tests::mission::{self, BrokerChoice, MissionOptions, Progress};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
