@@ -51,27 +51,33 @@ impl Default for MqttConfig {
 
 impl MqttConfig {
     /// Checks every field; the error names it.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field: &'static str, message: String| Err(ConfigError { field, message });
         if self.host.trim().is_empty() {
-            return Err("mqtt.host: must not be empty".into());
+            return bad("host", "must not be empty".into());
         }
         if self.port == 0 {
-            return Err("mqtt.port: must not be 0".into());
+            return bad("port", "must not be 0".into());
         }
         if self.client_id.trim().is_empty() {
-            return Err("mqtt.client_id: must not be empty".into());
+            return bad("client_id", "must not be empty".into());
         }
         if self.keep_alive_s == 0 {
-            return Err("mqtt.keep_alive_s: must be at least 1".into());
+            return bad("keep_alive_s", "must be at least 1".into());
         }
         if !(10..=5000).contains(&self.tick_ms) {
-            return Err(format!(
-                "mqtt.tick_ms: {} must be in 10..=5000",
-                self.tick_ms
-            ));
+            return bad("tick_ms", format!("{} must be in 10..=5000", self.tick_ms));
         }
         Ok(())
     }
+}
+
+/// A bad `[mqtt]` field.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("mqtt.{field}: {message}")]
+pub struct ConfigError {
+    pub field: &'static str,
+    pub message: String,
 }
 
 /// Counters of the shell, for the mission report and tests.
@@ -136,7 +142,7 @@ enum Incoming {
 }
 
 /// Starts the shell on the current tokio runtime.
-pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandle, String> {
+pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandle, ConfigError> {
     cfg.validate()?;
     let (mission, briefing) = service.read(|mc| {
         (
@@ -339,6 +345,8 @@ mod tests {
         let mut c = MqttConfig::default();
         assert!(c.validate().is_ok());
         c.tick_ms = 0;
-        assert!(c.validate().unwrap_err().contains("mqtt.tick_ms"));
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.field, "tick_ms");
+        assert!(e.to_string().starts_with("mqtt.tick_ms:"), "{e}");
     }
 }

@@ -33,6 +33,17 @@ use mavlink::dialects::ardupilotmega::{
 use std::collections::VecDeque;
 use std::time::Duration;
 
+/// Why an approved command could not be sent to the flight controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ExecuteError {
+    #[error("no vehicle HEARTBEAT yet: flavour unknown")]
+    NoHeartbeat,
+    #[error("flight-controller link is down")]
+    LinkDown,
+    #[error("PX4 takeoff needs HOME_POSITION")]
+    NoHome,
+}
+
 /// ArduPilot Copter custom modes.
 pub mod ardupilot_mode {
     pub const STABILIZE: u32 = 0;
@@ -635,12 +646,16 @@ impl AutopilotLink {
     }
 
     /// Carries out an envelope-approved command. Nothing else moves the vehicle.
-    pub fn execute(&mut self, command: &ApprovedCommand, now: MissionTime) -> Result<(), String> {
+    pub fn execute(
+        &mut self,
+        command: &ApprovedCommand,
+        now: MissionTime,
+    ) -> Result<(), ExecuteError> {
         let Some(flavour) = self.flavour else {
-            return Err("no vehicle HEARTBEAT yet: flavour unknown".into());
+            return Err(ExecuteError::NoHeartbeat);
         };
         if !self.link_up {
-            return Err("flight-controller link is down".into());
+            return Err(ExecuteError::LinkDown);
         }
         self.supersede();
         match command.action() {
@@ -661,9 +676,7 @@ impl AutopilotLink {
                         *alt_rel_m
                     }
                     // PX4 takes an AMSL altitude; NaN lat/lon means "here".
-                    Flavour::Px4 => {
-                        self.home_amsl_m.ok_or("PX4 takeoff needs HOME_POSITION")? + alt_rel_m
-                    }
+                    Flavour::Px4 => self.home_amsl_m.ok_or(ExecuteError::NoHome)? + alt_rel_m,
                 };
                 let nan = f32::NAN;
                 let p = if flavour == Flavour::Px4 {
