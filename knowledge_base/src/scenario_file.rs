@@ -186,13 +186,12 @@ impl MissionFile {
         path: impl AsRef<Path>,
         kb: &KnowledgeBase,
     ) -> Result<(MissionFile, MapData), ScenarioError> {
-        let path = path.as_ref();
-        let file = path.display().to_string();
-        let text = read(&file, path)?;
-        let m = MissionFile::parse(&file, &text)?;
-        let map = load_map(&file, &map_path(path, &m.map))?;
-        m.briefing.validate(&file, &map, kb)?;
-        Ok((m, map))
+        load_file(
+            path.as_ref(),
+            MissionFile::parse,
+            |m| &m.map,
+            |m, file, map| m.briefing.validate(file, map, kb),
+        )
     }
 
     /// Whether the file also held a `[truth]` section (which was not read).
@@ -204,6 +203,21 @@ impl MissionFile {
     pub fn map_path(&self, mission_path: &Path) -> PathBuf {
         map_path(mission_path, &self.map)
     }
+}
+
+/// Reads `path`, parses it, loads the map it names (relative to it) and validates.
+fn load_file<T>(
+    path: &Path,
+    parse: impl Fn(&str, &str) -> Result<T, ScenarioError>,
+    map_of: impl Fn(&T) -> &str,
+    validate: impl Fn(&T, &str, &MapData) -> Result<(), ScenarioError>,
+) -> Result<(T, MapData), ScenarioError> {
+    let file = path.display().to_string();
+    let text = read(&file, path)?;
+    let value = parse(&file, &text)?;
+    let map = load_map(&file, &map_path(path, map_of(&value)))?;
+    validate(&value, &file, &map)?;
+    Ok((value, map))
 }
 
 fn read(file: &str, path: &Path) -> Result<String, ScenarioError> {
@@ -307,13 +321,12 @@ impl ScenarioFile {
         path: impl AsRef<Path>,
         kb: &KnowledgeBase,
     ) -> Result<(ScenarioFile, MapData), ScenarioError> {
-        let path = path.as_ref();
-        let file = path.display().to_string();
-        let text = read(&file, path)?;
-        let scenario = ScenarioFile::parse(&file, &text)?;
-        let map = load_map(&file, &scenario.map_path(path))?;
-        scenario.validate(&file, &map, kb)?;
-        Ok((scenario, map))
+        load_file(
+            path.as_ref(),
+            ScenarioFile::parse,
+            |s| &s.map,
+            |s, file, map| s.validate(file, map, kb),
+        )
     }
 
     /// Parses the TOML (structure only; [`ScenarioFile::validate`] checks consistency).
