@@ -147,6 +147,21 @@ pub struct Taxonomy {
     colours: Vec<ColourFamily>,
     locations: Vec<LocationWords>,
     owners: Vec<OwnerWords>,
+    /// Each list's phrases as normalised words with the index of their entry, made once at
+    /// load: every clue reads text against them several times.
+    item_phrases: Vec<(Vec<String>, usize)>,
+    colour_phrases: Vec<(Vec<String>, usize)>,
+    location_phrases: Vec<(Vec<String>, usize)>,
+    owner_phrases: Vec<(Vec<String>, usize)>,
+}
+
+/// The normalised words of every phrase of every entry, with the entry's index.
+fn phrase_table<T>(entries: &[T], words_of: impl Fn(&T) -> &[String]) -> Vec<(Vec<String>, usize)> {
+    entries
+        .iter()
+        .enumerate()
+        .flat_map(|(i, e)| words_of(e).iter().map(move |p| (phrase_words(p), i)))
+        .collect()
 }
 
 /// Lower-case words of `text`: letters and digits, possessive `'s` dropped, everything else
@@ -275,11 +290,19 @@ impl Taxonomy {
                 ));
             }
         }
+        let categories: Vec<ItemCategory> = categories.into_iter().map(|l| l.value).collect();
+        let colours: Vec<ColourFamily> = colours.into_iter().map(|l| l.value).collect();
+        let locations: Vec<LocationWords> = locations.into_iter().map(|l| l.value).collect();
+        let owners: Vec<OwnerWords> = owners.into_iter().map(|l| l.value).collect();
         Ok(Taxonomy {
-            categories: categories.into_iter().map(|l| l.value).collect(),
-            colours: colours.into_iter().map(|l| l.value).collect(),
-            locations: locations.into_iter().map(|l| l.value).collect(),
-            owners: owners.into_iter().map(|l| l.value).collect(),
+            item_phrases: phrase_table(&categories, |c| &c.words),
+            colour_phrases: phrase_table(&colours, |f| &f.words),
+            location_phrases: phrase_table(&locations, |l| &l.words),
+            owner_phrases: phrase_table(&owners, |o| &o.words),
+            categories,
+            colours,
+            locations,
+            owners,
         })
     }
 
@@ -328,13 +351,7 @@ impl Taxonomy {
     /// Every item named in `text`, in order.
     pub fn items_in(&self, text: &str) -> Vec<ItemMention<'_>> {
         let w = words(text);
-        let phrases: Vec<(Vec<String>, usize)> = self
-            .categories
-            .iter()
-            .enumerate()
-            .flat_map(|(i, c)| c.words.iter().map(move |p| (phrase_words(p), i)))
-            .collect();
-        find(&w, &phrases)
+        find(&w, &self.item_phrases)
             .into_iter()
             .map(|(start, end, i)| ItemMention {
                 category: &self.categories[i],
@@ -353,7 +370,8 @@ impl Taxonomy {
         embedder: &crate::Embedder,
         text: &str,
     ) -> Result<Option<SemanticMatch<'_>>, crate::EmbedError> {
-        let q = embedder.embed(text)?;
+        // Cached: stages 3 and 4 each ask about the same label; labels are few.
+        let q = embedder.embed_cached(text)?;
         let mut best: Option<(f32, &ItemCategory, &str)> = None;
         for c in &self.categories {
             for w in &c.words {
@@ -376,13 +394,7 @@ impl Taxonomy {
     /// The owner words in `text` (e.g. "a toddler's trainer"), in order.
     pub fn owners_in(&self, text: &str) -> Vec<&OwnerWords> {
         let w = words(text);
-        let phrases: Vec<(Vec<String>, usize)> = self
-            .owners
-            .iter()
-            .enumerate()
-            .flat_map(|(i, o)| o.words.iter().map(move |p| (phrase_words(p), i)))
-            .collect();
-        find(&w, &phrases)
+        find(&w, &self.owner_phrases)
             .into_iter()
             .map(|(_, _, i)| &self.owners[i])
             .collect()
@@ -409,13 +421,7 @@ impl Taxonomy {
     /// Every colour named in `text`, in order.
     pub fn colours_in(&self, text: &str) -> Vec<ColourMention> {
         let w = words(text);
-        let mut phrases: Vec<(Vec<String>, usize)> = Vec::new();
-        for f in &self.colours {
-            for p in &f.words {
-                phrases.push((phrase_words(p), 0));
-            }
-        }
-        find(&w, &phrases)
+        find(&w, &self.colour_phrases)
             .into_iter()
             .map(|(start, end, _)| {
                 let word = w[start..end].join(" ");
@@ -431,12 +437,15 @@ impl Taxonomy {
 
     /// The families a colour word belongs to (empty for a word no family lists).
     pub fn colour_families(&self, word: &str) -> Vec<String> {
-        let w = phrase_words(word).join(" ");
-        self.colours
-            .iter()
-            .filter(|f| f.words.iter().any(|x| phrase_words(x).join(" ") == w))
-            .map(|f| f.id.clone())
-            .collect()
+        let w = phrase_words(word);
+        let mut out: Vec<String> = Vec::new();
+        for (p, i) in &self.colour_phrases {
+            let id = &self.colours[*i].id;
+            if *p == w && !out.contains(id) {
+                out.push(id.clone());
+            }
+        }
+        out
     }
 
     /// Whether two colour words share a family.
@@ -460,13 +469,7 @@ impl Taxonomy {
                 }
             })
             .collect();
-        let phrases: Vec<(Vec<String>, usize)> = self
-            .locations
-            .iter()
-            .enumerate()
-            .flat_map(|(i, l)| l.words.iter().map(move |p| (phrase_words(p), i)))
-            .collect();
-        let found = find(&masked, &phrases);
+        let found = find(&masked, &self.location_phrases);
         // A place word right before another modifies it: a "forest trail" is a trail.
         let heads: Vec<(usize, usize, usize)> = found
             .iter()
