@@ -4,16 +4,10 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-const DATA_DIRS: [&str; 6] = [
-    "profiles",
-    "guidance",
-    "clues",
-    "scenarios",
-    "prompts",
-    "taxonomy",
-];
+include!("src/data_dirs.rs");
 
 fn main() {
+    println!("cargo:rerun-if-changed=src/data_dirs.rs");
     let root = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| ".".into());
     let mut out = String::from(
         "/// (path relative to the knowledge-base root, contents)\npub(crate) const FILES: &[(&str, &str)] = &[\n",

@@ -11,16 +11,7 @@ use crate::prompts::Prompts;
 use crate::source::{Located, SourceFile, parse_entries};
 use crate::taxonomy::{ColourFamily, ItemCategory, LocationWords, OwnerWords, Taxonomy};
 
-/// The data folders the loader reads, relative to the knowledge-base root. (`network/`
-/// belongs to the Bayesian network loader in [`crate::network`].)
-pub const DATA_DIRS: [&str; 6] = [
-    "profiles",
-    "guidance",
-    "clues",
-    "scenarios",
-    "prompts",
-    "taxonomy",
-];
+pub use crate::data_dirs::DATA_DIRS;
 
 /// Profiles, guidance, clue library, scenarios and prompts, validated.
 #[derive(Debug, Clone)]

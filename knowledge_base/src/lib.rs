@@ -60,6 +60,7 @@
 //! ```
 
 pub mod clue;
+mod data_dirs;
 mod embedded;
 pub mod error;
 pub mod guidance;
