@@ -123,7 +123,7 @@ impl Deterministic {
             .reclassified
             .filter(|r| r.confidence == Level::Low)
             .and_then(|r| hedge(&r.description));
-        let (level, matches, mismatches) = if let Some(h) = doubtful {
+        let (level, matches, mismatches, notes) = if let Some(h) = doubtful {
             (
                 Level::Low,
                 Vec::new(),
@@ -131,11 +131,13 @@ impl Deterministic {
                     "identity unconfirmed: C_cv {:.2} and the re-classification says \"{h}\"; look closer first",
                     f.clue.c_cv
                 )],
+                Vec::new(),
             )
         } else if f.is_person() {
             (
                 Level::High,
                 vec!["a person: possibly the subject".to_owned()],
+                Vec::new(),
                 Vec::new(),
             )
         } else {
@@ -145,7 +147,7 @@ impl Deterministic {
                 attrs.condition.as_deref(),
                 attrs.owner_age.as_deref(),
             );
-            (j.level, j.supports(), j.against())
+            (j.level, j.supports(), j.against(), j.notes())
         };
         let rationale = match level {
             Level::High | Level::Medium => format!(
@@ -175,7 +177,11 @@ impl Deterministic {
             relevance: level,
             matches,
             mismatches,
-            rationale,
+            rationale: if notes.is_empty() {
+                rationale
+            } else {
+                format!("{rationale} Notes: {}.", notes.join("; "))
+            },
             cited: cite_for(f.retrieved, None, 2),
         }
     }

@@ -282,6 +282,15 @@ impl Judgement {
             .map(Factor::describe)
             .collect()
     }
+    /// Factors of no weight: how the clue was identified, what it is not, writing read as
+    /// data. They carry no score but belong in the rationale.
+    pub fn notes(&self) -> Vec<String> {
+        self.factors
+            .iter()
+            .filter(|f| f.weight == Some(0.0))
+            .map(|f| f.text.clone())
+            .collect()
+    }
 }
 
 fn age_word(a: AgeClass) -> &'static str {

@@ -534,3 +534,22 @@ fn every_stage_is_traced_with_retrieval_and_validated_output() {
     let back: Assessment = serde_json::from_str(&json).unwrap();
     assert_eq!(back.decision, a.decision);
 }
+
+/// An object no taxonomy word names, without the embedding model: the rationale says it was
+/// read by words only (a note of no weight, which must still reach the rationale).
+#[test]
+fn an_unnamed_object_without_the_model_says_words_only() {
+    let kb = kb();
+    let p = Pipeline::deterministic(kb.clone(), config()).unwrap();
+    let ctx = girl_ctx();
+    let mut r = report(&kb, &ctx, "doll", LocationType::NearLkp, 0.85, None, 1);
+    r.label = "zorbmat".into();
+    r.description = Some("A zorbmat lying in the grass.".into());
+    r.attributes.retain(|k, _| k == "location");
+    let a = assess(&p, &ctx, &r, &initial(&ctx), None);
+    assert!(
+        a.relevance.rationale.contains("no embedding model"),
+        "{}",
+        a.relevance.rationale
+    );
+}
