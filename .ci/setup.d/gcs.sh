@@ -13,3 +13,8 @@ if ci_planning || ! "$CAIRN_VENV/bin/python" -c 'import pgmpy, sys; sys.exit(pgm
         scikit-learn==1.9.1 statsmodels==0.15.0 opt_einsum==3.4.0 pyparsing==3.3.3 \
         joblib==1.6.0 tqdm==4.70.1 scikit-base==1.2.0
 fi
+
+# Debian's mosquitto: the broker of the deployed topology (`cairn mission --processes`,
+# tests/tests/processes.rs). The tests start it on their own port; the package's service is
+# not used.
+ci_apt_need "gcs.sh: MQTT broker for the separate-process mission test" mosquitto

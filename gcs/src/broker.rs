@@ -65,13 +65,14 @@ pub fn spawn(listen: SocketAddr, wait: std::time::Duration) -> bool {
             }
         })
         .is_ok()
-        && wait_listening(listen, wait)
+        && wait_ready(listen, wait)
 }
 
-/// Waits until the broker answers an MQTT CONNECT with a CONNACK.
+/// Waits until the broker at `addr` (ours or another, e.g. mosquitto) answers an MQTT
+/// CONNECT with a CONNACK; false after `wait`.
 /// (A bare TCP connect-and-drop would make rumqttd log "Error while handling MQTT connect
 /// packet" at ERROR on every healthy start.)
-fn wait_listening(addr: SocketAddr, wait: std::time::Duration) -> bool {
+pub fn wait_ready(addr: SocketAddr, wait: std::time::Duration) -> bool {
     let end = std::time::Instant::now() + wait;
     let probe = if addr.ip().is_unspecified() {
         SocketAddr::from(([127, 0, 0, 1], addr.port()))

@@ -11,6 +11,10 @@
 //! | [`eval`] | Sec. 3-4 | `cairn-gcs eval`: a reasoner scored on `knowledge_base/eval/` |
 //! | [`scenario`] | Sec. 4.1 | clue reports for the knowledge base's scenarios (tests, examples, replays) |
 //! | [`service`] | — | the running mission shared by the MQTT shell and the oversight HTTP API |
+//! | [`serve`] | — | `cairn-gcs serve`: a live mission against a real broker, resumable |
+//! | [`journal`] | — | the write-ahead log of every input to the mission core (restart) |
+//! | [`recording`] | — | the MCAP recording of inputs, messages, decisions and beliefs |
+//! | [`replay`] | — | `cairn-gcs replay`: a recording's inputs into a fresh core, compared |
 //! | [`oversight`] | Sec. 4.1 (human on the loop) | the HTTP API, sign-in, audit log and operator console |
 //! | [`setup`] | Sec. 2.1 | a mission from a scenario file's briefing and map |
 //! | [`shell`] | — | the MQTT shell (rumqttc) around the service |
@@ -26,12 +30,16 @@ pub mod broker;
 pub mod context;
 pub mod eval;
 pub mod guardrails;
+pub mod journal;
 pub mod mission;
 pub mod oversight;
 pub mod pipeline;
 pub mod planner;
 pub mod reasoner;
+pub mod recording;
+pub mod replay;
 pub mod scenario;
+pub mod serve;
 pub mod service;
 pub mod setup;
 pub mod shell;

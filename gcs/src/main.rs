@@ -10,6 +10,11 @@
 //! - `cairn-gcs eval [DIR] [--reasoner ...] [--out FILE] [--min-agreement PCT]` scores a
 //!   reasoner on the evaluation set (`knowledge_base/eval/`) and prints the report.
 //! - `cairn-gcs hash-password` reads a password on stdin and prints its argon2 hash.
+//! - `cairn-gcs serve --mission FILE [--state-dir DIR] [--embedded-broker ADDR]` runs a live
+//!   mission against the drones over MQTT; `cairn-gcs status --url URL` asks it how it goes;
+//!   `cairn-gcs replay REC.mcap` checks a recording replays to the same decisions.
+
+mod cli_serve;
 
 use std::path::{Path, PathBuf};
 
@@ -130,6 +135,21 @@ enum Cmd {
     },
     /// Read a password from stdin and print its argon2 hash for `[[oversight.operators]]`.
     HashPassword,
+    /// Run a live mission: the drones over MQTT, the operator console and HTTP API, a
+    /// journal that a restart resumes from, and an MCAP recording.
+    Serve(cli_serve::ServeArgs),
+    /// Ask a running `serve` how the mission goes (`GET /api/health`).
+    Status {
+        /// The console's URL, e.g. `http://127.0.0.1:8080`.
+        #[arg(long, default_value = "http://127.0.0.1:8080")]
+        url: String,
+        /// Print the JSON as it came.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Feed a recording's inputs into a fresh mission core and check that every message,
+    /// decision and belief value comes out the same (exit 1 on any difference).
+    Replay { recording: PathBuf },
     /// Print a stage-1 clue report for a library clue placed on the mission's map.
     Clue {
         #[arg(long)]
@@ -159,6 +179,12 @@ struct GcsConfig {
     openai: OpenAiConfig,
     oversight: cairn_gcs::oversight::OversightConfig,
     local: cairn_gcs::reasoner::local::LocalConfig,
+    /// `serve`: the broker.
+    mqtt: cairn_gcs::shell::MqttConfig,
+    /// `serve`: the mission service (approvals policy, timeouts).
+    mission: cairn_gcs::mission::MissionConfig,
+    /// `serve`: the Global Planner.
+    planner: cairn_gcs::planner::PlannerConfig,
 }
 
 fn load_config(path: Option<&Path>) -> Result<GcsConfig> {
@@ -180,6 +206,9 @@ fn load_config(path: Option<&Path>) -> Result<GcsConfig> {
     cfg.pipeline.validate().map_err(anyhow::Error::msg)?;
     cfg.oversight.validate()?;
     cfg.local.validate().map_err(anyhow::Error::msg)?;
+    cfg.mqtt.validate()?;
+    cfg.mission.validate()?;
+    cfg.planner.validate()?;
     Ok(cfg)
 }
 
@@ -387,6 +416,20 @@ fn main() -> Result<()> {
                     let _ = tokio::signal::ctrl_c().await;
                 },
             ))?;
+        }
+        Cmd::Serve(args) => {
+            let kb = load_kb(cli.kb.as_deref())?;
+            cli_serve::serve(args, &kb, cfg.mqtt, cfg.mission, cfg.planner, cfg.oversight)?;
+        }
+        Cmd::Status { url, json } => std::process::exit(cli_serve::status(&url, json)?),
+        Cmd::Replay { recording } => {
+            let kb = load_kb(cli.kb.as_deref())?;
+            let rec = cairn_gcs::recording::read(&recording)?;
+            let report = cairn_gcs::replay::replay(&rec, &kb)?;
+            print!("{report}");
+            if !report.identical() {
+                std::process::exit(1);
+            }
         }
         Cmd::HashPassword => {
             let mut pw = String::new();

@@ -18,20 +18,32 @@ use rumqttc::{AsyncClient, Event, MqttOptions, Packet, QoS};
 use serde::{Deserialize, Serialize};
 use tokio::sync::{mpsc, watch};
 
+use crate::mission::MissionInput;
 use crate::service::MissionService;
 
 /// `[mqtt]`: how the GCS reaches the broker.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MqttConfig {
+    /// The broker as `mqtt://HOST:PORT`; when set, it overrides `host` and `port`.
+    /// (`mqtts://` with the mission's CA and client certificates comes with the security
+    /// work; it is refused until then.)
+    pub url: Option<String>,
     /// Broker host (the embedded broker listens on loopback).
     pub host: String,
     /// Broker port.
     pub port: u16,
     /// MQTT client id.
     pub client_id: String,
+    /// Username and password, when the broker asks for them (both or neither).
+    pub username: Option<String>,
+    pub password: Option<String>,
     /// MQTT keep-alive, seconds.
     pub keep_alive_s: u64,
+    /// Reconnect backoff: the first retry after this many milliseconds, doubling up to
+    /// `reconnect_max_ms`; back to the first after a successful connection.
+    pub reconnect_min_ms: u64,
+    pub reconnect_max_ms: u64,
     /// Real-time period of the core's tick (unattended approvals, silent drones, coverage,
     /// allocation), milliseconds.
     pub tick_ms: u64,
@@ -40,10 +52,15 @@ pub struct MqttConfig {
 impl Default for MqttConfig {
     fn default() -> Self {
         MqttConfig {
+            url: None,
             host: "127.0.0.1".into(),
             port: 1883,
             client_id: "cairn-gcs".into(),
+            username: None,
+            password: None,
             keep_alive_s: 5,
+            reconnect_min_ms: 300,
+            reconnect_max_ms: 10_000,
             tick_ms: 100,
         }
     }
@@ -53,6 +70,11 @@ impl MqttConfig {
     /// Checks every field; the error names it.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |field: &'static str, message: String| Err(ConfigError { field, message });
+        if let Some(url) = &self.url
+            && let Err(message) = parse_url(url)
+        {
+            return bad("url", message);
+        }
         if self.host.trim().is_empty() {
             return bad("host", "must not be empty".into());
         }
@@ -62,14 +84,51 @@ impl MqttConfig {
         if self.client_id.trim().is_empty() {
             return bad("client_id", "must not be empty".into());
         }
+        if self.username.is_some() != self.password.is_some() {
+            return bad("username", "username and password go together".into());
+        }
         if self.keep_alive_s == 0 {
             return bad("keep_alive_s", "must be at least 1".into());
+        }
+        if self.reconnect_min_ms == 0 || self.reconnect_min_ms > self.reconnect_max_ms {
+            return bad(
+                "reconnect_min_ms",
+                format!(
+                    "{} must be in 1..=reconnect_max_ms ({})",
+                    self.reconnect_min_ms, self.reconnect_max_ms
+                ),
+            );
         }
         if !(10..=5000).contains(&self.tick_ms) {
             return bad("tick_ms", format!("{} must be in 10..=5000", self.tick_ms));
         }
         Ok(())
     }
+
+    /// The broker's host and port (`url` if set, else `host`/`port`).
+    pub fn broker(&self) -> (String, u16) {
+        match self.url.as_deref().map(parse_url) {
+            Some(Ok(hp)) => hp,
+            _ => (self.host.clone(), self.port),
+        }
+    }
+}
+
+/// Parses `mqtt://HOST:PORT`.
+pub fn parse_url(url: &str) -> Result<(String, u16), String> {
+    if url.starts_with("mqtts://") {
+        return Err(format!(
+            "`{url}`: TLS (mqtts://) is not supported yet; use mqtt://"
+        ));
+    }
+    let expected = || format!("`{url}`: expected mqtt://HOST:PORT");
+    let rest = url.strip_prefix("mqtt://").ok_or_else(expected)?;
+    let (host, port) = rest.rsplit_once(':').ok_or_else(expected)?;
+    let port: u16 = port.parse().map_err(|e| format!("`{url}`: port: {e}"))?;
+    if host.is_empty() || port == 0 {
+        return Err(expected());
+    }
+    Ok((host.to_owned(), port))
 }
 
 /// A bad `[mqtt]` field.
@@ -150,8 +209,16 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
             mc.context().briefing.clone(),
         )
     });
-    let mut opts = MqttOptions::new(cfg.client_id.clone(), cfg.host.clone(), cfg.port);
+    let (host, port) = cfg.broker();
+    let mut opts = MqttOptions::new(cfg.client_id.clone(), host, port);
     opts.set_keep_alive(Duration::from_secs(cfg.keep_alive_s));
+    if let (Some(u), Some(p)) = (&cfg.username, &cfg.password) {
+        opts.set_credentials(u.clone(), p.clone());
+    }
+    let (backoff_min, backoff_max) = (
+        Duration::from_millis(cfg.reconnect_min_ms),
+        Duration::from_millis(cfg.reconnect_max_ms),
+    );
     opts.set_clean_session(true);
     opts.set_max_packet_size(
         cairn_proto::MAX_MESSAGE_BYTES + 1024,
@@ -172,9 +239,11 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
     .collect();
     let sub_client = client.clone();
     let reader = tokio::spawn(async move {
+        let mut backoff = backoff_min;
         loop {
             match eventloop.poll().await {
                 Ok(Event::Incoming(Packet::ConnAck(_))) => {
+                    backoff = backoff_min;
                     for s in &subs {
                         if let Err(e) = sub_client.subscribe(s.clone(), QoS::AtLeastOnce).await {
                             tracing::warn!(error = %e, topic = s, "subscribe failed");
@@ -197,7 +266,8 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
                     if in_tx.send(Incoming::Disconnected(e.to_string())).is_err() {
                         return;
                     }
-                    tokio::time::sleep(Duration::from_millis(300)).await;
+                    tokio::time::sleep(backoff).await;
+                    backoff = (backoff * 2).min(backoff_max);
                 }
             }
         }
@@ -221,26 +291,45 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
             Message::MissionBriefing(briefing),
         );
         let briefing_topic = topics::gcs_topic(&mission, Channel::Briefing);
+        let publish = |topic: String, env: Envelope| {
+            let client = client.clone();
+            async move {
+                let (qos, retain) = qos_of(&topic);
+                let r = client
+                    .publish(topic.clone(), qos, retain, cairn_proto::encode(&env))
+                    .await;
+                if let Err(e) = &r {
+                    tracing::warn!(error = %e, topic, "publish failed");
+                }
+                r.is_ok()
+            }
+        };
         loop {
-            let mut out: Vec<(String, Envelope)> = Vec::new();
             tokio::select! {
                 m = in_rx.recv() => match m {
                     Some(Incoming::Connected) => {
                         tracing::info!("GCS connected to the MQTT broker");
+                        service.set_broker_connected(true);
                         bump(&|s| { s.connected = true; s.connections += 1; });
-                        out.push((briefing_topic.clone(), briefing_env.clone()));
+                        if publish(briefing_topic.clone(), briefing_env.clone()).await {
+                            bump(&|s| s.published += 1);
+                        }
                     }
                     Some(Incoming::Disconnected(e)) => {
-                        tracing::debug!(error = %e, "MQTT connection error");
+                        if service.broker_connected() {
+                            tracing::warn!(error = %e, "GCS lost the MQTT broker; reconnecting");
+                        }
+                        service.set_broker_connected(false);
                         bump(&|s| s.connected = false);
                     }
                     Some(Incoming::Publish(topic, payload)) => {
                         bump(&|s| s.received += 1);
                         match check(&mission, &topic, &payload) {
-                            Ok(env) => out = service.update(|mc, now| {
-                                mc.handle(env, now);
-                                std::iter::from_fn(|| mc.poll_outgoing()).collect()
-                            }),
+                            Ok(_) => {
+                                // Checked above; the journal keeps the bytes as received.
+                                let payload = String::from_utf8_lossy(&payload).into_owned();
+                                let _ = service.apply(MissionInput::Envelope { topic, payload });
+                            }
                             Err(topics::Refusal::OwnEcho) => bump(&|s| s.own_echoes += 1),
                             Err(reason) => {
                                 tracing::warn!(topic, %reason, "rejected MQTT message");
@@ -258,35 +347,23 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
                 },
                 _ = tick.tick() => {
                     bump(&|s| s.ticks += 1);
-                    out = service.update(|mc, now| {
-                        mc.tick(now);
-                        std::iter::from_fn(|| mc.poll_outgoing()).collect()
-                    });
+                    let _ = service.apply(MissionInput::Tick);
                 }
                 _ = stop_rx.changed() => break,
             }
-            for (topic, env) in out {
-                let (qos, retain) = qos_of(&topic);
-                match client
-                    .publish(topic.clone(), qos, retain, cairn_proto::encode(&env))
-                    .await
-                {
-                    Ok(()) => bump(&|s| s.published += 1),
-                    Err(e) => tracing::warn!(error = %e, topic, "publish failed"),
+            for o in service.take_outbox() {
+                if publish(o.topic, o.envelope).await {
+                    bump(&|s| s.published += 1);
                 }
             }
         }
         // Last drain, so decisions taken just before shutdown still go out.
-        let out: Vec<(String, Envelope)> =
-            service.update(|mc, _| std::iter::from_fn(|| mc.poll_outgoing()).collect());
-        for (topic, env) in out {
-            let (qos, retain) = qos_of(&topic);
-            let _ = client
-                .publish(topic, qos, retain, cairn_proto::encode(&env))
-                .await;
+        for o in service.take_outbox() {
+            let _ = publish(o.topic, o.envelope).await;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
         let _ = client.disconnect().await;
+        service.set_broker_connected(false);
         reader.abort();
     });
     Ok(ShellHandle { stats, stop, task })

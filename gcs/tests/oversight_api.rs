@@ -121,7 +121,8 @@ impl Fixture {
             MissionTime::ZERO,
             Message::ClueReport(r.clone()),
         );
-        self.service.update(|mc, now| mc.handle(env, now));
+        self.service
+            .update_unjournaled(|mc, now| mc.handle(env, now));
         r
     }
 
@@ -466,7 +467,7 @@ async fn clue_list_detail_trace_and_thumbnail() {
         MissionTime::ZERO,
         Message::ClueReport(r.clone()),
     );
-    f.service.update(|mc, now| mc.handle(env, now));
+    f.service.update_unjournaled(|mc, now| mc.handle(env, now));
     let resp = f
         .app
         .clone()
@@ -554,16 +555,10 @@ async fn operator_actions_boost_reduce_reset_recall_pause_dispatch() {
         .unwrap();
     assert_eq!(uav2["recalled"], true);
     assert_eq!(uav2["task"], Value::Null);
-    let mut home_sent = false;
-    f.service.update(|mc, _| {
-        while let Some((topic, env)) = mc.poll_outgoing() {
-            if let Message::TaskAssignment(a) = &env.message
-                && topic.ends_with("/uav-2/tasks")
-                && a.kind == cairn_proto::TaskKind::ReturnHome
-            {
-                home_sent = true;
-            }
-        }
+    // What the action queued waits in the service's outbox for the MQTT shell.
+    let home_sent = f.service.take_outbox().iter().any(|o| {
+        matches!(&o.envelope.message, Message::TaskAssignment(a)
+            if o.topic.ends_with("/uav-2/tasks") && a.kind == cairn_proto::TaskKind::ReturnHome)
     });
     assert!(home_sent);
     let (s, _) = f
@@ -768,4 +763,57 @@ async fn real_listener_on_loopback() {
     assert!(body.contains("\"ok\":true"), "{body}");
     tx.send(()).unwrap();
     server.await.unwrap().unwrap();
+}
+
+#[tokio::test]
+async fn ending_the_mission_recalls_every_drone_and_health_says_so() {
+    let f = fixture();
+    let h = f.get("/api/health").await;
+    assert_eq!(h["phase"], "searching");
+    assert_eq!(h["drones"]["total"], 7);
+    assert_eq!(h["pending_approvals"], 0);
+    assert_eq!(
+        h["broker_connected"], false,
+        "no MQTT shell in this fixture"
+    );
+    let (s, _) = f
+        .call("POST", "/api/mission/end", None, Some(json!({})))
+        .await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED);
+    let t = f.sign_in().await;
+    let (s, v) = f
+        .call(
+            "POST",
+            "/api/mission/end",
+            Some(&t),
+            Some(json!({"note": "weather closing in"})),
+        )
+        .await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert!(
+        v["result"].as_str().unwrap().contains("weather closing in"),
+        "{v}"
+    );
+    let homes = f
+        .service
+        .take_outbox()
+        .iter()
+        .filter(|o| {
+            matches!(&o.envelope.message, Message::MissionCommand(c)
+                if *c == cairn_proto::MissionCommand::ReturnHome)
+        })
+        .count();
+    assert_eq!(homes, 7, "every drone is recalled");
+    let h = f.get("/api/health").await;
+    assert_eq!(h["phase"], "recalling");
+    assert_eq!(
+        h["drones"]["recall"]["pending"].as_array().unwrap().len(),
+        7
+    );
+    // Twice is refused, and audited as refused.
+    let (s, v) = f
+        .call("POST", "/api/mission/end", Some(&t), Some(json!({})))
+        .await;
+    assert!(s.is_client_error(), "{s} {v}");
+    assert!(f.audit_lines().iter().any(|l| l["event"] == "refused"));
 }

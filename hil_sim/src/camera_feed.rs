@@ -86,7 +86,7 @@ pub struct FeedTarget {
 }
 
 /// Ground truth of one datagram sent (never on the wire).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct FeedRecord {
     pub at: MissionTime,
     pub vehicle: usize,

@@ -7,7 +7,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use cairn_sim::config::{Flavour, HomeConfig, SimConfig};
-use cairn_sim::{bench, runner};
+use cairn_sim::world::{ScenarioFile, World};
+use cairn_sim::{bench, camera_feed, runner};
 use clap::{Args, Parser, Subcommand};
 
 #[derive(Parser, Debug)]
@@ -51,6 +52,38 @@ struct SimOpts {
     no_gcs_link: bool,
 }
 
+/// A scenario world for the vehicles' cameras (`run --scenario`).
+#[derive(Args, Debug, Clone, Default)]
+struct WorldOpts {
+    /// Scenario file (its map, clues and the hidden lost person): the camera model looks at
+    /// it from each vehicle's true pose and sends detections to `--feed`.
+    #[arg(long, requires = "feed")]
+    scenario: Option<PathBuf>,
+    /// Where each vehicle's detections go (its agent's `[detections] sim_feed`), one UDP
+    /// address per vehicle in order, comma-separated; vehicle i is drone `uav-<i+1>`.
+    #[arg(long, value_delimiter = ',', requires = "scenario")]
+    feed: Vec<std::net::SocketAddr>,
+    /// Append every vehicle's true state (every 2 s of mission time) here, JSON lines.
+    #[arg(long)]
+    truth_log: Option<PathBuf>,
+    /// Write the ground truth of every detection sent here (JSON) when stopping.
+    #[arg(long, requires = "scenario")]
+    feed_log: Option<PathBuf>,
+}
+
+/// One line of `--truth-log`.
+#[derive(serde::Serialize)]
+struct TruthLine<'a> {
+    t_s: f64,
+    vehicle: usize,
+    lat: f64,
+    lon: f64,
+    alt_rel_m: f64,
+    battery_pct: f64,
+    armed: bool,
+    mode: &'a str,
+}
+
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Run the simulator on its endpoints until Ctrl-C (the default).
@@ -61,6 +94,8 @@ enum Command {
         /// Stop after this many wall-clock seconds (0 = run until Ctrl-C).
         #[arg(long, default_value_t = 0.0)]
         duration: f64,
+        #[command(flatten)]
+        world: WorldOpts,
     },
     /// Lockstep benchmark: a survey mission with every telemetry frame encoded.
     Bench {
@@ -132,14 +167,25 @@ fn build_config(o: &SimOpts, default_vehicles: Option<usize>) -> Result<SimConfi
     Ok(cfg)
 }
 
-fn run(cfg: SimConfig, status_interval: f64, duration: f64) -> Result<()> {
+fn run(cfg: SimConfig, status_interval: f64, duration: f64, world: WorldOpts) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
         ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
-            .context("installing the Ctrl-C handler")?;
+            .context("installing the Ctrl-C / SIGTERM handler")?;
     }
-    let sim = runner::spawn(cfg.clone())?;
+    let sim = Arc::new(runner::spawn(cfg.clone())?);
+    let feed = match &world.scenario {
+        Some(path) => Some(start_feed(path, &world.feed, &cfg, &sim)?),
+        None => None,
+    };
+    let mut truth_log = match &world.truth_log {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("--truth-log {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let mut last_truth: Option<cairn_proto::MissionTime> = None;
     for ep in sim.endpoints() {
         match ep.flavour {
             Flavour::Px4 => println!(
@@ -170,6 +216,13 @@ fn run(cfg: SimConfig, status_interval: f64, duration: f64) -> Result<()> {
         if duration > 0.0 && started.elapsed().as_secs_f64() >= duration {
             break;
         }
+        let now = sim.now();
+        if let Some(out) = &mut truth_log
+            && last_truth.is_none_or(|t| now.since(t) >= Duration::from_secs(2))
+        {
+            last_truth = Some(now);
+            write_truths(out, now, &sim.truths())?;
+        }
         if status_interval > 0.0 && last.elapsed().as_secs_f64() >= status_interval {
             last = Instant::now();
             let stats = sim.link_stats();
@@ -198,8 +251,91 @@ fn run(cfg: SimConfig, status_interval: f64, duration: f64) -> Result<()> {
         }
     }
     println!("shutting down");
-    sim.shutdown();
+    if let Some(feed) = feed {
+        if let Some(p) = &world.feed_log {
+            let text = serde_json::to_string(&feed.records())?;
+            std::fs::write(p, text).with_context(|| format!("--feed-log {}", p.display()))?;
+        }
+        feed.stop();
+    }
+    if let Some(mut out) = truth_log {
+        std::io::Write::flush(&mut out)?;
+    }
+    match Arc::try_unwrap(sim) {
+        Ok(sim) => sim.shutdown(),
+        Err(_) => tracing::warn!("the camera feed still held the simulator at shutdown"),
+    }
     Ok(())
+}
+
+fn write_truths(
+    out: &mut impl std::io::Write,
+    now: cairn_proto::MissionTime,
+    truths: &[cairn_sim::autopilot::VehicleTruth],
+) -> Result<()> {
+    for (i, t) in truths.iter().enumerate() {
+        let line = TruthLine {
+            t_s: now.as_secs_f64(),
+            vehicle: i,
+            lat: t.position.lat,
+            lon: t.position.lon,
+            alt_rel_m: t.position.alt_rel_m,
+            battery_pct: t.battery_pct,
+            armed: t.armed,
+            mode: t.mode_name,
+        };
+        serde_json::to_writer(&mut *out, &line)?;
+        out.write_all(b"\n")?;
+    }
+    out.flush()?;
+    Ok(())
+}
+
+/// The camera feed over the scenario's world, from the vehicles' true poses.
+fn start_feed(
+    scenario: &std::path::Path,
+    feed: &[std::net::SocketAddr],
+    cfg: &SimConfig,
+    sim: &Arc<runner::SimHandle>,
+) -> Result<camera_feed::CameraFeedHandle> {
+    if feed.len() != cfg.vehicles {
+        bail!(
+            "--feed: {} addresses for {} vehicles; give one per vehicle",
+            feed.len(),
+            cfg.vehicles
+        );
+    }
+    let kb = cairn_kb::KnowledgeBase::embedded()?;
+    let (file, map) = ScenarioFile::load(scenario, &kb)?;
+    let world = Arc::new(World::with_truth(map, &file.truth, &kb)?);
+    let targets = feed
+        .iter()
+        .enumerate()
+        .map(|(i, addr)| {
+            Ok(camera_feed::FeedTarget {
+                vehicle: i,
+                drone: cairn_proto::DroneId::new(format!("uav-{}", i + 1))
+                    .map_err(|e| anyhow::anyhow!("{e}"))?,
+                addr: *addr,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let feed_cfg = camera_feed::CameraFeedConfig {
+        seed: cfg.seed,
+        ..camera_feed::CameraFeedConfig::default()
+    };
+    let camera =
+        camera_feed::CameraFeed::new(feed_cfg, world, targets).map_err(anyhow::Error::msg)?;
+    let s = sim.clone();
+    println!(
+        "camera feed over {}: detections to {}",
+        scenario.display(),
+        feed.iter()
+            .map(|a| a.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Ok(camera_feed::spawn(camera, move || (s.now(), s.truths()))?)
 }
 
 fn main() -> Result<()> {
@@ -211,11 +347,22 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
-        None => run(build_config(&cli.opts, None)?, 1.0, 0.0),
+        None => run(
+            build_config(&cli.opts, None)?,
+            1.0,
+            0.0,
+            WorldOpts::default(),
+        ),
         Some(Command::Run {
             status_interval,
             duration,
-        }) => run(build_config(&cli.opts, None)?, status_interval, duration),
+            world,
+        }) => run(
+            build_config(&cli.opts, None)?,
+            status_interval,
+            duration,
+            world,
+        ),
         Some(Command::Bench { minutes }) => {
             let cfg = build_config(&cli.opts, Some(7))?;
             let r = bench::lockstep_mission(cfg, minutes)?;

@@ -114,6 +114,22 @@ impl BriefingSpec {
         if !((s..=n).contains(&self.lkp.lat) && (w..=e).contains(&self.lkp.lon)) {
             return Err(bad("briefing.lkp", "outside the map".into()));
         }
+        // The planner and the sensors' model need the map wherever a drone may fly.
+        if let Some((i, p)) = self
+            .geofence
+            .iter()
+            .enumerate()
+            .find(|(_, p)| !((s..=n).contains(&p.lat) && (w..=e).contains(&p.lon)))
+        {
+            return Err(bad(
+                &format!("briefing.geofence[{i}]"),
+                format!(
+                    "{:.6},{:.6} is off the map (which covers lat {s:.6}..{n:.6}, lon \
+                     {w:.6}..{e:.6}): the map must cover the whole geofence",
+                    p.lat, p.lon
+                ),
+            ));
+        }
         Ok(())
     }
 

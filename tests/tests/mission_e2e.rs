@@ -157,6 +157,16 @@ fn lost_girl_is_found_over_real_sockets() {
     let dir = tempfile::tempdir().unwrap();
     let o = fly(options(dir.path()));
     mission::report::write(&o, &dir.path().join("report")).unwrap();
+    // The GCS's recording replays to the same messages, decisions and beliefs.
+    let rec = o
+        .gcs_recording
+        .as_ref()
+        .expect("the GCS recorded the mission");
+    let kb = cairn_kb::KnowledgeBase::embedded().unwrap();
+    let replayed =
+        cairn_gcs::replay::replay(&cairn_gcs::recording::read(rec).unwrap(), &kb).unwrap();
+    assert!(replayed.identical(), "{replayed}");
+    assert!(replayed.events > 20 && replayed.beliefs > 2, "{replayed}");
 
     // 1. Found, by a camera detection of the person (ground truth), within the limit.
     let (clue, _) = o.found.clone().expect("the person is found");

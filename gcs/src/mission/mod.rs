@@ -13,11 +13,12 @@
 //! the operator (or the unattended policy) decides. Every belief change re-plans; task
 //! completion feeds coverage as negative evidence (Sec. 2.2) back into the belief.
 
+mod input;
 pub mod narrative;
 #[cfg(test)]
 mod tests;
 
-use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 use cairn_proto::topics::{self, Channel};
 use cairn_proto::{
@@ -27,6 +28,8 @@ use cairn_proto::{
     TaskId, TaskKind, TaskState, Telemetry, Verdict,
 };
 use serde::{Deserialize, Serialize};
+
+pub use input::{MissionInput, StampedInput};
 
 use crate::belief::{Belief, BeliefModel, CoverageOutcome};
 use crate::context::MissionContext;
@@ -61,6 +64,9 @@ pub struct MissionConfig {
     pub sweep_spacing_m: f64,
     /// Orbit radius for inspections, metres.
     pub inspect_radius_m: f64,
+    /// Mission seconds a recalled drone has to land after the search ends; one still out
+    /// after that is reported overdue (timeline, WARN log), once.
+    pub recall_timeout_s: f64,
 }
 
 impl Default for MissionConfig {
@@ -72,6 +78,7 @@ impl Default for MissionConfig {
             drone_timeout_s: 30.0,
             sweep_spacing_m: 40.0,
             inspect_radius_m: 20.0,
+            recall_timeout_s: 900.0,
         }
     }
 }
@@ -118,7 +125,8 @@ impl MissionConfig {
         pos("coverage_interval_s", self.coverage_interval_s)?;
         pos("drone_timeout_s", self.drone_timeout_s)?;
         pos("sweep_spacing_m", self.sweep_spacing_m)?;
-        pos("inspect_radius_m", self.inspect_radius_m)
+        pos("inspect_radius_m", self.inspect_radius_m)?;
+        pos("recall_timeout_s", self.recall_timeout_s)
     }
 }
 
@@ -189,6 +197,10 @@ pub enum EventKind {
     DroneStoodDown {
         drone: DroneId,
     },
+    /// After the search ended: a drone has not landed within `mission.recall_timeout_s`.
+    DroneOverdue {
+        drone: DroneId,
+    },
     /// The search is over (found, or called off); every drone is recalled home.
     SearchEnded {
         outcome: SearchOutcome,
@@ -231,6 +243,9 @@ pub struct RecallStatus {
     pub lost: Vec<DroneId>,
     /// Drones still airborne or unheard from since the recall.
     pub pending: Vec<DroneId>,
+    /// Those of `pending` out longer than `mission.recall_timeout_s`.
+    #[serde(default)]
+    pub overdue: Vec<DroneId>,
 }
 
 impl RecallStatus {
@@ -344,10 +359,10 @@ pub struct MissionControl {
     belief: Belief,
     planner: GlobalPlanner,
     active: Strategy,
-    seen: HashSet<MessageId>,
+    seen: BTreeSet<MessageId>,
     clues: BTreeMap<ClueId, ClueReport>,
     pending: BTreeMap<ApprovalId, PendingApproval>,
-    drones: HashMap<DroneId, DroneInfo>,
+    drones: BTreeMap<DroneId, DroneInfo>,
     outgoing: VecDeque<(String, Envelope)>,
     timeline: Vec<TimelineEvent>,
     found: Option<ClueId>,
@@ -361,9 +376,9 @@ pub struct MissionControl {
     now: MissionTime,
     /// Stage 2-7 traces by clue (the console's clue inspector).
     assessments: BTreeMap<ClueId, Assessment>,
-    telemetry: HashMap<DroneId, Telemetry>,
-    tracks: HashMap<DroneId, VecDeque<LatLon>>,
-    recalled: HashSet<DroneId>,
+    telemetry: BTreeMap<DroneId, Telemetry>,
+    tracks: BTreeMap<DroneId, VecDeque<LatLon>>,
+    recalled: BTreeSet<DroneId>,
     paused: bool,
     /// Assignments planned while paused, sent on resume.
     held: Vec<TaskAssignment>,
@@ -372,7 +387,11 @@ pub struct MissionControl {
     /// When the search ended; afterwards the planner's output is not sent.
     ended: Option<MissionTime>,
     /// Drones that landed after the search ended.
-    landed: HashSet<DroneId>,
+    landed: BTreeSet<DroneId>,
+    /// The last task assignment sent to each drone (re-sent after a restart).
+    last_assignment: BTreeMap<DroneId, TaskAssignment>,
+    /// Drones reported overdue after the recall.
+    overdue: BTreeSet<DroneId>,
 }
 
 impl std::fmt::Debug for MissionControl {
@@ -419,7 +438,7 @@ impl MissionControl {
             pipeline,
             belief,
             planner,
-            seen: HashSet::new(),
+            seen: BTreeSet::new(),
             clues: BTreeMap::new(),
             pending: BTreeMap::new(),
             drones,
@@ -435,14 +454,16 @@ impl MissionControl {
             last_belief_revision: None,
             now,
             assessments: BTreeMap::new(),
-            telemetry: HashMap::new(),
-            tracks: HashMap::new(),
-            recalled: HashSet::new(),
+            telemetry: BTreeMap::new(),
+            tracks: BTreeMap::new(),
+            recalled: BTreeSet::new(),
             paused: false,
             held: Vec::new(),
             model: None,
             ended: None,
-            landed: HashSet::new(),
+            landed: BTreeSet::new(),
+            last_assignment: BTreeMap::new(),
+            overdue: BTreeSet::new(),
         };
         let rationale = format!(
             "briefing for {} ({}), {} drones; initial belief dominant {} (Eq. 1)",
@@ -734,6 +755,9 @@ impl MissionControl {
                 st.lost.push(d.clone());
             } else {
                 st.pending.push(d.clone());
+                if self.overdue.contains(d) {
+                    st.overdue.push(d.clone());
+                }
             }
         }
         Some(st)
@@ -904,6 +928,7 @@ impl MissionControl {
         if secs(self.now) - secs(self.last_coverage) >= self.cfg.coverage_interval_s {
             self.apply_coverage();
         }
+        self.report_overdue();
         self.planner.handle(PlannerInput::Tick, self.now);
         self.after_change();
     }
@@ -1406,7 +1431,64 @@ impl MissionControl {
         });
     }
 
+    /// Drones still out `recall_timeout_s` after the recall: reported once each.
+    fn report_overdue(&mut self) {
+        let Some(since) = self.ended else { return };
+        if secs(self.now) - secs(since) < self.cfg.recall_timeout_s {
+            return;
+        }
+        let late: Vec<DroneId> = self
+            .recall_status()
+            .map(|r| r.pending)
+            .unwrap_or_default()
+            .into_iter()
+            .filter(|d| !self.overdue.contains(d))
+            .collect();
+        for d in late {
+            tracing::warn!(drone = %d, "recalled drone has not landed in time");
+            self.overdue.insert(d.clone());
+            self.event(
+                EventKind::DroneOverdue { drone: d },
+                format!(
+                    "not landed {:.0} s after the recall (mission.recall_timeout_s)",
+                    self.cfg.recall_timeout_s
+                ),
+            );
+        }
+    }
+
+    /// Sends every drone its current task again (after a GCS restart: the assignment may
+    /// not have gone out before the crash). Returns how many were sent.
+    fn reconfirm_tasks(&mut self, now: MissionTime) -> usize {
+        self.now = self.now.max(now);
+        // The GCS was down, not the drones: their silence while it was must not count.
+        for d in self.drones.values_mut().filter(|d| d.online) {
+            d.last_heard = self.now;
+        }
+        if self.ended.is_some() {
+            self.command_all(MissionCommand::ReturnHome);
+            return 0;
+        }
+        let current: Vec<TaskAssignment> = self
+            .last_assignment
+            .values()
+            .filter(|t| self.planner.current_task(&t.drone) == Some(&t.task))
+            .cloned()
+            .collect();
+        for t in &current {
+            self.send(
+                Some(&t.drone),
+                Channel::Tasks,
+                Message::TaskAssignment(t.clone()),
+            );
+        }
+        current.len()
+    }
+
     fn send(&mut self, drone: Option<&DroneId>, channel: Channel, message: Message) {
+        if let (Some(d), Message::TaskAssignment(t)) = (drone, &message) {
+            self.last_assignment.insert(d.clone(), t.clone());
+        }
         self.next_message += 1;
         self.seq += 1;
         // Deterministic ids: mission-unique high bits, a counter below.

@@ -97,6 +97,9 @@ impl TimelineEvent {
                 format!("{drone} landed {from_home_m:.0} m from home")
             }
             EventKind::DroneStoodDown { drone } => format!("{drone} stood down"),
+            EventKind::DroneOverdue { drone } => {
+                format!("{drone} OVERDUE: not landed after the recall")
+            }
             EventKind::DroneAlert {
                 drone,
                 severity,

@@ -11,7 +11,7 @@ use axum::extract::{Path, Query, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
-use cairn_proto::{ApprovalId, ClueId, DroneId, OperatorDecision, Strategy, TaskId, Verdict};
+use cairn_proto::{ApprovalId, ClueId, DroneId, Strategy, TaskId, Verdict};
 use serde::Deserialize;
 use serde_json::{Value, json};
 use tokio_stream::StreamExt;
@@ -20,7 +20,7 @@ use tokio_stream::wrappers::WatchStream;
 use super::audit::{AuditEntry, AuditLog, wall_ms};
 use super::auth::{self, Auth};
 use super::views;
-use crate::mission::{MissionError, OperatorAction};
+use crate::mission::{MissionError, MissionInput, OperatorAction, SearchOutcome};
 use crate::service::MissionService;
 
 /// What every handler shares.
@@ -104,12 +104,49 @@ impl AppState {
     }
 }
 
+/// Liveness and the mission at a glance (`cairn-gcs status`): mission time, the search's
+/// phase, drones online/landed/lost, pending approvals, the broker link and the journal.
 pub async fn health(State(s): State<Shared>) -> Json<Value> {
-    Json(json!({
-        "ok": true,
-        "mission_s": s.service.now().as_secs_f64(),
-        "revision": s.service.revision(),
-    }))
+    let now = s.service.now();
+    let mut v = s.service.read(|mc| views::health(mc, now));
+    v["ok"] = json!(true);
+    v["revision"] = json!(s.service.revision());
+    v["broker_connected"] = json!(s.service.broker_connected());
+    v["journal_records"] = json!(s.service.journal_records());
+    v["log_errors"] = json!(s.service.log_errors());
+    Json(v)
+}
+
+/// The operator ends the mission: the search is called off and every drone recalled.
+pub async fn end_mission(
+    State(s): State<Shared>,
+    headers: HeaderMap,
+    Json(b): Json<NoteBody>,
+) -> ApiResult<Json<Value>> {
+    let op = s.operator(&headers)?;
+    let note = note(b.note)?;
+    let detail = json!({ "action": "end_mission", "note": note });
+    s.audit(&op, "action", detail.clone(), "submitted")?;
+    let why = match &note {
+        Some(n) => format!("operator {op} ended the mission ({n})"),
+        None => format!("operator {op} ended the mission"),
+    };
+    let (r, now) = s.service.apply(MissionInput::EndSearch {
+        outcome: SearchOutcome::CalledOff,
+        why,
+    });
+    match r {
+        Ok(summary) => {
+            s.audit(&op, "action", detail, &summary)?;
+            Ok(Json(
+                json!({ "operator": op, "result": summary, "at_s": now.as_secs_f64() }),
+            ))
+        }
+        Err(e) => {
+            s.audit(&op, "refused", detail, &e.to_string())?;
+            Err(mission_error(e))
+        }
+    }
 }
 
 pub async fn state(State(s): State<Shared>) -> Json<Value> {
@@ -361,19 +398,13 @@ pub async fn decide(
     }
     let detail = json!({ "approval": approval, "verdict": verdict, "note": note });
     s.audit(&op, "decision", detail.clone(), "submitted")?;
-    let result = s.service.update(|mc, now| {
-        mc.decide(
-            &approval,
-            OperatorDecision {
-                approval: approval.clone(),
-                verdict: verdict.clone(),
-                operator: op.clone(),
-                note: note.clone(),
-                decided_at: now,
-            },
-        )
-        .map(|_| now)
+    let (result, now) = s.service.apply(MissionInput::Decision {
+        approval: approval.clone(),
+        verdict: verdict.clone(),
+        operator: op.clone(),
+        note: note.clone(),
     });
+    let result = result.map(|_| now);
     match result {
         Ok(now) => {
             s.audit(&op, "decision", detail, "applied")?;
@@ -399,10 +430,12 @@ async fn act(
 ) -> ApiResult<Json<Value>> {
     let detail = json!({ "action": action, "note": note });
     s.audit(&op, "action", detail.clone(), "submitted")?;
-    let r = s.service.update(|mc, now| {
-        mc.operator_action(action.clone(), &op, note.clone(), now)
-            .map(|summary| (summary, now))
+    let (r, now) = s.service.apply(MissionInput::Operator {
+        action: action.clone(),
+        operator: op.clone(),
+        note: note.clone(),
     });
+    let r = r.map(|summary| (summary, now));
     match r {
         Ok((summary, now)) => {
             s.audit(&op, "action", detail, &summary)?;

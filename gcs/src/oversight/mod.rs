@@ -120,6 +120,7 @@ pub fn router_with(
         .route("/api/drones/{id}/release", post(api::release))
         .route("/api/swarm/pause", post(api::pause))
         .route("/api/swarm/resume", post(api::resume))
+        .route("/api/mission/end", post(api::end_mission))
         .route("/api/events", get(api::events))
         .route(
             "/api/session",

@@ -613,7 +613,7 @@ async fn drive(
             _ = tick.tick() => {}
             _ = stop.changed() => break,
         }
-        service.update(|mc, now| {
+        service.update_unjournaled(|mc, now| {
             mc.tick(now);
             let mut rounds = 0;
             loop {

@@ -143,7 +143,8 @@ pub fn category(k: &EventKind) -> &'static str {
         EventKind::DroneOnline { .. }
         | EventKind::DroneLost { .. }
         | EventKind::DroneLanded { .. }
-        | EventKind::DroneStoodDown { .. } => "drone",
+        | EventKind::DroneStoodDown { .. }
+        | EventKind::DroneOverdue { .. } => "drone",
         EventKind::SearchEnded { .. } => "mission",
         EventKind::DroneAlert { .. } => "alert",
         EventKind::PersonFound { .. } => "found",
@@ -194,6 +195,7 @@ pub fn state(mc: &MissionControl, now: MissionTime, revision: u64) -> Value {
         "mission": mc.context().briefing.mission,
         "now_s": secs(now),
         "revision": revision,
+        "recall": mc.recall_status(),
         "paused": mc.paused(),
         "active_strategy": mc.active_strategy(),
         "found": mc.found(),
@@ -212,5 +214,32 @@ pub fn state(mc: &MissionControl, now: MissionTime, revision: u64) -> Value {
         "clues": clues,
         "timeline_len": mc.timeline().len(),
         "strategies": Strategy::ALL,
+    })
+}
+
+/// The mission at a glance (`GET /api/health`, `cairn-gcs status`).
+pub fn health(mc: &MissionControl, now: MissionTime) -> Value {
+    let drones = mc.drones();
+    let recall = mc.recall_status();
+    let phase = match &recall {
+        None => "searching",
+        Some(r) if r.complete() => "complete",
+        Some(_) => "recalling",
+    };
+    let online = drones.iter().filter(|d| d.online).count();
+    json!({
+        "mission": mc.context().briefing.mission,
+        "mission_s": secs(now),
+        "phase": phase,
+        "found": mc.found(),
+        "drones": {
+            "total": drones.len(),
+            "online": online,
+            "landed": recall.as_ref().map_or(0, |r| r.landed.len()),
+            "lost": drones.len() - online,
+            "recall": recall,
+        },
+        "pending_approvals": mc.pending().count(),
+        "dominant": mc.belief().dominant(),
     })
 }

@@ -226,11 +226,18 @@ function renderHeader() {
   const pb = $('pause-btn');
   pb.textContent = state.paused ? 'Resume swarm' : 'Pause swarm';
   pb.disabled = !operator;
+  const eb = $('end-btn');
+  eb.textContent = state.recall ? (state.recall.pending.length ? 'Recalling…' : 'Mission complete') : 'End mission';
+  eb.disabled = !operator || !!state.recall;
   const n = state.approvals.length;
   $('badge').textContent = n;
   $('badge').classList.toggle('zero', n === 0);
 }
 $('pause-btn').addEventListener('click', () => post(state.paused ? '/swarm/resume' : '/swarm/pause', {}));
+$('end-btn').addEventListener('click', () => {
+  // Ends the search for good: every drone is recalled home.
+  if (window.confirm('End the mission and recall every drone?')) post('/mission/end', {});
+});
 
 function deadlineBadge(a) {
   const waited = state.now_s - a.requested_at_s;

@@ -8,28 +8,30 @@
 //!    pose and sends detections to that vehicle's agent over UDP;
 //! 3. N onboard agents: the real tokio shell (`cairn_onboard::shell::spawn`), each on its own
 //!    sockets (MAVLink UDP to its vehicle, MQTT to the broker, the detection feed);
-//! 4. once every agent is online, the GCS: [`cairn_gcs::service::MissionService`] with the
-//!    embedded mission core (deterministic reasoner) and its MQTT shell
-//!    ([`cairn_gcs::shell`]), on a mission clock aligned with the simulator's;
+//! 4. once every agent is online, the GCS exactly as `cairn-gcs serve` runs it
+//!    ([`cairn_gcs::serve::start`]: the mission core, its journal and MCAP recording under
+//!    `<work_dir>/gcs/`, the MQTT shell and the console), on a mission clock aligned with
+//!    the simulator's;
 //!
 //! and flies until the person is found or the time limit passes, sampling the belief and the
 //! vehicles' true paths for the [`report`]. Time everywhere is mission time, `speedup` times
 //! faster than the wall clock.
 
+pub mod processes;
 pub mod report;
 pub mod svg;
 
-use anyhow::Context as _;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use cairn_gcs::mission::MissionInput;
 use cairn_gcs::mission::{
     EventKind, MissionConfig, RecallStatus, SearchOutcome, TimelineEvent, UnattendedPolicy,
 };
 use cairn_gcs::planner::PlannerConfig;
-use cairn_gcs::service::{MissionClock, MissionService};
+use cairn_gcs::serve::{self, ServeOptions, ServeSetup};
 use cairn_gcs::setup::MissionSetup;
 use cairn_kb::KnowledgeBase;
 use cairn_onboard::config::OnboardConfig;
@@ -166,58 +168,9 @@ impl MissionOptions {
     }
 }
 
-type ConsoleTask = (
-    tokio::sync::oneshot::Sender<()>,
-    tokio::task::JoinHandle<Result<(), cairn_gcs::oversight::OversightError>>,
-);
-
-/// Serves the oversight API and console over `service` until the sender fires. Plain HTTP
-/// binds here (port 0 works) and reports the bound address; HTTPS binds `cfg.bind`.
-async fn serve_console(
-    service: &Arc<MissionService>,
-    cfg: &cairn_gcs::oversight::OversightConfig,
-    setup: &MissionSetup,
-    progress: &mut impl FnMut(Progress),
-) -> anyhow::Result<ConsoleTask> {
-    use cairn_gcs::oversight;
-    let mut cfg = cfg.clone();
-    if cfg.map.is_none() {
-        cfg.map = Some(setup.map_path.clone());
-    }
-    let router = oversight::router(service.clone(), cfg.clone())
-        .map_err(|e| anyhow::anyhow!("console: {e}"))?;
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let shutdown = async move {
-        let _ = stopped.await;
-    };
-    let task = if cfg.tls.is_some() {
-        progress(Progress::Console(format!("https://{}", cfg.bind)));
-        tokio::spawn(async move { oversight::serve(router, &cfg, shutdown).await })
-    } else {
-        let addr = cfg.addr().map_err(|e| anyhow::anyhow!("console: {e}"))?;
-        let listener = tokio::net::TcpListener::bind(addr)
-            .await
-            .with_context(|| format!("console: bind {addr}"))?;
-        let bound = listener.local_addr()?;
-        progress(Progress::Console(format!("http://{bound}")));
-        tokio::spawn(oversight::serve_listener(listener, router, shutdown))
-    };
-    Ok((stop, task))
-}
-
 /// Parses `--policy`: `approve-after:SECS` or `wait`.
 pub fn parse_policy(s: &str) -> Result<UnattendedPolicy, String> {
-    if s == "wait" {
-        return Ok(UnattendedPolicy::AlwaysWait);
-    }
-    let secs = s
-        .strip_prefix("approve-after:")
-        .ok_or_else(|| format!("--policy `{s}`: expected approve-after:SECS or wait"))?;
-    let after_s: f64 = secs.parse().map_err(|e| format!("--policy `{s}`: {e}"))?;
-    if !(after_s.is_finite() && after_s >= 0.0) {
-        return Err(format!("--policy `{s}`: seconds must be >= 0"));
-    }
-    Ok(UnattendedPolicy::ApproveAfter { after_s })
+    serve::parse_policy(s).map_err(|e| format!("--policy {e}"))
 }
 
 /// What the runner tells the terminal as it goes.
@@ -375,6 +328,8 @@ pub struct MissionOutcome {
     pub breaches: Vec<EnvelopeBreach>,
     pub feed: Vec<FeedRecord>,
     pub gcs_shell: cairn_gcs::shell::ShellStats,
+    /// The GCS's MCAP recording (`cairn-gcs replay` checks it).
+    pub gcs_recording: Option<PathBuf>,
     #[serde(skip)]
     pub geofence: GeoPolygon,
     #[serde(skip)]
@@ -400,7 +355,7 @@ fn sim_port_offset() -> u16 {
     2000 + (p % 20000)
 }
 
-fn free_udp_port() -> u16 {
+pub(crate) fn free_udp_port() -> u16 {
     std::net::UdpSocket::bind("127.0.0.1:0")
         .and_then(|s| s.local_addr())
         .map(|a| a.port())
@@ -414,6 +369,82 @@ fn fence_range_m(home: LatLon, fence: &GeoPolygon) -> f64 {
         .iter()
         .map(|p| home.distance_m(p))
         .fold(0.0, f64::max)
+}
+
+/// The simulator for the scenario: N PX4 vehicles at its home, its wind, telemetry at the
+/// rates the mission needs, consecutive UDP ports at a random offset.
+pub(crate) fn sim_config(opts: &MissionOptions, setup: &MissionSetup) -> SimConfig {
+    let n = setup.ctx.briefing.drones.len();
+    let home = setup.ctx.briefing.home;
+    let mut sc = SimConfig {
+        vehicles: n,
+        flavour: Flavour::Px4,
+        home: HomeConfig {
+            lat: home.lat,
+            lon: home.lon,
+            alt_amsl_m: home.alt_amsl_m,
+        },
+        spacing_m: 4.0,
+        speedup: opts.speedup,
+        seed: opts.seed,
+        ..SimConfig::default()
+    };
+    sc.wind.speed_mps = setup.ctx.briefing.weather.wind_speed_m_s;
+    sc.wind.from_deg = setup.ctx.briefing.weather.wind_from_deg;
+    // Sped up, every stream costs `speedup` times more wall-clock work: keep the rates to what
+    // the mission needs (position 4 Hz, the rest about 1 Hz, all in mission time).
+    let t = &mut sc.telemetry;
+    t.global_position_int_hz = 4.0;
+    t.local_position_ned_hz = 1.0;
+    t.attitude_hz = 2.0;
+    t.gps_raw_int_hz = 1.0;
+    t.vfr_hud_hz = 1.0;
+    t.sys_status_hz = 1.0;
+    t.extended_sys_state_hz = 1.0;
+    sc.ports.port_offset = sim_port_offset();
+    sc.ports.px4_gcs_link = false;
+    sc
+}
+
+/// Drone `i`'s agent: MAVLink to its vehicle's UDP port, MQTT to the broker, the camera
+/// feed on `feed_port`, journal and logs under `dir`, the scenario's geofence, timeouts
+/// scaled so they stay a few seconds of wall time when sped up.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn agent_config(
+    opts: &MissionOptions,
+    setup: &MissionSetup,
+    fence: &GeoPolygon,
+    i: usize,
+    d: &DroneId,
+    remote_port: u16,
+    mqtt_host: &str,
+    mqtt_port: u16,
+    feed_port: u16,
+    dir: &Path,
+) -> anyhow::Result<OnboardConfig> {
+    let slack = |mission_s: f64, wall_s: f64| mission_s.max(wall_s * opts.speedup);
+    let planner_cfg = PlannerConfig::default();
+    let range = fence_range_m(setup.ctx.briefing.home.latlon(), fence) + 200.0;
+    let mut cfg = OnboardConfig::new(d.clone(), setup.ctx.briefing.mission.clone());
+    cfg.autopilot.url = format!("udpin:127.0.0.1:{remote_port}");
+    cfg.autopilot.system_id = u8::try_from(i + 1).unwrap_or(1);
+    cfg.gcs.host = mqtt_host.to_owned();
+    cfg.gcs.port = mqtt_port;
+    cfg.gcs.outbox_dir = dir.join("outbox");
+    cfg.log.dir = dir.join("logs");
+    cfg.clock_speedup = opts.speedup;
+    cfg.autopilot.telemetry_rate_hz = 4.0;
+    cfg.autopilot.heartbeat_timeout_s = slack(3.0, 1.0);
+    cfg.autopilot.command_timeout_s = slack(1.0, 0.5);
+    cfg.gcs.resend_after_s = slack(5.0, 1.0);
+    cfg.gcs.link_loss.continue_s = slack(30.0, 3.0);
+    cfg.safety.inclusion = vec![fence.clone()];
+    cfg.safety.max_range_m = range;
+    cfg.flight.takeoff_alt_m = planner_cfg.altitude_rel_m;
+    cfg.flight.return_alt_m = planner_cfg.altitude_rel_m;
+    cfg.detections.sim_feed = Some(format!("udp:127.0.0.1:{}", feed_port));
+    cfg.validate()?;
+    Ok(cfg)
 }
 
 struct RunningAgent {
@@ -468,34 +499,7 @@ pub async fn fly(
     };
 
     // 2. Simulator at the scenario's home, and the camera feed.
-    let offset = sim_port_offset();
-    let mut sc = SimConfig {
-        vehicles: n,
-        flavour: Flavour::Px4,
-        home: HomeConfig {
-            lat: home.lat,
-            lon: home.lon,
-            alt_amsl_m: home.alt_amsl_m,
-        },
-        spacing_m: 4.0,
-        speedup: opts.speedup,
-        seed: opts.seed,
-        ..SimConfig::default()
-    };
-    sc.wind.speed_mps = setup.ctx.briefing.weather.wind_speed_m_s;
-    sc.wind.from_deg = setup.ctx.briefing.weather.wind_from_deg;
-    // Sped up, every stream costs `speedup` times more wall-clock work: keep the rates to what
-    // the mission needs (position 4 Hz, the rest about 1 Hz, all in mission time).
-    let t = &mut sc.telemetry;
-    t.global_position_int_hz = 4.0;
-    t.local_position_ned_hz = 1.0;
-    t.attitude_hz = 2.0;
-    t.gps_raw_int_hz = 1.0;
-    t.vfr_hud_hz = 1.0;
-    t.sys_status_hz = 1.0;
-    t.extended_sys_state_hz = 1.0;
-    sc.ports.port_offset = offset;
-    sc.ports.px4_gcs_link = false;
+    let sc = sim_config(&opts, &setup);
     let sim = Arc::new(runner::spawn(sc)?);
     // Timeouts are mission time; sped up, a scheduling hiccup of a loaded machine would look
     // like a lost link. Scale them so they stay at least this long in wall time (the
@@ -535,38 +539,36 @@ pub async fn fly(
             .map_or(0, |e| e.udp_local.map_or(0, |a| a.port()))
     )));
 
-    // 3. Agents, each with a fresh journal (an old one would replay another run's clues).
+    // 3. Agents, each with a fresh journal (an old one would replay another run's clues);
+    // the GCS's too (an old one would be resumed).
     let agents_dir = opts.work_dir.join("agents");
-    if agents_dir.exists() {
-        std::fs::remove_dir_all(&agents_dir)?;
+    let gcs_dir = opts.work_dir.join("gcs");
+    for d in [&agents_dir, &gcs_dir] {
+        if d.exists() {
+            std::fs::remove_dir_all(d)?;
+        }
     }
     let planner_cfg = PlannerConfig::default();
-    let range = fence_range_m(home.latlon(), &fence) + 200.0;
     let mut agents = Vec::new();
     for (i, d) in drones.iter().enumerate() {
         let dir = opts.work_dir.join("agents").join(d.as_str());
-        let mut cfg = OnboardConfig::new(d.clone(), setup.ctx.briefing.mission.clone());
-        cfg.autopilot.url = match endpoints.get(i).and_then(|e| e.udp_remote) {
-            Some(a) => format!("udpin:127.0.0.1:{}", a.port()),
+        let remote = match endpoints.get(i).and_then(|e| e.udp_remote) {
+            Some(a) => a.port(),
             None => anyhow::bail!("vehicle {i} has no UDP endpoint"),
         };
+        let mut cfg = agent_config(
+            &opts,
+            &setup,
+            &fence,
+            i,
+            d,
+            remote,
+            &mqtt_host,
+            mqtt_port,
+            feed_ports[i],
+            &dir,
+        )?;
         cfg.autopilot.system_id = endpoints.get(i).map_or(1, |e| e.system_id);
-        cfg.gcs.host = mqtt_host.clone();
-        cfg.gcs.port = mqtt_port;
-        cfg.gcs.outbox_dir = dir.join("outbox");
-        cfg.log.dir = dir.join("logs");
-        cfg.clock_speedup = opts.speedup;
-        cfg.autopilot.telemetry_rate_hz = 4.0;
-        cfg.autopilot.heartbeat_timeout_s = slack(3.0, 1.0);
-        cfg.autopilot.command_timeout_s = slack(1.0, 0.5);
-        cfg.gcs.resend_after_s = slack(5.0, 1.0);
-        cfg.gcs.link_loss.continue_s = slack(30.0, 3.0);
-        cfg.safety.inclusion = vec![fence.clone()];
-        cfg.safety.max_range_m = range;
-        cfg.flight.takeoff_alt_m = planner_cfg.altitude_rel_m;
-        cfg.flight.return_alt_m = planner_cfg.altitude_rel_m;
-        cfg.detections.sim_feed = Some(format!("udp:127.0.0.1:{}", feed_ports[i]));
-        cfg.validate()?;
         let (handle, task) = agent_shell::spawn(cfg)?;
         agents.push(RunningAgent {
             drone: d.clone(),
@@ -611,30 +613,35 @@ pub async fn fly(
         drone_timeout_s: slack(30.0, 3.0),
         ..MissionConfig::default()
     };
-    let mc = setup.mission_control(planner_cfg, mission_cfg, start)?;
-    let service = MissionService::new(mc, MissionClock::new(opts.speedup, start));
-    let shell = cairn_gcs::shell::spawn(
-        service.clone(),
-        cairn_gcs::shell::MqttConfig {
-            host: mqtt_host.clone(),
-            port: mqtt_port,
-            client_id: format!("cairn-gcs-{}", std::process::id()),
-            ..Default::default()
+    // The GCS as `cairn-gcs serve` runs it: journal and recording under `gcs/`.
+    let gcs_setup =
+        ServeSetup::read_scenario(&opts.scenario, opts.drones, planner_cfg, mission_cfg, &kb)?;
+    let serving = serve::start(
+        gcs_setup,
+        ServeOptions {
+            state_dir: Some(gcs_dir.clone()),
+            mqtt: cairn_gcs::shell::MqttConfig {
+                host: mqtt_host.clone(),
+                port: mqtt_port,
+                client_id: format!("cairn-gcs-{}", std::process::id()),
+                ..Default::default()
+            },
+            console: opts.console.clone(),
+            speedup: opts.speedup,
+            start,
         },
+        &kb,
     )
-    .map_err(anyhow::Error::msg)?;
-    let console = match &opts.console {
-        Some(cfg) => Some(serve_console(&service, cfg, &setup, &mut progress).await?),
-        None => None,
-    };
+    .await?;
+    if let Some(url) = &serving.console_url {
+        progress(Progress::Console(url.clone()));
+    }
+    let service = serving.service.clone();
 
     // 5. Fly.
     let limit = start + opts.time_limit;
-    let fence_geo = fence.to_geo();
-    let max_alt = cairn_onboard::safety::SafetyConfig::default().max_alt_rel_m;
     let mut paths: BTreeMap<String, Vec<PathSample>> = BTreeMap::new();
     let mut belief = Vec::new();
-    let mut breaches = Vec::new();
     let mut shown = 0usize;
     let mut last_rev = None;
     let mut last_path = MissionTime::ZERO;
@@ -697,20 +704,6 @@ pub async fn fly(
                     battery_pct: t.battery_pct,
                     armed: t.armed,
                 });
-                if t.armed && !fence_geo.contains(&p.latlon().to_geo()) {
-                    breaches.push(EnvelopeBreach {
-                        drone: d.clone(),
-                        t_s: now.as_secs_f64(),
-                        what: format!("outside the geofence at {:.6},{:.6}", p.lat, p.lon),
-                    });
-                }
-                if p.alt_rel_m > max_alt + 5.0 {
-                    breaches.push(EnvelopeBreach {
-                        drone: d.clone(),
-                        t_s: now.as_secs_f64(),
-                        what: format!("{:.0} m above home (limit {max_alt:.0} m)", p.alt_rel_m),
-                    });
-                }
             }
         }
         progress(Progress::Tick {
@@ -723,10 +716,11 @@ pub async fn fly(
         // swarm flies home and lands (killed agents' drones count as lost).
         let mut status = service.read(|mc| mc.recall_status());
         if status.is_none() && now >= limit {
-            status = service.update(|mc, t| {
-                mc.end_search(SearchOutcome::CalledOff, "the time limit passed", t);
-                mc.recall_status()
+            let _ = service.apply(MissionInput::EndSearch {
+                outcome: SearchOutcome::CalledOff,
+                why: "the time limit passed".into(),
             });
+            status = service.read(|mc| mc.recall_status());
         }
         if let Some(st) = status {
             let complete = st.complete();
@@ -773,12 +767,8 @@ pub async fn fly(
     while Instant::now() < settle && service.read(|mc| mc.drones().iter().any(|d| d.online)) {
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    if let Some((stop, task)) = console {
-        let _ = stop.send(());
-        let _ = tokio::time::timeout(Duration::from_secs(5), task).await;
-    }
-    let gcs_shell = shell.stats();
-    shell.shutdown().await;
+    let stopped = serving.shutdown().await;
+    let gcs_shell = stopped.shell;
     // The events since the last look (the last landings, the agents standing down).
     let rest = service.read(|mc| mc.timeline()[shown.min(mc.timeline().len())..].to_vec());
     for e in rest.into_iter().filter(is_key_event) {
@@ -806,6 +796,7 @@ pub async fn fly(
         _ => None,
     });
     let clues = clue_outcomes(&received, &timeline, &feed_records);
+    let breaches = breaches(&paths, &fence, &drones);
     let mut per_drone = Vec::new();
     for (a, st) in agents.iter().zip(agent_status) {
         per_drone.push(drone_outcome(a, st));
@@ -845,6 +836,7 @@ pub async fn fly(
         breaches,
         feed: feed_records,
         gcs_shell,
+        gcs_recording: stopped.recording,
         geofence: fence,
         map: setup.map.clone(),
         lkp: setup.ctx.briefing.lkp.latlon(),
@@ -853,7 +845,7 @@ pub async fn fly(
     })
 }
 
-fn clue_outcomes(
+pub(crate) fn clue_outcomes(
     received: &BTreeMap<ClueId, ClueReport>,
     timeline: &[TimelineEvent],
     feed: &[FeedRecord],
@@ -888,7 +880,18 @@ fn clue_outcomes(
 }
 
 fn drone_outcome(a: &RunningAgent, st: Option<agent_shell::AgentStatus>) -> DroneOutcome {
-    let mut logs: Vec<PathBuf> = std::fs::read_dir(&a.log_dir)
+    drone_outcome_from_logs(&a.drone, &a.log_dir, st, a.killed)
+}
+
+/// A drone's side of the mission from its flight logs (and its shell's status, when the
+/// agent ran in this process).
+pub(crate) fn drone_outcome_from_logs(
+    drone: &DroneId,
+    log_dir: &Path,
+    st: Option<agent_shell::AgentStatus>,
+    killed: bool,
+) -> DroneOutcome {
+    let mut logs: Vec<PathBuf> = std::fs::read_dir(log_dir)
         .map(|d| d.filter_map(|e| e.ok()).map(|e| e.path()).collect())
         .unwrap_or_default();
     logs.sort();
@@ -902,13 +905,44 @@ fn drone_outcome(a: &RunningAgent, st: Option<agent_shell::AgentStatus>) -> Dron
         }
     }
     DroneOutcome {
-        drone: a.drone.clone(),
+        drone: drone.clone(),
         clue_reports_sent: sent,
         failsafes,
         refusals,
         detections_received: st.as_ref().map_or(0, |s| s.detections.received),
         detections_rejected: st.as_ref().map_or(0, |s| s.detections.rejected),
-        killed: a.killed,
+        killed,
         flight_logs: logs,
     }
+}
+
+/// Where the sampled true paths left the geofence (while armed) or the altitude limit.
+pub(crate) fn breaches(
+    paths: &BTreeMap<String, Vec<PathSample>>,
+    fence: &GeoPolygon,
+    drones: &[DroneId],
+) -> Vec<EnvelopeBreach> {
+    let fence_geo = fence.to_geo();
+    let max_alt = cairn_onboard::safety::SafetyConfig::default().max_alt_rel_m;
+    let mut out = Vec::new();
+    for d in drones {
+        for p in paths.get(d.as_str()).into_iter().flatten() {
+            if p.armed && !fence_geo.contains(&LatLon::new(p.lat, p.lon).to_geo()) {
+                out.push(EnvelopeBreach {
+                    drone: d.clone(),
+                    t_s: p.t_s,
+                    what: format!("outside the geofence at {:.6},{:.6}", p.lat, p.lon),
+                });
+            }
+            if p.alt_rel_m > max_alt + 5.0 {
+                out.push(EnvelopeBreach {
+                    drone: d.clone(),
+                    t_s: p.t_s,
+                    what: format!("{:.0} m above home (limit {max_alt:.0} m)", p.alt_rel_m),
+                });
+            }
+        }
+    }
+    out.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+    out
 }

@@ -47,10 +47,19 @@ pub struct MissionArgs {
     #[arg(long)]
     console: Option<String>,
     /// A `cairn-gcs` config TOML whose `[oversight]` table (operators, audit log, static dir,
-    /// TLS) the console uses; other tables are ignored. Default: no operators (read-only),
-    /// audit log in the report directory.
+    /// TLS) the console uses; other tables are ignored. Default: no operators (read-only);
+    /// the audit log is in the report directory unless the table names one.
     #[arg(long)]
     console_config: Option<PathBuf>,
+    /// Every part its own OS process, as deployed: Debian's mosquitto, `cairn-sim`, one
+    /// `cairn-onboard` per drone and `cairn-gcs serve` (the binaries beside this one, or in
+    /// $CAIRN_BIN_DIR). Their logs go under `<report>/work/`.
+    #[arg(long, conflicts_with_all = ["broker", "console", "console_config"])]
+    processes: bool,
+    /// With --processes: kill the GCS with SIGKILL at this mission minute and start it again
+    /// (it resumes from its journal).
+    #[arg(long, requires = "processes")]
+    kill_gcs_at_min: Option<f64>,
     /// Log filter for the components' own logs (stderr), e.g. `info` or `cairn_gcs=debug`.
     #[arg(long, default_value = "warn")]
     log: String,
@@ -76,12 +85,20 @@ fn console_config(
                 .with_context(|| format!("--console-config {}", p.display()))?;
             let mut table: toml::Table = toml::from_str(&text)
                 .with_context(|| format!("--console-config {}", p.display()))?;
-            match table.remove("oversight") {
+            let section = table.remove("oversight");
+            let has_audit_log = section
+                .as_ref()
+                .is_some_and(|v| v.get("audit_log").is_some());
+            let mut cfg: cairn_gcs::oversight::OversightConfig = match section {
                 Some(v) => v
                     .try_into()
                     .with_context(|| format!("--console-config {}: [oversight]", p.display()))?,
                 None => cairn_gcs::oversight::OversightConfig::default(),
+            };
+            if !has_audit_log {
+                cfg.audit_log = a.report.join("audit.jsonl");
             }
+            cfg
         }
         None => cairn_gcs::oversight::OversightConfig {
             audit_log: a.report.join("audit.jsonl"),
@@ -151,7 +168,7 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
         None => println!("{text}"),
     };
     let b = bar.clone();
-    let outcome = rt.block_on(mission::fly(opts, move |p| match p {
+    let on_progress = move |p: Progress| match p {
         Progress::Starting(s) => line(format!("  {s}")),
         Progress::Injected(s) => line(format!("! {s}")),
         Progress::Console(url) => line(format!("  console: listening on {url}")),
@@ -172,7 +189,27 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
                 if found { "  FOUND" } else { "" }
             ));
         }
-    }))?;
+    };
+    let outcome = if a.processes {
+        let kill = a
+            .kill_gcs_at_min
+            .map(|m| cairn_proto::MissionTime::from_secs_f64(m * 60.0));
+        let (outcome, restarts) = mission::processes::fly(opts, kill, on_progress)?;
+        for r in &restarts {
+            println!(
+                "GCS killed at {:.0} s and restarted: belief history {} kept ({} updates before, {} after), pending approvals {:?} -> {:?}",
+                r.killed_at_s,
+                if r.history_kept { "was" } else { "was NOT" },
+                r.history_before,
+                r.history_after,
+                r.pending_before,
+                r.pending_after
+            );
+        }
+        outcome
+    } else {
+        rt.block_on(mission::fly(opts, on_progress))?
+    };
     if let Some(b) = &bar {
         b.finish_and_clear();
     }

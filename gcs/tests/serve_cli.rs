@@ -1,0 +1,305 @@
+//! `cairn-gcs serve`, `status` and `replay` as a user runs them: the binary, a mission file
+//! the user wrote with their own GeoJSON map, SIGTERM, `kill -9` and a restart.
+
+#![allow(clippy::unwrap_used)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+fn exe() -> &'static str {
+    env!("CARGO_BIN_EXE_cairn-gcs")
+}
+
+fn kb() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../knowledge_base")
+}
+
+/// The lost-girl briefing as a user's mission file: no `[truth]`, its map copied next to it
+/// under the user's own name.
+fn user_mission(dir: &Path, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
+    let text =
+        std::fs::read_to_string(kb().join("scenarios/missions/lost_girl_bear_lake.toml")).unwrap();
+    let mut t: toml::Table = toml::from_str(&text).unwrap();
+    t.remove("truth");
+    t.remove("kb_scenario");
+    std::fs::copy(
+        kb().join("scenarios/maps/rocky_lake.geojson"),
+        dir.join("my_search_area.geojson"),
+    )
+    .unwrap();
+    t.insert("map".into(), "my_search_area.geojson".into());
+    edit(&mut t);
+    let p = dir.join("mission.toml");
+    std::fs::write(&p, toml::to_string(&t).unwrap()).unwrap();
+    p
+}
+
+fn briefing(t: &mut toml::Table) -> &mut toml::Table {
+    t.get_mut("briefing").unwrap().as_table_mut().unwrap()
+}
+
+fn refused(mission: &Path) -> String {
+    let mut child = Command::new(exe())
+        .args(["serve", "--bind", "127.0.0.1:0", "--mission"])
+        .arg(mission)
+        .arg("--state-dir")
+        .arg(mission.with_file_name("state"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let end = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        if Instant::now() > end {
+            let _ = child.kill();
+            panic!(
+                "{}: a bad mission file was accepted (serve kept running)",
+                mission.display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(!status.success(), "a bad mission file was accepted");
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    err
+}
+
+#[test]
+fn bad_mission_files_are_refused_at_start_with_file_field_and_reason() {
+    type Edit = Box<dyn FnOnce(&mut toml::Table)>;
+    let cases: Vec<(&str, Edit, &[&str])> = vec![
+        (
+            "missing geofence",
+            Box::new(|t| {
+                briefing(t).remove("geofence");
+            }),
+            &["missing field `geofence`"],
+        ),
+        (
+            "LKP outside the geofence",
+            Box::new(|t| {
+                let lkp = briefing(t).get_mut("lkp").unwrap().as_table_mut().unwrap();
+                lkp.insert("lat".into(), 40.40.into());
+            }),
+            &["briefing.lkp", "outside the geofence"],
+        ),
+        (
+            "unknown profile",
+            Box::new(|t| {
+                briefing(t).insert("profile".into(), "astronaut".into());
+            }),
+            &["briefing.profile", "astronaut"],
+        ),
+        (
+            "a map that does not cover the geofence",
+            Box::new(|t| {
+                let fence = briefing(t)
+                    .get_mut("geofence")
+                    .unwrap()
+                    .as_array_mut()
+                    .unwrap();
+                let far = fence[2].as_table_mut().unwrap();
+                far.insert("lat".into(), 40.45.into());
+            }),
+            &["briefing.geofence[2]", "off the map"],
+        ),
+        (
+            "ground truth in the GCS's file",
+            Box::new(|t| {
+                let mut truth = toml::Table::new();
+                truth.insert("person_clue".into(), "x".into());
+                t.insert("truth".into(), truth.into());
+            }),
+            &["truth", "ground truth"],
+        ),
+        (
+            "an LLM reasoner in the live loop",
+            Box::new(|t| {
+                let mut gcs = toml::Table::new();
+                gcs.insert("reasoner".into(), "openai:http://x".into());
+                t.insert("gcs".into(), gcs.into());
+            }),
+            &["gcs.reasoner"],
+        ),
+    ];
+    for (what, edit, want) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        let m = user_mission(dir.path(), edit);
+        let err = refused(&m);
+        assert!(
+            err.contains("mission.toml"),
+            "{what}: the file is named: {err}"
+        );
+        for w in want {
+            assert!(err.contains(w), "{what}: `{w}` in {err}");
+        }
+        assert!(!err.contains("panicked"), "{what}: {err}");
+    }
+}
+
+/// A running `serve` and the lines of its stdout.
+struct Served {
+    child: Child,
+    lines: mpsc::Receiver<String>,
+    seen: Vec<String>,
+}
+
+impl Served {
+    fn start(mission: &Path, state: &Path, broker_port: u16) -> Served {
+        let mut child = Command::new(exe())
+            .args(["serve", "--mission"])
+            .arg(mission)
+            .arg("--state-dir")
+            .arg(state)
+            .args([
+                "--embedded-broker",
+                &format!("127.0.0.1:{broker_port}"),
+                "--bind",
+                "127.0.0.1:0",
+                "--speedup",
+                "20",
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let out = child.stdout.take().unwrap();
+        let (tx, lines) = mpsc::channel();
+        std::thread::spawn(move || {
+            for l in BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send(l).is_err() {
+                    break;
+                }
+            }
+        });
+        Served {
+            child,
+            lines,
+            seen: Vec::new(),
+        }
+    }
+
+    /// Waits for a line starting with `prefix`; returns it.
+    fn line(&mut self, prefix: &str) -> String {
+        if let Some(l) = self.seen.iter().find(|l| l.starts_with(prefix)) {
+            return l.clone();
+        }
+        let end = Instant::now() + Duration::from_secs(60);
+        while Instant::now() < end {
+            if let Ok(l) = self.lines.recv_timeout(Duration::from_millis(200)) {
+                self.seen.push(l.clone());
+                if l.starts_with(prefix) {
+                    return l;
+                }
+            }
+        }
+        panic!("no `{prefix}` line; got {:?}", self.seen);
+    }
+
+    fn url(&mut self) -> String {
+        self.line("console ")
+            .trim_start_matches("console ")
+            .to_owned()
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn status(url: &str) -> (bool, String) {
+    let out = Command::new(exe())
+        .args(["status", "--url", url])
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr),
+    )
+}
+
+#[test]
+fn serve_runs_a_users_mission_stops_on_sigterm_and_resumes_after_kill_9() {
+    let dir = tempfile::tempdir().unwrap();
+    let mission = user_mission(dir.path(), |_| {});
+    let state = dir.path().join("state");
+
+    // 1. Start, ask how it goes, stop with SIGTERM.
+    let mut s = Served::start(&mission, &state, free_port());
+    let first = s.line("mission ");
+    assert!(first.contains("lost-girl-bear-lake"), "{first}");
+    assert!(first.contains("my_search_area.geojson"), "{first}");
+    let url = s.url();
+    let mut connected = String::new();
+    for _ in 0..50 {
+        let (ok, text) = status(&url);
+        assert!(ok, "{text}");
+        if text.contains("broker: connected") {
+            connected = text;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(
+        connected.contains("mission lost-girl-bear-lake"),
+        "{connected}"
+    );
+    assert!(connected.contains("searching"), "{connected}");
+    assert!(connected.contains("pending approvals: 0"), "{connected}");
+    let term = Command::new("kill")
+        .args(["-TERM", &s.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(term.success());
+    let code = s.child.wait().unwrap();
+    assert!(code.success(), "SIGTERM is a clean stop: {code}");
+    s.line("stopped cleanly");
+    assert!(state.join("recording-1.mcap").is_file());
+
+    // 2. The same command resumes; then it is killed with SIGKILL mid-mission.
+    let mut s = Served::start(&mission, &state, free_port());
+    let resumed = s.line("resumed from ");
+    assert!(resumed.contains("journal.jsonl"), "{resumed}");
+    let url = s.url();
+    std::thread::sleep(Duration::from_millis(1500));
+    let (ok, text) = status(&url);
+    assert!(ok, "{text}");
+    s.child.kill().unwrap();
+    let _ = s.child.wait();
+    let (ok, text) = status(&url);
+    assert!(!ok, "a killed GCS does not answer: {text}");
+
+    // 3. Started again, it resumes what the killed one journaled.
+    let mut s = Served::start(&mission, &state, free_port());
+    s.line("resumed from ");
+    let url = s.url();
+    let (ok, text) = status(&url);
+    assert!(ok && text.contains("mission lost-girl-bear-lake"), "{text}");
+    s.child.kill().unwrap();
+    let _ = s.child.wait();
+
+    // 4. Each recording, finished or cut off by the kill, replays to the same decisions.
+    for n in 1..=3 {
+        let rec = state.join(format!("recording-{n}.mcap"));
+        let out = Command::new(exe())
+            .arg("replay")
+            .arg(&rec)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned()
+            + &String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{}: {text}", rec.display());
+        assert!(text.contains("identical"), "{text}");
+    }
+}

@@ -1,0 +1,658 @@
+//! `cairn mission --processes`: the same scenario with every part its own OS process, as a
+//! field deployment runs them: Debian's `mosquitto` as the broker (a generated config on a
+//! free loopback port), `cairn-sim run --scenario` (the vehicles and their cameras), one
+//! `cairn-onboard --config` per drone, and `cairn-gcs serve`. The runner only watches: it
+//! reads the GCS's HTTP API (health, timeline, belief), the simulator's truth and feed logs
+//! and the agents' flight logs, and writes the same report as the one-process run. With
+//! `gcs_kill_at` it kills the GCS with SIGKILL mid-mission and starts it again with the same
+//! command, and checks that the belief history it had is the one it resumes with.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context as _, bail};
+use cairn_gcs::mission::{EventKind, TimelineEvent};
+use cairn_gcs::serve::ServeSetup;
+use cairn_kb::KnowledgeBase;
+use cairn_proto::{ClueReport, DroneId, MissionTime, Strategy};
+use cairn_sim::camera_feed::FeedRecord;
+use serde_json::{Value, json};
+
+use super::{
+    BeliefSample, MissionOptions, MissionOutcome, PathSample, Progress, RecallOutcome, is_key_event,
+};
+
+/// A GCS restart the runner caused, and what it found.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GcsRestart {
+    /// Mission time of the kill (the GCS's clock).
+    pub killed_at_s: f64,
+    /// Belief updates the GCS had just before the kill, and after the restart.
+    pub history_before: usize,
+    pub history_after: usize,
+    /// The history before is the start of the history after, entry for entry.
+    pub history_kept: bool,
+    /// Pending approvals before and after.
+    pub pending_before: Vec<String>,
+    pub pending_after: Vec<String>,
+}
+
+/// Where the workspace's binaries are: `CAIRN_BIN_DIR`, else beside this executable (or
+/// one folder up, for a test binary in `target/*/deps`).
+pub fn bin(name: &str) -> anyhow::Result<PathBuf> {
+    let mut dirs = Vec::new();
+    if let Some(d) = std::env::var_os("CAIRN_BIN_DIR") {
+        dirs.push(PathBuf::from(d));
+    }
+    if let Ok(exe) = std::env::current_exe()
+        && let Some(d) = exe.parent()
+    {
+        dirs.push(d.to_owned());
+        if let Some(up) = d.parent() {
+            dirs.push(up.to_owned());
+        }
+    }
+    dirs.iter()
+        .map(|d| d.join(name))
+        .find(|p| p.is_file())
+        .with_context(|| {
+            format!(
+                "`{name}` not found in {} (build the workspace: cargo build --release; or set CAIRN_BIN_DIR)",
+                dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+            )
+        })
+}
+
+fn mosquitto() -> anyhow::Result<PathBuf> {
+    for p in ["/usr/sbin/mosquitto", "/usr/bin/mosquitto"] {
+        if Path::new(p).is_file() {
+            return Ok(p.into());
+        }
+    }
+    bail!("mosquitto not found (Debian: apt-get install mosquitto); --processes needs it")
+}
+
+/// A child process that is stopped when dropped.
+struct Proc {
+    name: String,
+    child: Child,
+}
+
+impl Proc {
+    fn spawn(name: &str, cmd: &mut Command, log: &Path) -> anyhow::Result<Proc> {
+        let out = std::fs::File::create(log).with_context(|| log.display().to_string())?;
+        let err = out.try_clone()?;
+        let child = cmd
+            .stdout(Stdio::from(out))
+            .stderr(Stdio::from(err))
+            .spawn()
+            .with_context(|| format!("starting {name}"))?;
+        Ok(Proc {
+            name: name.to_owned(),
+            child,
+        })
+    }
+
+    fn signal(&self, sig: &str) {
+        let _ = Command::new("kill")
+            .args([sig, &self.child.id().to_string()])
+            .status();
+    }
+
+    /// SIGTERM (or `sig`), then up to `wait` for it to exit, then SIGKILL.
+    fn stop(&mut self, sig: &str, wait: Duration) -> Option<std::process::ExitStatus> {
+        if let Ok(Some(st)) = self.child.try_wait() {
+            return Some(st);
+        }
+        self.signal(sig);
+        let end = Instant::now() + wait;
+        while Instant::now() < end {
+            if let Ok(Some(st)) = self.child.try_wait() {
+                return Some(st);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        tracing::warn!(process = %self.name, "did not stop in time; killed");
+        let _ = self.child.kill();
+        self.child.wait().ok()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// The GCS process and how to reach it.
+struct Gcs {
+    proc: Proc,
+    url: String,
+}
+
+fn start_gcs(cmd: &[String], log: &Path) -> anyhow::Result<Gcs> {
+    let mut c = Command::new(&cmd[0]);
+    c.args(&cmd[1..]);
+    let proc = Proc::spawn("cairn-gcs serve", &mut c, log)?;
+    // Its stdout goes to the log; the console's address is one of its first lines.
+    let end = Instant::now() + Duration::from_secs(60);
+    while Instant::now() < end {
+        if let Ok(f) = std::fs::File::open(log) {
+            for line in BufReader::new(f).lines().map_while(Result::ok) {
+                if let Some(u) = line.strip_prefix("console ") {
+                    return Ok(Gcs {
+                        proc,
+                        url: u.trim().to_owned(),
+                    });
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    bail!(
+        "cairn-gcs serve printed no console address in 60 s (see {})",
+        log.display()
+    )
+}
+
+/// A small blocking HTTP client for the GCS API.
+struct Api {
+    http: reqwest::blocking::Client,
+    token: Option<String>,
+}
+
+impl Api {
+    fn get(&self, url: &str, path: &str) -> anyhow::Result<Value> {
+        let r = self.http.get(format!("{url}{path}")).send()?;
+        if !r.status().is_success() {
+            bail!("GET {path}: HTTP {}", r.status());
+        }
+        Ok(r.json()?)
+    }
+
+    fn post(&mut self, url: &str, path: &str, body: Value) -> anyhow::Result<Value> {
+        if self.token.is_none() {
+            let v: Value = self
+                .http
+                .post(format!("{url}/api/session"))
+                .json(&json!({"username": RUNNER, "password": RUNNER_PASSWORD}))
+                .send()?
+                .json()?;
+            self.token = v["token"].as_str().map(str::to_owned);
+        }
+        let r = self
+            .http
+            .post(format!("{url}{path}"))
+            .bearer_auth(self.token.clone().unwrap_or_default())
+            .json(&body)
+            .send()?;
+        let ok = r.status().is_success();
+        let v: Value = r.json().unwrap_or(Value::Null);
+        if !ok {
+            bail!("POST {path}: {v}");
+        }
+        Ok(v)
+    }
+}
+
+/// The operator the runner signs in as to call the search off at the time limit.
+const RUNNER: &str = "mission-runner";
+const RUNNER_PASSWORD: &str = "runner calls the search off at the time limit";
+
+/// Flies the mission with every part its own process. Blocking: run it off the async
+/// runtime (`spawn_blocking`).
+pub fn fly(
+    opts: MissionOptions,
+    gcs_kill_at: Option<MissionTime>,
+    mut progress: impl FnMut(Progress),
+) -> anyhow::Result<(MissionOutcome, Vec<GcsRestart>)> {
+    opts.validate().map_err(anyhow::Error::msg)?;
+    let wall_start = Instant::now();
+    let kb = KnowledgeBase::embedded()?;
+    let setup =
+        cairn_gcs::setup::MissionSetup::from_scenario_file(&opts.scenario, &kb, opts.drones)?;
+    let (scenario, map_data) = cairn_sim::world::ScenarioFile::load(&opts.scenario, &kb)?;
+    let world = cairn_sim::world::World::with_truth(map_data, &scenario.truth, &kb)?;
+    let drones = setup.ctx.briefing.drones.clone();
+    let n = drones.len();
+    let fence = setup
+        .ctx
+        .briefing
+        .geofence
+        .clone()
+        .ok_or_else(|| anyhow::anyhow!("the scenario has no geofence"))?;
+    let work = opts.work_dir.clone();
+    for d in ["agents", "gcs", "sim", "broker"] {
+        let p = work.join(d);
+        if p.exists() {
+            std::fs::remove_dir_all(&p)?;
+        }
+        std::fs::create_dir_all(&p)?;
+    }
+    progress(Progress::Starting(format!(
+        "{}: {n} drones, every part its own process, speed-up {}x, seed {}",
+        setup.scenario, opts.speedup, opts.seed
+    )));
+
+    // 1. mosquitto on a free loopback port.
+    let port = crate::free_port();
+    let conf = work.join("broker/mosquitto.conf");
+    std::fs::write(
+        &conf,
+        format!(
+            "# Generated by cairn mission --processes.\nlistener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nlog_dest stdout\nmax_packet_size {}\n",
+            cairn_proto::MAX_MESSAGE_BYTES + 1024
+        ),
+    )?;
+    let mut broker = Proc::spawn(
+        "mosquitto",
+        Command::new(mosquitto()?).arg("-c").arg(&conf),
+        &work.join("broker/mosquitto.log"),
+    )?;
+    let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+    if !cairn_gcs::broker::wait_ready(addr, Duration::from_secs(10)) {
+        bail!(
+            "mosquitto did not answer on {addr} (see {})",
+            work.join("broker/mosquitto.log").display()
+        );
+    }
+    progress(Progress::Starting(format!("mosquitto on {addr}")));
+
+    // 2. The simulator with the scenario's cameras.
+    let sc = super::sim_config(&opts, &setup);
+    let sim_toml = work.join("sim/sim.toml");
+    std::fs::write(&sim_toml, toml::to_string(&sc)?)?;
+    let feed_ports: Vec<u16> = (0..n).map(|_| super::free_udp_port()).collect();
+    let feed_arg = feed_ports
+        .iter()
+        .map(|p| format!("127.0.0.1:{p}"))
+        .collect::<Vec<_>>()
+        .join(",");
+    let truth_log = work.join("sim/truth.jsonl");
+    let feed_log = work.join("sim/feed.json");
+    let mut sim = Proc::spawn(
+        "cairn-sim",
+        Command::new(bin("cairn-sim")?)
+            .arg("--config")
+            .arg(&sim_toml)
+            .args(["run", "--status-interval", "0", "--scenario"])
+            .arg(&opts.scenario)
+            .args(["--feed", &feed_arg])
+            .arg("--truth-log")
+            .arg(&truth_log)
+            .arg("--feed-log")
+            .arg(&feed_log),
+        &work.join("sim/sim.log"),
+    )?;
+    progress(Progress::Starting(format!("cairn-sim: {n} PX4 vehicles")));
+
+    // 3. One cairn-onboard per drone.
+    let mut agents = Vec::new();
+    for (i, d) in drones.iter().enumerate() {
+        let dir = work.join("agents").join(d.as_str());
+        std::fs::create_dir_all(&dir)?;
+        let remote = sc.ports.px4_remote_base + i as u16 + sc.ports.port_offset;
+        let cfg = super::agent_config(
+            &opts,
+            &setup,
+            &fence,
+            i,
+            d,
+            remote,
+            "127.0.0.1",
+            port,
+            feed_ports[i],
+            &dir,
+        )?;
+        let file = dir.join("onboard.toml");
+        std::fs::write(&file, toml::to_string(&cfg)?)?;
+        agents.push((
+            d.clone(),
+            dir.join("logs"),
+            Proc::spawn(
+                &format!("cairn-onboard {d}"),
+                Command::new(bin("cairn-onboard")?)
+                    .arg("--config")
+                    .arg(&file),
+                &dir.join("agent.log"),
+            )?,
+        ));
+    }
+    progress(Progress::Starting(format!("{n} cairn-onboard processes")));
+    // The agents need the vehicles' home before the GCS gives them tasks.
+    std::thread::sleep(Duration::from_secs(3));
+
+    // 4. cairn-gcs serve: the briefing only (no truth), the map by absolute path.
+    let gs = ServeSetup::read_scenario(
+        &opts.scenario,
+        opts.drones,
+        cairn_gcs::planner::PlannerConfig::default(),
+        cairn_gcs::mission::MissionConfig::default(),
+        &kb,
+    )?;
+    let mut mission: toml::Table = toml::from_str(&gs.mission_text)?;
+    mission.insert("map".into(), gs.map_file.clone().into());
+    let policy = match opts.policy {
+        cairn_gcs::mission::UnattendedPolicy::AlwaysWait => "wait".to_string(),
+        cairn_gcs::mission::UnattendedPolicy::ApproveAfter { after_s } => {
+            format!("approve-after:{after_s}")
+        }
+    };
+    let mut gcs_section = toml::Table::new();
+    gcs_section.insert("policy".into(), policy.into());
+    mission.insert("gcs".into(), gcs_section.into());
+    let mission_file = work.join("gcs-mission.toml");
+    std::fs::write(&mission_file, toml::to_string(&mission)?)?;
+    let slack = |mission_s: f64, wall_s: f64| mission_s.max(wall_s * opts.speedup);
+    let hash = cairn_gcs::oversight::auth::hash_password(RUNNER_PASSWORD)?;
+    let gcs_toml = work.join("gcs.toml");
+    std::fs::write(
+        &gcs_toml,
+        format!(
+            "[mission]\ndrone_timeout_s = {}\n\n[[oversight.operators]]\nname = \"{RUNNER}\"\npassword_hash = \"{hash}\"\n",
+            slack(30.0, 3.0)
+        ),
+    )?;
+    let gcs_cmd: Vec<String> = vec![
+        bin("cairn-gcs")?.display().to_string(),
+        "--config".into(),
+        gcs_toml.display().to_string(),
+        "serve".into(),
+        "--mission".into(),
+        mission_file.display().to_string(),
+        "--state-dir".into(),
+        work.join("gcs").display().to_string(),
+        "--broker".into(),
+        format!("mqtt://127.0.0.1:{port}"),
+        "--bind".into(),
+        "127.0.0.1:0".into(),
+        "--speedup".into(),
+        opts.speedup.to_string(),
+    ];
+    let mut gcs = start_gcs(&gcs_cmd, &work.join("gcs/serve-1.log"))?;
+    progress(Progress::Console(gcs.url.clone()));
+    let mut api = Api {
+        http: reqwest::blocking::Client::builder()
+            .timeout(Duration::from_secs(10))
+            .build()?,
+        token: None,
+    };
+
+    // 5. Watch until the swarm is home.
+    let limit = MissionTime::ZERO + opts.time_limit;
+    let mut shown = 0usize;
+    let mut belief = Vec::new();
+    let mut last_rev = None;
+    let mut restarts = Vec::new();
+    let mut kill_at = gcs_kill_at;
+    let mut recall = RecallOutcome::default();
+    let mut ended_asked = false;
+    let mut restart_n = 1;
+    loop {
+        let health = match api.get(&gcs.url, "/api/health") {
+            Ok(h) => h,
+            Err(e) => {
+                if wall_start.elapsed() > Duration::from_secs(3600) {
+                    bail!("the GCS stopped answering: {e}");
+                }
+                std::thread::sleep(Duration::from_millis(200));
+                continue;
+            }
+        };
+        let now = MissionTime::from_secs_f64(health["mission_s"].as_f64().unwrap_or(0.0));
+        let tl = api.get(
+            &gcs.url,
+            &format!("/api/timeline?since={shown}&limit=100000"),
+        )?;
+        let mut events = timeline_events(&tl);
+        events.sort_by_key(|e| e.0);
+        for (seq, e) in events {
+            shown = shown.max(seq + 1);
+            if is_key_event(&e) {
+                progress(Progress::Event(e));
+            }
+        }
+        let rev = health["revision"].as_u64();
+        if rev != last_rev {
+            last_rev = rev;
+            if let Ok(b) = api.get(&gcs.url, "/api/belief") {
+                belief.push(belief_sample(&b, now));
+            }
+        }
+        let dominant = health["dominant"]
+            .as_str()
+            .and_then(|s| s.parse::<Strategy>().ok())
+            .unwrap_or(Strategy::Region);
+        progress(Progress::Tick {
+            now,
+            limit,
+            found: health["found"].is_string(),
+            dominant,
+        });
+        if let Some(k) = kill_at
+            && now >= k
+        {
+            kill_at = None;
+            let before = api.get(&gcs.url, "/api/belief")?;
+            let pending_before = pending(&api.get(&gcs.url, "/api/approvals")?);
+            let _ = gcs.proc.child.kill();
+            let _ = gcs.proc.child.wait();
+            progress(Progress::Injected(format!(
+                "cairn-gcs serve killed (SIGKILL) at {:.0} s; starting it again",
+                now.as_secs_f64()
+            )));
+            restart_n += 1;
+            gcs = start_gcs(&gcs_cmd, &work.join(format!("gcs/serve-{restart_n}.log")))?;
+            api.token = None;
+            progress(Progress::Console(gcs.url.clone()));
+            let after = api.get(&gcs.url, "/api/belief")?;
+            let hb = before["history"].as_array().cloned().unwrap_or_default();
+            let ha = after["history"].as_array().cloned().unwrap_or_default();
+            restarts.push(GcsRestart {
+                killed_at_s: now.as_secs_f64(),
+                history_before: hb.len(),
+                history_after: ha.len(),
+                history_kept: ha.len() >= hb.len() && ha[..hb.len()] == hb[..],
+                pending_before,
+                pending_after: pending(&api.get(&gcs.url, "/api/approvals")?),
+            });
+            continue;
+        }
+        let phase = health["phase"].as_str().unwrap_or("");
+        if phase == "searching" && now >= limit && !ended_asked {
+            ended_asked = true;
+            api.post(
+                &gcs.url,
+                "/api/mission/end",
+                json!({"note": "the time limit passed"}),
+            )?;
+        }
+        if let Ok(st) = serde_json::from_value::<cairn_gcs::mission::RecallStatus>(
+            health["drones"]["recall"].clone(),
+        ) {
+            let since = st.since;
+            let complete = st.complete();
+            recall.status = st;
+            if complete {
+                recall.done_s = Some(now.as_secs_f64());
+                break;
+            }
+            if now.since(since) >= opts.recall_timeout {
+                recall.timed_out = true;
+                break;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+
+    // 6. Wind down: agents (they close their flight logs), the GCS, the simulator (it writes
+    // its feed log), the broker.
+    let full = api.get(&gcs.url, "/api/timeline?since=0&limit=1000000")?;
+    let mut timeline: Vec<(usize, TimelineEvent)> = timeline_events(&full);
+    timeline.sort_by_key(|e| e.0);
+    let timeline: Vec<TimelineEvent> = timeline.into_iter().map(|e| e.1).collect();
+    let clue_list = api.get(&gcs.url, "/api/clues")?;
+    let mut received = std::collections::BTreeMap::new();
+    for c in clue_list.as_array().into_iter().flatten() {
+        let Some(id) = c["clue"].as_str() else {
+            continue;
+        };
+        let detail = api.get(&gcs.url, &format!("/api/clues/{id}"))?;
+        let report: ClueReport = serde_json::from_value(detail["report"].clone())
+            .with_context(|| format!("clue {id} from the GCS API"))?;
+        received.insert(report.clue.clone(), report);
+    }
+    for (_, _, p) in &mut agents {
+        p.signal("-INT");
+    }
+    for (_, _, p) in &mut agents {
+        p.stop("-INT", Duration::from_secs(10));
+    }
+    let gcs_exit = gcs.proc.stop("-TERM", Duration::from_secs(10));
+    sim.stop("-INT", Duration::from_secs(10));
+    broker.stop("-TERM", Duration::from_secs(5));
+    if !gcs_exit.is_some_and(|s| s.success()) {
+        tracing::warn!(?gcs_exit, "cairn-gcs serve did not stop cleanly");
+    }
+
+    // 7. Outcome.
+    let feed: Vec<FeedRecord> = std::fs::read_to_string(&feed_log)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    let clues = super::clue_outcomes(&received, &timeline, &feed);
+    let per_drone = agents
+        .iter()
+        .map(|(d, logs, _)| super::drone_outcome_from_logs(d, logs, None, false))
+        .collect();
+    let paths = read_paths(&truth_log, &drones);
+    let breaches = super::breaches(&paths, &fence, &drones);
+    let clue_duplicates = timeline
+        .iter()
+        .filter(|e| matches!(e.kind, EventKind::Duplicate { .. }))
+        .count() as u64;
+    let found = timeline.iter().find_map(|e| match &e.kind {
+        EventKind::PersonFound { clue, .. } => Some((clue.clone(), e.at.as_secs_f64())),
+        _ => None,
+    });
+    let timeline_markdown = cairn_gcs::mission::narrative::timeline_markdown(&timeline);
+    let objects = world
+        .objects()
+        .iter()
+        .map(|o| {
+            (
+                o.clue_id.clone(),
+                o.position,
+                matches!(o.kind, cairn_sim::world::WorldObjectKind::Person),
+            )
+        })
+        .collect();
+    let counts = cairn_gcs::mission::MissionCounts {
+        clues: received.len() as u64,
+        duplicates: clue_duplicates,
+        ..Default::default()
+    };
+    let outcome = MissionOutcome {
+        scenario: setup.scenario.clone(),
+        mission: setup.ctx.briefing.mission.to_string(),
+        speedup: opts.speedup,
+        seed: opts.seed,
+        drones,
+        started_s: 0.0,
+        ended_s: recall.status.since.as_secs_f64(),
+        recall,
+        time_limit_s: opts.time_limit.as_secs_f64(),
+        wall_s: wall_start.elapsed().as_secs_f64(),
+        found,
+        person_location: scenario.truth.final_location,
+        timeline,
+        timeline_markdown,
+        counts,
+        clue_duplicates,
+        clues,
+        belief,
+        paths,
+        per_drone,
+        breaches,
+        feed,
+        gcs_shell: cairn_gcs::shell::ShellStats::default(),
+        gcs_recording: Some(work.join(format!("gcs/recording-{restart_n}.mcap"))),
+        geofence: fence,
+        map: setup.map.clone(),
+        lkp: setup.ctx.briefing.lkp.latlon(),
+        home: setup.ctx.briefing.home.latlon(),
+        objects,
+    };
+    Ok((outcome, restarts))
+}
+
+fn pending(v: &Value) -> Vec<String> {
+    v.as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|a| a["approval"].as_str().map(str::to_owned))
+        .collect()
+}
+
+/// `/api/timeline` entries as (seq, event).
+fn timeline_events(v: &Value) -> Vec<(usize, TimelineEvent)> {
+    let list = v["events"].as_array().or_else(|| v.as_array());
+    list.into_iter()
+        .flatten()
+        .filter_map(|e| {
+            let seq = e["seq"].as_u64()? as usize;
+            let ev: TimelineEvent = serde_json::from_value(e.clone()).ok()?;
+            Some((seq, ev))
+        })
+        .collect()
+}
+
+fn belief_sample(b: &Value, now: MissionTime) -> BeliefSample {
+    let probabilities = b["belief"]
+        .as_object()
+        .map(|o| {
+            o.iter()
+                .filter_map(|(k, v)| Some((k.clone(), v.as_f64()?)))
+                .collect()
+        })
+        .unwrap_or_default();
+    BeliefSample {
+        t_s: now.as_secs_f64(),
+        revision: b["revision"].as_u64().unwrap_or(0),
+        probabilities,
+        active: b["active_strategy"]
+            .as_str()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(Strategy::Region),
+    }
+}
+
+fn read_paths(
+    truth_log: &Path,
+    drones: &[DroneId],
+) -> std::collections::BTreeMap<String, Vec<PathSample>> {
+    let mut paths: std::collections::BTreeMap<String, Vec<PathSample>> = Default::default();
+    let text = std::fs::read_to_string(truth_log).unwrap_or_default();
+    for line in text.lines() {
+        let Ok(v) = serde_json::from_str::<Value>(line) else {
+            continue;
+        };
+        let Some(d) = v["vehicle"].as_u64().and_then(|i| drones.get(i as usize)) else {
+            continue;
+        };
+        paths.entry(d.to_string()).or_default().push(PathSample {
+            t_s: v["t_s"].as_f64().unwrap_or(0.0),
+            lat: v["lat"].as_f64().unwrap_or(0.0),
+            lon: v["lon"].as_f64().unwrap_or(0.0),
+            alt_rel_m: v["alt_rel_m"].as_f64().unwrap_or(0.0),
+            battery_pct: v["battery_pct"].as_f64().unwrap_or(0.0),
+            armed: v["armed"].as_bool().unwrap_or(false),
+        });
+    }
+    paths
+}

@@ -1,0 +1,123 @@
+//! The deployed topology end to end (`cairn mission --processes`): Debian's mosquitto,
+//! `cairn-sim run --scenario`, seven `cairn-onboard` processes and `cairn-gcs serve`, each
+//! its own OS process. The GCS is killed with SIGKILL at mission minute 3 and started again
+//! with the same command; the lost girl must still be found, through the Region→Waterways
+//! approval, with every clue report applied exactly once and every drone landed.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeSet;
+use std::time::Duration;
+
+use cairn::mission::{self, BrokerChoice, MissionOptions};
+use cairn_gcs::mission::{EventKind, UnattendedPolicy};
+use cairn_proto::{MissionTime, Strategy};
+
+/// The clue ids an agent's flight logs say it reported.
+fn clues_sent(logs: &[std::path::PathBuf]) -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    for p in logs {
+        let bytes = std::fs::read(p).unwrap();
+        let Ok(stream) = mcap::MessageStream::new_with_options(
+            &bytes,
+            enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
+        ) else {
+            continue;
+        };
+        for m in stream.map_while(Result::ok) {
+            if m.channel.topic == "/clues" {
+                let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+                out.insert(v["clue"].as_str().unwrap().to_owned());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn lost_girl_found_by_separate_processes_through_a_gcs_kill_9() {
+    if std::env::var_os("CAIRN_REQUIRE_EXTERNAL").is_none()
+        && !std::path::Path::new("/usr/sbin/mosquitto").is_file()
+    {
+        eprintln!("SKIPPED: mosquitto is not installed (.ci/setup installs it)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let opts = MissionOptions {
+        scenario: mission::scenario_path("lost-girl").unwrap(),
+        speedup: 20.0,
+        drones: None,
+        time_limit: Duration::from_secs(60 * 60),
+        policy: UnattendedPolicy::ApproveAfter { after_s: 360.0 },
+        broker: BrokerChoice::Embedded,
+        seed: 1,
+        work_dir: dir.path().to_path_buf(),
+        kill: None,
+        startup_timeout_s: 90.0,
+        recall_timeout: Duration::from_secs(15 * 60),
+        console: None,
+    };
+    let (o, restarts) =
+        mission::processes::fly(opts, Some(MissionTime::from_secs_f64(180.0)), |p| {
+            if let mission::Progress::Event(e) = p {
+                eprintln!("[{}] {}", e.at, e.sentence());
+            }
+        })
+        .expect("the mission runs");
+    mission::report::write(&o, &dir.path().join("report")).unwrap();
+
+    // Found, through the Region→Waterways approval.
+    assert!(o.found.is_some(), "not found: {}", o.timeline_markdown);
+    let approved_waterways = o.timeline.iter().any(|e| {
+        matches!(&e.kind, EventKind::ApprovalDecided { .. })
+            && o.timeline.iter().any(|b| {
+                matches!(
+                    b.kind,
+                    EventKind::BeliefUpdated {
+                        dominant: Strategy::Waterways,
+                        ..
+                    }
+                ) && b.at >= e.at
+            })
+    });
+    assert!(approved_waterways, "{}", o.timeline_markdown);
+
+    // The restart: the belief history it had is the one it resumed with.
+    assert_eq!(restarts.len(), 1, "{restarts:?}");
+    let r = &restarts[0];
+    assert!(r.history_kept && r.history_before > 0, "{r:?}");
+    assert_eq!(r.pending_before, r.pending_after, "{r:?}");
+
+    // Every clue report applied exactly once: what the agents sent is what the GCS has.
+    let sent: BTreeSet<String> = o
+        .per_drone
+        .iter()
+        .flat_map(|d| clues_sent(&d.flight_logs))
+        .collect();
+    let received: BTreeSet<String> = o.clues.iter().map(|c| c.clue.to_string()).collect();
+    assert!(!sent.is_empty());
+    assert_eq!(sent, received, "clue reports sent vs applied at the GCS");
+    let applied = o
+        .timeline
+        .iter()
+        .filter(|e| matches!(e.kind, EventKind::ClueReceived { .. }))
+        .count();
+    assert_eq!(applied, received.len(), "a clue applied twice");
+
+    // Every drone landed; nothing left the envelope.
+    assert!(!o.recall.timed_out, "{:?}", o.recall);
+    assert_eq!(
+        o.recall.status.landed.len(),
+        o.drones.len(),
+        "{:?}",
+        o.recall
+    );
+    assert!(o.breaches.is_empty(), "{:?}", o.breaches);
+
+    // The restarted GCS's recording (catch-up included) replays to the same decisions.
+    let rec = o.gcs_recording.as_ref().unwrap();
+    let kb = cairn_kb::KnowledgeBase::embedded().unwrap();
+    let replayed =
+        cairn_gcs::replay::replay(&cairn_gcs::recording::read(rec).unwrap(), &kb).unwrap();
+    assert!(replayed.identical(), "{replayed}");
+}
