@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Operator console (gcs/ui): Debian's Chromium and ChromeDriver for the browser test
-# (gcs/tests/console_e2e.rs), the pinned npm packages (package-lock.json: vite 7, leaflet,
+# (tests/tests/console_e2e.rs), the pinned npm packages (package-lock.json: vite 7, leaflet,
 # playwright-core) and the built console in gcs/ui/dist. Sourced by .ci/setup; idempotent.
 #
 # One concern at a time, each only when its command is missing: the machine image ships

@@ -64,6 +64,8 @@ pub fn serve(
     if let Some(t) = args.drone_timeout_s {
         mission.drone_timeout_s = t;
     }
+    // In the field the GCS may be up before the swarm: a drone gets tasks once it is heard.
+    mission.await_presence = true;
     if let Some(b) = args.bind {
         oversight.bind = b;
     }

@@ -5,8 +5,6 @@
 //!   stages 2-7 on one clue and prints the trace and the decision.
 //! - `cairn-gcs clue --briefing FILE --library-clue ID --location TYPE --c-cv X` prints a
 //!   stage-1 clue report for a knowledge-base clue placed on the mission map.
-//! - `cairn-gcs console --scenario lost-girl --policy wait --replay` serves the operator
-//!   console over a replayed scenario (`[oversight]` in `--config`).
 //! - `cairn-gcs eval [DIR] [--reasoner ...] [--out FILE] [--min-agreement PCT]` scores a
 //!   reasoner on the evaluation set (`knowledge_base/eval/`) and prints the report.
 //! - `cairn-gcs hash-password` reads a password on stdin and prints its argon2 hash.
@@ -99,39 +97,6 @@ enum Cmd {
         /// Exit 1 when agreement is below this percentage.
         #[arg(long)]
         min_agreement: Option<f64>,
-    },
-    /// Serve the operator console over a replayed knowledge-base scenario.
-    Console {
-        /// Scenario to run: `lost-girl`.
-        #[arg(long, default_value = "lost-girl")]
-        scenario: String,
-        /// `wait` (approvals wait for a human) or `approve-after:SECONDS`.
-        #[arg(long, default_value = "wait")]
-        policy: String,
-        /// Replay the scenario's clue reports and fly stand-in drones.
-        #[arg(long)]
-        replay: bool,
-        /// Mission seconds per wall second.
-        #[arg(long, default_value_t = 10.0)]
-        speedup: f64,
-        /// Mission seconds before the first clue report.
-        #[arg(long, default_value_t = 60.0)]
-        first_clue_s: f64,
-        /// Mission seconds between clue reports.
-        #[arg(long, default_value_t = 60.0)]
-        clue_interval_s: f64,
-        /// Replay only the first N clue reports of the scenario.
-        #[arg(long)]
-        clues: Option<usize>,
-        /// Override `[oversight] bind`, e.g. `127.0.0.1:0` for any free port.
-        #[arg(long)]
-        bind: Option<String>,
-        /// Override `[oversight] static_dir`.
-        #[arg(long)]
-        static_dir: Option<PathBuf>,
-        /// Override `[oversight] audit_log`.
-        #[arg(long)]
-        audit_log: Option<PathBuf>,
     },
     /// Read a password from stdin and print its argon2 hash for `[[oversight.operators]]`.
     HashPassword,
@@ -378,45 +343,6 @@ fn main() -> Result<()> {
             }
         }
         Cmd::DefaultConfig => print!("{}", toml::to_string_pretty(&GcsConfig::default())?),
-        Cmd::Console {
-            scenario,
-            policy,
-            replay,
-            speedup,
-            first_clue_s,
-            clue_interval_s,
-            clues,
-            bind,
-            static_dir,
-            audit_log,
-        } => {
-            let mut oversight = cfg.oversight.clone();
-            if let Some(b) = bind {
-                oversight.bind = b;
-            }
-            if let Some(d) = static_dir {
-                oversight.static_dir = d;
-            }
-            if let Some(a) = audit_log {
-                oversight.audit_log = a;
-            }
-            let opts = cairn_gcs::oversight::replay::ConsoleOptions {
-                scenario,
-                policy,
-                replay,
-                speedup,
-                first_clue_s,
-                clue_interval_s,
-                clues,
-                oversight,
-            };
-            tokio::runtime::Runtime::new()?.block_on(cairn_gcs::oversight::replay::run_console(
-                opts,
-                async {
-                    let _ = tokio::signal::ctrl_c().await;
-                },
-            ))?;
-        }
         Cmd::Serve(args) => {
             let kb = load_kb(cli.kb.as_deref())?;
             cli_serve::serve(args, &kb, cfg.mqtt, cfg.mission, cfg.planner, cfg.oversight)?;

@@ -100,19 +100,6 @@ impl MissionService {
         f(&self.lock().mc)
     }
 
-    /// Changes the core directly at the clock's current time, bypassing the journal and the
-    /// recording: for in-process stand-in drones (`cairn-gcs console --replay`) and tests,
-    /// never for a mission that must survive a restart. Wakes subscribers.
-    pub fn update_unjournaled<R>(
-        &self,
-        f: impl FnOnce(&mut MissionControl, MissionTime) -> R,
-    ) -> R {
-        let now = self.clock.now();
-        let out = f(&mut self.lock().mc, now);
-        self.revision.send_modify(|r| *r += 1);
-        out
-    }
-
     /// Applies one input at the clock's current time: journalled and recorded first, then
     /// applied; what the core queues waits in the outbox for [`MissionService::take_outbox`].
     /// An operator's input is fsynced before this returns. Wakes subscribers.

@@ -9,7 +9,7 @@ use axum::Router;
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
 use cairn_gcs::mission::{MissionConfig, UnattendedPolicy};
-use cairn_gcs::oversight::replay::Scenario;
+use cairn_gcs::oversight::example::Scenario;
 use cairn_gcs::oversight::{OperatorConfig, OversightConfig, auth, router_with};
 use cairn_gcs::service::{MissionClock, MissionService};
 use cairn_proto::{
@@ -121,8 +121,7 @@ impl Fixture {
             MissionTime::ZERO,
             Message::ClueReport(r.clone()),
         );
-        self.service
-            .update_unjournaled(|mc, now| mc.handle(env, now));
+        deliver(&self.service, env);
         r
     }
 
@@ -133,6 +132,20 @@ impl Fixture {
             .map(|l| serde_json::from_str(l).unwrap())
             .collect()
     }
+}
+
+/// A drone's envelope as the MQTT shell hands it to the service.
+fn deliver(service: &MissionService, env: Envelope) {
+    let NodeId::Drone(drone) = env.sender.clone() else {
+        panic!("not a drone's envelope");
+    };
+    let mission = service.read(|mc| mc.context().briefing.mission.clone());
+    let channel = env.message.channel();
+    let (r, _) = service.apply(cairn_gcs::mission::MissionInput::Envelope {
+        topic: cairn_proto::topics::drone_topic(&mission, &drone, channel),
+        payload: String::from_utf8(cairn_proto::encode(&env)).unwrap(),
+    });
+    r.unwrap();
 }
 
 const RED_HAT: usize = 5;
@@ -467,7 +480,7 @@ async fn clue_list_detail_trace_and_thumbnail() {
         MissionTime::ZERO,
         Message::ClueReport(r.clone()),
     );
-    f.service.update_unjournaled(|mc, now| mc.handle(env, now));
+    deliver(&f.service, env);
     let resp = f
         .app
         .clone()

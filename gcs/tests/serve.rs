@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use cairn_gcs::mission::{MissionConfig, MissionInput, UnattendedPolicy};
-use cairn_gcs::oversight::replay::Scenario;
+use cairn_gcs::oversight::example::Scenario;
 use cairn_gcs::planner::PlannerConfig;
 use cairn_gcs::serve::{self, ServeError, ServeOptions, ServeSetup, Serving};
 use cairn_gcs::shell::MqttConfig;

@@ -67,6 +67,10 @@ pub struct MissionConfig {
     /// Mission seconds a recalled drone has to land after the search ends; one still out
     /// after that is reported overdue (timeline, WARN log), once.
     pub recall_timeout_s: f64,
+    /// Drones start offline and get tasks once they are first heard (a presence or a
+    /// telemetry message), as in the field where the GCS may start before the swarm.
+    /// Off: every briefed drone is taken as online at the start (the swarm was up first).
+    pub await_presence: bool,
 }
 
 impl Default for MissionConfig {
@@ -79,6 +83,7 @@ impl Default for MissionConfig {
             sweep_spacing_m: 40.0,
             inspect_radius_m: 20.0,
             recall_timeout_s: 900.0,
+            await_presence: false,
         }
     }
 }
@@ -336,6 +341,8 @@ struct DroneInfo {
     battery_pct: f64,
     last_heard: MissionTime,
     online: bool,
+    /// Heard at least once (with `await_presence`, drones start unheard).
+    ever_heard: bool,
 }
 
 /// Counters for reports and the benchmark.
@@ -426,7 +433,8 @@ impl MissionControl {
                     DroneInfo {
                         battery_pct: 100.0,
                         last_heard: now,
-                        online: true,
+                        online: !cfg.await_presence,
+                        ever_heard: !cfg.await_presence,
                     },
                 )
             })
@@ -473,6 +481,12 @@ impl MissionControl {
             mc.active
         );
         mc.event(EventKind::MissionStarted, rationale);
+        if mc.cfg.await_presence {
+            // No drone has spoken yet: none gets a task before it does.
+            for d in mc.ctx.briefing.drones.clone() {
+                mc.planner.handle(PlannerInput::DroneOffline(d), now);
+            }
+        }
         let b = *mc.belief.distribution();
         mc.planner.handle(PlannerInput::BeliefChanged(b), now);
         mc.after_change();
@@ -1255,11 +1269,17 @@ impl MissionControl {
         d.last_heard = self.now;
         if !d.online {
             d.online = true;
+            let first = !d.ever_heard;
+            d.ever_heard = true;
             self.event(
                 EventKind::DroneOnline {
                     drone: drone.clone(),
                 },
-                "heard again".into(),
+                if first {
+                    "first heard".into()
+                } else {
+                    "heard again".into()
+                },
             );
             if !self.recalled.contains(drone) {
                 self.planner

@@ -758,3 +758,50 @@ fn a_drone_silent_on_the_way_home_is_lost_and_the_recall_completes_without_it() 
     assert_eq!(st.landed.len(), 6);
     assert!(st.complete());
 }
+
+#[test]
+fn with_await_presence_a_drone_gets_no_task_until_it_is_heard() {
+    let mut mc = mission_with(MissionConfig {
+        await_presence: true,
+        ..MissionConfig::default()
+    });
+    let tasks_to = |out: &[(String, Envelope)], drone: &str| {
+        out.iter()
+            .filter(|(t, e)| {
+                t.ends_with(&format!("/{drone}/tasks"))
+                    && matches!(e.message, Message::TaskAssignment(_))
+            })
+            .count()
+    };
+    mc.tick(MissionTime::from_millis(1_000));
+    let out = drain(&mut mc);
+    assert_eq!(tasks_to(&out, "uav-1"), 0, "nobody has spoken yet");
+    // Unheard drones are not "lost" by the silence timeout either.
+    mc.tick(MissionTime::from_millis(120_000));
+    assert_eq!(
+        events_of(&mc, |k| matches!(k, EventKind::DroneLost { .. })),
+        0
+    );
+    let d = DroneId::new("uav-1").unwrap();
+    mc.handle(
+        from_drone(
+            1,
+            "uav-1",
+            Message::Presence(Presence {
+                drone: d.clone(),
+                online: true,
+                reason: "agent started".into(),
+            }),
+        ),
+        MissionTime::from_millis(121_000),
+    );
+    mc.tick(MissionTime::from_millis(122_000));
+    let out = drain(&mut mc);
+    assert!(tasks_to(&out, "uav-1") > 0, "uav-1 gets work once heard");
+    assert_eq!(tasks_to(&out, "uav-2"), 0, "uav-2 is still unheard");
+    let online = mc
+        .timeline()
+        .iter()
+        .find(|e| matches!(&e.kind, EventKind::DroneOnline { drone } if drone == &d));
+    assert_eq!(online.map(|e| e.rationale.as_str()), Some("first heard"));
+}

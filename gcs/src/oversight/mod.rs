@@ -7,7 +7,7 @@
 //!
 //! | method | path | what |
 //! |---|---|---|
-//! | GET | `/api/health` | liveness, mission time, revision |
+//! | GET | `/api/health` | liveness, mission time, phase, drones, approvals, broker, journal |
 //! | GET | `/api/state` | drones, tasks, coverage, belief, approvals, queue, clues |
 //! | GET | `/api/map` | GeoJSON: map features, geofence, search rings, LKP, zones |
 //! | GET | `/api/belief` | belief now and its history with causes (Eq. 1-3) |
@@ -22,14 +22,15 @@
 //! | POST | `/api/belief/reset` | `{note?}` |
 //! | POST | `/api/drones/{id}/recall`, `/api/drones/{id}/release` | `{note?}` |
 //! | POST | `/api/swarm/pause`, `/api/swarm/resume` | `{note?}` |
+//! | POST | `/api/mission/end` | `{note?}`: the search is called off, every drone recalled |
 //! | GET | `/api/audit?limit=` | the audit log's last entries (signed in) |
 
 pub mod api;
 pub mod audit;
 pub mod auth;
 pub mod config;
+pub mod example;
 pub mod mapview;
-pub mod replay;
 pub mod views;
 
 use std::sync::Arc;

@@ -1,6 +1,6 @@
 // End-to-end test of the operator console in headless Chromium (Debian's package, driven by
-// playwright-core). Run by gcs/tests/console_e2e.rs, which starts two `cairn-gcs console`
-// replays of the lost-girl scenario with the policy that waits for a human:
+// playwright-core). Run by tests/tests/console_e2e.rs, which starts two live `cairn mission
+// --console` runs of the lost-girl scenario with the policy that waits for a human:
 //   CAIRN_URL_APPROVE  the run where the operator approves Region -> Waterways
 //   CAIRN_URL_REJECT   the run where the operator rejects it
 //   CAIRN_SCREENSHOTS  folder for the screenshots (artifacts)

@@ -1,7 +1,8 @@
-//! The operator console end to end in headless Chromium: two `cairn-gcs console` replays of
-//! the lost-girl scenario (policy: wait for a human) and the Playwright script
-//! gcs/ui/e2e/console.mjs, which signs in, approves (run 1) or rejects (run 2) the
-//! Region → Waterways switch and checks the belief, and saves screenshots.
+//! The operator console end to end in headless Chromium, on live missions: two `cairn
+//! mission --console` runs of the lost-girl scenario (the simulator's drones and real agents;
+//! policy: wait for a human) and the Playwright script gcs/ui/e2e/console.mjs, which signs in,
+//! approves (run 1) or rejects (run 2) the Region → Waterways switch the red hat asks for,
+//! checks the belief, and saves screenshots.
 //!
 //! Needs Chromium (/usr/bin/chromium or CAIRN_CHROMIUM), Node, gcs/ui/node_modules (npm ci)
 //! and gcs/ui/dist (npx vite build); see .ci/setup.d/ui.sh. Without them the test prints
@@ -15,7 +16,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn ui() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("ui")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../gcs/ui")
 }
 
 /// Why the test cannot run here, if it cannot.
@@ -50,33 +51,23 @@ impl Drop for Console {
     }
 }
 
-fn start(config: &Path, audit: &Path) -> Console {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_cairn-gcs"))
-        .arg("--config")
-        .arg(config)
+fn start(config: &Path, report: &Path) -> Console {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cairn"))
         .args([
-            "console",
+            "mission",
             "--scenario",
             "lost-girl",
             "--policy",
             "wait",
-            "--replay",
             "--speedup",
-            "30",
-            "--first-clue-s",
-            "20",
-            "--clue-interval-s",
-            "20",
-            // Up to the red hat: the person clue after it would race the operator.
-            "--clues",
-            "6",
-            "--bind",
+            "10",
+            "--console",
             "127.0.0.1:0",
         ])
-        .arg("--static-dir")
-        .arg(ui().join("dist"))
-        .arg("--audit-log")
-        .arg(audit)
+        .arg("--console-config")
+        .arg(config)
+        .arg("--report")
+        .arg(report)
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -85,14 +76,14 @@ fn start(config: &Path, audit: &Path) -> Console {
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         for line in BufReader::new(out).lines().map_while(Result::ok) {
-            if let Some(u) = line.strip_prefix("console: listening on ") {
+            if let Some(u) = line.trim().strip_prefix("console: listening on ") {
                 let _ = tx.send(u.trim().to_string());
             }
         }
     });
     let url = rx
         .recv_timeout(Duration::from_secs(60))
-        .expect("the console prints its address");
+        .expect("the mission prints its console's address");
     Console { child, url }
 }
 
@@ -112,16 +103,16 @@ fn console_in_headless_chromium() {
     std::fs::write(
         &config,
         format!(
-            "[oversight]\n\n[[oversight.operators]]\nname = \"ana\"\npassword_hash = \"{hash}\"\n"
+            "[oversight]\nstatic_dir = \"{}\"\n\n[[oversight.operators]]\nname = \"ana\"\npassword_hash = \"{hash}\"\n",
+            ui().join("dist").display()
         ),
     )
     .unwrap();
-    let (audit1, audit2) = (
-        dir.path().join("audit1.jsonl"),
-        dir.path().join("audit2.jsonl"),
-    );
-    let approve = start(&config, &audit1);
-    let reject = start(&config, &audit2);
+    let (report1, report2) = (dir.path().join("approve"), dir.path().join("reject"));
+    // The console config has no audit_log: each run's goes to its report folder.
+    let approve = start(&config, &report1);
+    let reject = start(&config, &report2);
+    let (audit1, audit2) = (report1.join("audit.jsonl"), report2.join("audit.jsonl"));
     let shots = std::env::var("CAIRN_SCREENSHOTS")
         .map(PathBuf::from)
         .unwrap_or_else(|_| Path::new(env!("CARGO_TARGET_TMPDIR")).join("console-screenshots"));
