@@ -787,31 +787,15 @@ pub async fn fly(
             mc.clues().clone(),
         )
     });
-    let clue_duplicates = timeline
-        .iter()
-        .filter(|e| matches!(e.kind, EventKind::Duplicate { .. }))
-        .count() as u64;
-    let found = timeline.iter().find_map(|e| match &e.kind {
-        EventKind::PersonFound { clue, .. } => Some((clue.clone(), e.at.as_secs_f64())),
-        _ => None,
-    });
+    let clue_duplicates = duplicates_in(&timeline);
+    let found = found_in(&timeline);
     let clues = clue_outcomes(&received, &timeline, &feed_records);
     let breaches = breaches(&paths, &fence, &drones);
     let mut per_drone = Vec::new();
     for (a, st) in agents.iter().zip(agent_status) {
         per_drone.push(drone_outcome(a, st));
     }
-    let objects = world
-        .objects()
-        .iter()
-        .map(|o| {
-            (
-                o.clue_id.clone(),
-                o.position,
-                matches!(o.kind, cairn_sim::world::WorldObjectKind::Person),
-            )
-        })
-        .collect();
+    let objects = world_objects(&world);
     Ok(MissionOutcome {
         scenario: setup.scenario.clone(),
         mission: setup.ctx.briefing.mission.to_string(),
@@ -843,6 +827,37 @@ pub async fn fly(
         home: home.latlon(),
         objects,
     })
+}
+
+/// Clue-report copies the GCS saw again and de-duplicated.
+pub(crate) fn duplicates_in(timeline: &[TimelineEvent]) -> u64 {
+    timeline
+        .iter()
+        .filter(|e| matches!(e.kind, EventKind::Duplicate { .. }))
+        .count() as u64
+}
+
+/// The confirmed find and its mission time, if there was one.
+pub(crate) fn found_in(timeline: &[TimelineEvent]) -> Option<(ClueId, f64)> {
+    timeline.iter().find_map(|e| match &e.kind {
+        EventKind::PersonFound { clue, .. } => Some((clue.clone(), e.at.as_secs_f64())),
+        _ => None,
+    })
+}
+
+/// The world's objects for the report's map: clue id, position, whether it is the person.
+pub(crate) fn world_objects(world: &World) -> Vec<(String, LatLon, bool)> {
+    world
+        .objects()
+        .iter()
+        .map(|o| {
+            (
+                o.clue_id.clone(),
+                o.position,
+                matches!(o.kind, cairn_sim::world::WorldObjectKind::Person),
+            )
+        })
+        .collect()
 }
 
 pub(crate) fn clue_outcomes(

@@ -13,7 +13,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, bail};
-use cairn_gcs::mission::{EventKind, TimelineEvent};
+use cairn_gcs::mission::TimelineEvent;
 use cairn_gcs::serve::ServeSetup;
 use cairn_kb::KnowledgeBase;
 use cairn_proto::{ClueReport, DroneId, MissionTime, Strategy};
@@ -532,26 +532,10 @@ pub fn fly(
         .collect();
     let paths = read_paths(&truth_log, &drones);
     let breaches = super::breaches(&paths, &fence, &drones);
-    let clue_duplicates = timeline
-        .iter()
-        .filter(|e| matches!(e.kind, EventKind::Duplicate { .. }))
-        .count() as u64;
-    let found = timeline.iter().find_map(|e| match &e.kind {
-        EventKind::PersonFound { clue, .. } => Some((clue.clone(), e.at.as_secs_f64())),
-        _ => None,
-    });
+    let clue_duplicates = super::duplicates_in(&timeline);
+    let found = super::found_in(&timeline);
     let timeline_markdown = cairn_gcs::mission::narrative::timeline_markdown(&timeline);
-    let objects = world
-        .objects()
-        .iter()
-        .map(|o| {
-            (
-                o.clue_id.clone(),
-                o.position,
-                matches!(o.kind, cairn_sim::world::WorldObjectKind::Person),
-            )
-        })
-        .collect();
+    let objects = super::world_objects(&world);
     let counts = cairn_gcs::mission::MissionCounts {
         clues: received.len() as u64,
         duplicates: clue_duplicates,
