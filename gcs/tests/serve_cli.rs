@@ -303,3 +303,94 @@ fn serve_runs_a_users_mission_stops_on_sigterm_and_resumes_after_kill_9() {
         assert!(text.contains("identical"), "{text}");
     }
 }
+
+/// mosquitto on `port` (Debian's package; .ci/setup installs it).
+fn mosquitto(dir: &Path, port: u16) -> Option<Child> {
+    let bin = Path::new("/usr/sbin/mosquitto");
+    if !bin.is_file() {
+        assert!(
+            std::env::var_os("CAIRN_REQUIRE_EXTERNAL").is_none(),
+            "mosquitto is not installed"
+        );
+        eprintln!("SKIPPED: no /usr/sbin/mosquitto");
+        return None;
+    }
+    let conf = dir.join("mosquitto.conf");
+    std::fs::write(
+        &conf,
+        format!("listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"),
+    )
+    .unwrap();
+    Some(
+        Command::new(bin)
+            .arg("-c")
+            .arg(&conf)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+fn wait_status(url: &str, want: &str) -> String {
+    let end = Instant::now() + Duration::from_secs(30);
+    let mut last = String::new();
+    while Instant::now() < end {
+        let (ok, text) = status(url);
+        if ok && text.contains(want) {
+            return text;
+        }
+        last = text;
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    panic!("status never said `{want}`; last: {last}");
+}
+
+#[test]
+fn serve_rides_out_a_broker_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let Some(mut broker) = mosquitto(dir.path(), port) else {
+        return;
+    };
+    let mission = user_mission(dir.path(), |_| {});
+    let mut child = Command::new(exe())
+        .args(["serve", "--mission"])
+        .arg(&mission)
+        .arg("--state-dir")
+        .arg(dir.path().join("state"))
+        .args([
+            "--broker",
+            &format!("mqtt://127.0.0.1:{port}"),
+            "--bind",
+            "127.0.0.1:0",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Keep reading its stdout to the end: a closed pipe would fail its next line.
+    let out = child.stdout.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for l in BufReader::new(out).lines().map_while(Result::ok) {
+            if let Some(u) = l.strip_prefix("console ") {
+                let _ = tx.send(u.to_owned());
+            }
+        }
+    });
+    let url = rx
+        .recv_timeout(Duration::from_secs(60))
+        .expect("serve prints its console");
+    wait_status(&url, "broker: connected");
+    broker.kill().unwrap();
+    broker.wait().unwrap();
+    wait_status(&url, "broker: NOT connected");
+    let mut broker = mosquitto(dir.path(), port).unwrap();
+    // The shell reconnects with backoff (at most `reconnect_max_ms`, 10 s by default).
+    wait_status(&url, "broker: connected");
+    let _ = child.kill();
+    let _ = child.wait();
+    let _ = broker.kill();
+    let _ = broker.wait();
+}

@@ -805,3 +805,38 @@ fn with_await_presence_a_drone_gets_no_task_until_it_is_heard() {
         .find(|e| matches!(&e.kind, EventKind::DroneOnline { drone } if drone == &d));
     assert_eq!(online.map(|e| e.rationale.as_str()), Some("first heard"));
 }
+
+#[test]
+fn a_drone_still_out_after_the_recall_timeout_is_reported_overdue_once() {
+    let mut mc = mission_with(MissionConfig {
+        recall_timeout_s: 300.0,
+        drone_timeout_s: 1e6,
+        ..MissionConfig::default()
+    });
+    mc.end_search(
+        SearchOutcome::CalledOff,
+        "operator ended the mission",
+        MissionTime::from_millis(60_000),
+    );
+    mc.tick(MissionTime::from_millis(300_000));
+    assert_eq!(
+        events_of(&mc, |k| matches!(k, EventKind::DroneOverdue { .. })),
+        0
+    );
+    mc.tick(MissionTime::from_millis(361_000));
+    let n = mc.context().briefing.drones.len();
+    assert_eq!(
+        events_of(&mc, |k| matches!(k, EventKind::DroneOverdue { .. })),
+        n,
+        "every drone still out is reported"
+    );
+    let r = mc.recall_status().unwrap();
+    assert_eq!(r.overdue.len(), n);
+    assert!(!r.complete());
+    mc.tick(MissionTime::from_millis(400_000));
+    assert_eq!(
+        events_of(&mc, |k| matches!(k, EventKind::DroneOverdue { .. })),
+        n,
+        "once each"
+    );
+}
