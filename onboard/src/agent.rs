@@ -19,7 +19,8 @@ use crate::vehicle_state::{TelemetryUpdate, VehicleState};
 use cairn_proto::topics::{self, Channel};
 use cairn_proto::{
     Alert, ApprovalRequest, ApprovalSubject, ClueReport, Envelope, GeoPoint, LatLon, Message,
-    MessageId, MissionCommand, MissionTime, NodeId, Presence, Severity, Telemetry, Verdict,
+    MessageId, MissionCommand, MissionTime, NodeId, Presence, Severity, TaskState, Telemetry,
+    Verdict,
 };
 use mavlink::dialects::ardupilotmega::MavMessage;
 use serde::Serialize;
@@ -79,6 +80,9 @@ pub struct Agent {
     seq: u64,
     mqtt_up: bool,
     fc_link_lost: bool,
+    /// The last refusal the GCS was alerted about, and when (refusals repeat at the
+    /// setpoint rate; the operator needs each new reason once, not a flood).
+    last_refusal_alert: Option<(String, MissionTime)>,
     next_telemetry: MissionTime,
     next_tick: MissionTime,
     next_state_log: MissionTime,
@@ -112,6 +116,7 @@ impl Agent {
             seq: 0,
             mqtt_up: false,
             fc_link_lost: false,
+            last_refusal_alert: None,
             next_telemetry: MissionTime::ZERO,
             next_tick: MissionTime::ZERO,
             next_state_log: MissionTime::ZERO,
@@ -589,12 +594,28 @@ impl Agent {
 
     fn refuse(&mut self, what: &FlightRequest, refusal: &Refusal, now: MissionTime) {
         self.stats.commands_refused += 1;
-        tracing::info!(?what, %refusal, "envelope refused");
         self.log(
             now,
             "/envelope/decision",
             json!({ "refused": what, "reason": refusal.to_string(), "refusal": refusal }),
         );
+        self.alert_refusal(format!("refused {}: {refusal}", what.kind()), now);
+    }
+
+    /// A refusal reaches the GCS as an alert and the log at WARN: each new reason at once,
+    /// the same one again after 30 s of mission time.
+    fn alert_refusal(&mut self, text: String, now: MissionTime) {
+        const REPEAT: Duration = Duration::from_secs(30);
+        let repeat = self
+            .last_refusal_alert
+            .as_ref()
+            .is_some_and(|(last, at)| last == &text && now.since(*at) < REPEAT);
+        if repeat {
+            return;
+        }
+        tracing::warn!(%text, "safety envelope refusal");
+        self.last_refusal_alert = Some((text.clone(), now));
+        self.alert(Severity::Warning, "safety_envelope", text, now);
     }
 
     fn tick_mission(&mut self, now: MissionTime) {
@@ -621,6 +642,16 @@ impl Agent {
                     );
                 }
                 MissionOutput::TaskStatus(s) => {
+                    if let TaskState::Rejected { reason } = &s.state {
+                        // The task itself is refused (the envelope vetted its plan, or it
+                        // was not ours): the log and the GCS hear it beyond task_status.
+                        self.log(
+                            now,
+                            "/envelope/decision",
+                            json!({ "refused": { "task": s.task }, "reason": reason }),
+                        );
+                        self.alert_refusal(format!("task {} refused: {reason}", s.task), now);
+                    }
                     self.send_reliable(Channel::TaskStatus, Message::TaskStatus(s), now);
                 }
                 MissionOutput::Request(req) => self.approve_and_send(req, now),
@@ -859,8 +890,21 @@ impl Agent {
                 && self.state.airborne()
             {
                 self.stats.failsafes += 1;
-                self.mission
-                    .failsafe(action, &format!("GCS link lost for {down:.0} s"));
+                let reason = format!("GCS link lost for {down:.0} s");
+                tracing::warn!(%action, reason, "link-loss failsafe");
+                self.log(
+                    now,
+                    "/envelope/failsafe",
+                    json!({ "action": action, "reason": reason, "source": "gcs_link_loss" }),
+                );
+                // Queued with store-and-forward: the GCS reads it when the link is back.
+                self.alert(
+                    Severity::Critical,
+                    "gcs_link_loss",
+                    format!("failsafe {action}: {reason}"),
+                    now,
+                );
+                self.mission.failsafe(action, &reason);
                 self.drain_mission(now);
                 self.command_failsafe(action, now);
             }

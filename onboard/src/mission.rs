@@ -83,6 +83,19 @@ pub enum FlightRequest {
     Land,
 }
 
+impl FlightRequest {
+    /// The request's name, e.g. `goto`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            FlightRequest::Arm => "arm",
+            FlightRequest::Takeoff { .. } => "takeoff",
+            FlightRequest::Goto { .. } => "goto",
+            FlightRequest::Hold => "hold",
+            FlightRequest::Land => "land",
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum MissionOutput {

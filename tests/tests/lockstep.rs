@@ -152,6 +152,14 @@ fn task_through_exclusion_zone_is_refused_and_never_flown() {
             reason("bad1")
         );
         assert!(reason("bad2").contains("geofence"), "{}", reason("bad2"));
+        // Beyond task_status: an alert to the GCS and the flight log, each task once.
+        for id in ["bad1", "bad2"] {
+            let alerts = alerts(&h, &format!("task {id} refused"));
+            assert_eq!(alerts.len(), 1, "{id}: {alerts:?}");
+        }
+        let s = summarize(&h);
+        assert_eq!(s.refusals.len(), 2, "{:?}", s.refusals);
+        assert!(s.refusals[0].contains("exclusion zone"), "{:?}", s.refusals);
         let t = h.truth();
         assert!(
             t.enu.e < 100.0 && t.enu.n.abs() < 50.0,
@@ -329,6 +337,43 @@ fn gcs_link_loss_continues_then_holds_then_returns_home() {
         stages,
         vec![serde_json::json!("hold"), serde_json::json!("final")]
     );
+    // Both failsafes are in the log's failsafe count, and the GCS hears of them once the
+    // link is back (store-and-forward alerts).
+    let s = summarize(&h);
+    assert_eq!(s.failsafes.len(), 2, "{:?}", s.failsafes);
+    assert!(
+        s.failsafes[0].contains("GCS link lost"),
+        "{:?}",
+        s.failsafes
+    );
+    let now = h.now();
+    h.agent.handle_mqtt_connected(true, now);
+    h.run_until(3.0, |_| false);
+    let a = alerts(&h, "GCS link lost");
+    assert_eq!(a.len(), 2, "{a:?}");
+    assert!(a[0].starts_with("failsafe hold"), "{a:?}");
+}
+
+/// Alert texts the agent published that contain `text`.
+fn alerts(h: &Lockstep, text: &str) -> Vec<String> {
+    h.published
+        .iter()
+        .filter_map(|(_, e)| match &e.message {
+            cairn_proto::Message::Alert(a) if a.text.contains(text) => Some(a.text.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+/// The agent's log records as `cairn-onboard log summarize` reads them from the MCAP file.
+fn summarize(h: &Lockstep) -> cairn_onboard::flight_log::Summary {
+    let dir = tempfile::tempdir().unwrap();
+    let mut log = cairn_onboard::flight_log::FlightLog::create(dir.path(), "uav-1", "t").unwrap();
+    for r in &h.logs {
+        log.write(r).unwrap();
+    }
+    let path = log.finish().unwrap();
+    cairn_onboard::flight_log::summarize(&path).unwrap()
 }
 
 #[test]
