@@ -366,6 +366,7 @@ fn alerts(h: &Lockstep, text: &str) -> Vec<String> {
 }
 
 /// The agent's log records as `cairn-onboard log summarize` reads them from the MCAP file.
+#[allow(clippy::unwrap_used)]
 fn summarize(h: &Lockstep) -> cairn_onboard::flight_log::Summary {
     let dir = tempfile::tempdir().unwrap();
     let mut log = cairn_onboard::flight_log::FlightLog::create(dir.path(), "uav-1", "t").unwrap();
