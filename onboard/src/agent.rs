@@ -937,7 +937,7 @@ impl Agent {
             flight_mode: self
                 .state
                 .mode
-                .map(|m| m.name())
+                .map(|m| m.name_for(self.state.flavour))
                 .unwrap_or_else(|| "UNKNOWN".into()),
             mission_state: self.mission.state().as_str().into(),
             current_task: self.mission.current_task().cloned(),

@@ -37,6 +37,16 @@ pub enum FlightMode {
 }
 
 impl FlightMode {
+    /// The mode as the flight controller names it: ArduPilot's AUTO and STABILIZE, PX4's
+    /// names otherwise (without a flavour: [`FlightMode::name`]).
+    pub fn name_for(&self, flavour: Option<Flavour>) -> String {
+        match (flavour, self) {
+            (Some(Flavour::ArduPilot), FlightMode::Mission) => "AUTO".into(),
+            (Some(Flavour::ArduPilot), FlightMode::Manual) => "STABILIZE".into(),
+            _ => self.name(),
+        }
+    }
+
     pub fn name(&self) -> String {
         match self {
             FlightMode::Guided => "GUIDED".into(),
@@ -254,5 +264,9 @@ mod tests {
         );
         assert!(s.airborne());
         assert_eq!(s.mode.map(|m| m.name()), Some("GUIDED".to_string()));
+        let ap = Some(Flavour::ArduPilot);
+        assert_eq!(FlightMode::Manual.name_for(ap), "STABILIZE");
+        assert_eq!(FlightMode::Mission.name_for(ap), "AUTO");
+        assert_eq!(FlightMode::Manual.name_for(Some(Flavour::Px4)), "MANUAL");
     }
 }
