@@ -49,3 +49,32 @@ fn six_missions_per_method_terminate_safely_and_finds_are_timed() {
     let svg = report::svg(&run);
     assert!(svg.starts_with("<svg") && svg.contains("cairn"));
 }
+
+/// Issue 20: `cairn bench missions --methods cairn --missions 23 --seed 5167` once spun one
+/// core forever on mission index 22 (seed 5189). It must end within its time limit, and a
+/// hang fails this test after five minutes instead of stalling CI.
+#[test]
+fn the_mission_that_once_never_ended_ends_within_its_limit() {
+    let cfg = BenchConfig {
+        missions: 23,
+        seed: 5167,
+        ..BenchConfig::default()
+    };
+    let (tx, rx) = std::sync::mpsc::channel();
+    let c = cfg.clone();
+    std::thread::spawn(move || {
+        let kb = cairn_kb::KnowledgeBase::embedded().expect("kb");
+        let maps = bench::missions::load_maps().expect("maps");
+        let list = bench::missions::generate(&maps, &kb, c.missions, c.seed, &c.generator())
+            .expect("missions");
+        let m = &list[22];
+        assert_eq!(m.seed, 5189, "the generator still makes the same mission");
+        let _ = tx.send(bench::fly(&c, &maps, &kb, m, Method::Cairn));
+    });
+    let r = rx
+        .recv_timeout(std::time::Duration::from_secs(300))
+        .expect("mission 22 of seed 5167 ends (it hung before)")
+        .expect("the mission flies");
+    assert!(r.sim_s <= cfg.time_limit_min * 60.0 + 1.0, "{r:?}");
+    assert_eq!(r.safety_violations, 0, "{r:?}");
+}

@@ -107,7 +107,7 @@ impl BenchConfig {
         self.fidelity.validate()
     }
 
-    fn generator(&self) -> GeneratorConfig {
+    pub fn generator(&self) -> GeneratorConfig {
         GeneratorConfig {
             minutes_since_lkp: self.minutes_since_lkp,
             drones: self.drones,
