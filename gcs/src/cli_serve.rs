@@ -247,8 +247,8 @@ pub fn status(url: &str, raw: bool) -> Result<i32> {
             .map_or(String::new(), |c| format!(", person found ({c})"))
     );
     println!(
-        "drones: {} of {} online, {} landed, {} lost",
-        d["online"], d["total"], d["landed"], d["lost"]
+        "drones: {} of {} online, {} not heard yet, {} landed, {} lost",
+        d["online"], d["total"], d["not_heard_yet"], d["landed"], d["lost"]
     );
     if let Some(overdue) = d["recall"]["overdue"].as_array()
         && !overdue.is_empty()

@@ -56,17 +56,17 @@ struct GcsSection {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
-    #[error("{0}")]
+    #[error(transparent)]
     Mission(#[from] ScenarioError),
-    #[error("{0}")]
+    #[error(transparent)]
     Journal(#[from] JournalError),
-    #[error("{0}")]
+    #[error(transparent)]
     Recording(#[from] RecordingError),
-    #[error("mission core: {0}")]
+    #[error("mission core")]
     Core(#[from] MissionError),
-    #[error("{0}")]
+    #[error(transparent)]
     Oversight(#[from] OversightError),
-    #[error("mqtt: {0}")]
+    #[error("mqtt settings")]
     Mqtt(#[from] shell::ConfigError),
     #[error("{0}")]
     Io(String),
@@ -111,7 +111,8 @@ pub fn resolve_map(mission_path: &Path, map: &str, maps_dir: &Path) -> PathBuf {
 
 /// The knowledge base's map folder (compiled in).
 pub fn kb_maps_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../knowledge_base/scenarios/maps")
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../knowledge_base/scenarios/maps");
+    dir.canonicalize().unwrap_or(dir)
 }
 
 impl ServeSetup {

@@ -152,6 +152,13 @@ impl MissionService {
         core.outbox.drain(..).collect()
     }
 
+    /// Syncs the journal and flushes the recording now (the shell does it every second, so
+    /// a crash loses at most a second of inputs that led to no action).
+    pub fn sync(&self) {
+        let mut core = self.lock();
+        self.sync_logs(&mut core);
+    }
+
     /// Drops what the core queued (a restart's catch-up: it went out before the crash).
     pub fn discard_outbox(&self) -> usize {
         let mut core = self.lock();

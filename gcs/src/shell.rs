@@ -282,6 +282,9 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
             }
         };
         let mut tick = tokio::time::interval(Duration::from_millis(cfg.tick_ms));
+        // The journal and the recording are synced at least once a second.
+        let ticks_per_sync = (1000 / cfg.tick_ms).max(1);
+        let mut ticks: u64 = 0;
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let briefing_env = Envelope::new(
             MessageId::from_u128((0x6763_7301u128 << 96) | 1),
@@ -348,6 +351,10 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
                 _ = tick.tick() => {
                     bump(&|s| s.ticks += 1);
                     let _ = service.apply(MissionInput::Tick);
+                    ticks += 1;
+                    if ticks.is_multiple_of(ticks_per_sync) {
+                        service.sync();
+                    }
                 }
                 _ = stop_rx.changed() => break,
             }

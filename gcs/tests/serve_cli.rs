@@ -210,6 +210,17 @@ impl Served {
     }
 }
 
+/// The number just before `suffix` in a line, e.g. 42 in "...: 42 inputs replayed".
+fn count_before(line: &str, suffix: &str) -> u64 {
+    let head = &line[..line
+        .find(suffix)
+        .unwrap_or_else(|| panic!("`{suffix}` in {line}"))];
+    head.rsplit(|c: char| !c.is_ascii_digit())
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("a number before `{suffix}` in {line}"))
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
@@ -264,15 +275,22 @@ fn serve_runs_a_users_mission_stops_on_sigterm_and_resumes_after_kill_9() {
     assert!(term.success());
     let code = s.child.wait().unwrap();
     assert!(code.success(), "SIGTERM is a clean stop: {code}");
-    s.line("stopped cleanly");
+    let stopped = s.line("stopped cleanly");
+    let first_inputs = count_before(&stopped, " inputs journaled");
     assert!(state.join("recording-1.mcap").is_file());
 
     // 2. The same command resumes; then it is killed with SIGKILL mid-mission.
     let mut s = Served::start(&mission, &state, free_port());
     let resumed = s.line("resumed from ");
     assert!(resumed.contains("journal.jsonl"), "{resumed}");
+    assert_eq!(
+        count_before(&resumed, " inputs replayed"),
+        first_inputs,
+        "{resumed}"
+    );
     let url = s.url();
-    std::thread::sleep(Duration::from_millis(1500));
+    // Long enough for the once-a-second journal sync.
+    std::thread::sleep(Duration::from_millis(3000));
     let (ok, text) = status(&url);
     assert!(ok, "{text}");
     s.child.kill().unwrap();
@@ -282,7 +300,11 @@ fn serve_runs_a_users_mission_stops_on_sigterm_and_resumes_after_kill_9() {
 
     // 3. Started again, it resumes what the killed one journaled.
     let mut s = Served::start(&mission, &state, free_port());
-    s.line("resumed from ");
+    let again = s.line("resumed from ");
+    assert!(
+        count_before(&again, " inputs replayed") > first_inputs,
+        "what the killed GCS synced is kept: {again}"
+    );
     let url = s.url();
     let (ok, text) = status(&url);
     assert!(ok && text.contains("mission lost-girl-bear-lake"), "{text}");

@@ -299,6 +299,8 @@ pub enum OperatorAction {
 pub struct DroneView {
     pub drone: DroneId,
     pub online: bool,
+    /// Heard at least once (with `await_presence` a drone starts unheard, not lost).
+    pub heard: bool,
     /// Recalled by an operator: the planner gives it no tasks.
     pub recalled: bool,
     pub battery_pct: f64,
@@ -548,6 +550,7 @@ impl MissionControl {
             .map(|(id, d)| DroneView {
                 drone: id.clone(),
                 online: d.online,
+                heard: d.ever_heard,
                 recalled: self.recalled.contains(id),
                 battery_pct: d.battery_pct,
                 last_heard: d.last_heard,

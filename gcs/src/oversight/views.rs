@@ -227,6 +227,7 @@ pub fn health(mc: &MissionControl, now: MissionTime) -> Value {
         Some(_) => "recalling",
     };
     let online = drones.iter().filter(|d| d.online).count();
+    let unheard = drones.iter().filter(|d| !d.heard).count();
     json!({
         "mission": mc.context().briefing.mission,
         "mission_s": secs(now),
@@ -236,7 +237,8 @@ pub fn health(mc: &MissionControl, now: MissionTime) -> Value {
             "total": drones.len(),
             "online": online,
             "landed": recall.as_ref().map_or(0, |r| r.landed.len()),
-            "lost": drones.len() - online,
+            "not_heard_yet": unheard,
+            "lost": drones.len() - online - unheard,
             "recall": recall,
         },
         "pending_approvals": mc.pending().count(),
