@@ -358,7 +358,7 @@ pub fn fly(
             slack(30.0, 3.0)
         ),
     )?;
-    let gcs_cmd: Vec<String> = vec![
+    let mut gcs_cmd: Vec<String> = vec![
         bin("cairn-gcs")?.display().to_string(),
         "--config".into(),
         gcs_toml.display().to_string(),
@@ -374,6 +374,9 @@ pub fn fly(
         "--speedup".into(),
         opts.speedup.to_string(),
     ];
+    if let Some(n) = opts.drones {
+        gcs_cmd.extend(["--drones".into(), n.to_string()]);
+    }
     let mut gcs = start_gcs(&gcs_cmd, &work.join("gcs/serve-1.log"))?;
     progress(Progress::Console(gcs.url.clone()));
     let mut api = Api {
