@@ -143,6 +143,22 @@ fn a_killed_gcs_resumes_the_same_mission_and_replays_identically() {
     assert_eq!(before["clues"], after["clues"]);
     assert_eq!(before["timeline"], after["timeline"]);
     assert_eq!(before["counts"], after["counts"]);
+    // Every drone's current task goes out again (the assignment may have been lost with the
+    // crash; an agent ignores a task it already holds).
+    let resent: Vec<String> = s
+        .service
+        .take_outbox()
+        .into_iter()
+        .filter_map(|o| match o.envelope.message {
+            Message::TaskAssignment(t) => Some(t.drone.to_string()),
+            _ => None,
+        })
+        .collect();
+    let on_task = s
+        .service
+        .read(|mc| mc.drones().iter().filter(|d| d.task.is_some()).count());
+    assert!(on_task > 0);
+    assert_eq!(resent.len(), on_task, "{resent:?}");
 
     // The agent re-sends the red hat (never acked before the crash): known, not counted twice.
     let dup = clue_input(&s, &clues[RED_HAT], 12);
