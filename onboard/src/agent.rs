@@ -588,8 +588,9 @@ impl Agent {
 
     fn execute(&mut self, cmd: ApprovedCommand, now: MissionTime) {
         self.stats.commands_approved += 1;
-        let r = self.link.execute(&cmd, now);
-        self.log(now, "/envelope/decision", json!({ "approved": cmd.action(), "reason": cmd.reason(), "sent": r.is_ok(), "error": r.err().map(|e| e.to_string()) }));
+        let (action, reason) = (json!(cmd.action()), cmd.reason().to_owned());
+        let r = self.link.execute(cmd, now);
+        self.log(now, "/envelope/decision", json!({ "approved": action, "reason": reason, "sent": r.is_ok(), "error": r.err().map(|e| e.to_string()) }));
     }
 
     fn refuse(&mut self, what: &FlightRequest, refusal: &Refusal, now: MissionTime) {

@@ -42,6 +42,10 @@ pub enum ExecuteError {
     LinkDown,
     #[error("PX4 takeoff needs HOME_POSITION")]
     NoHome,
+    /// The approval is older than [`crate::safety::APPROVAL_TTL`]: the envelope's check no
+    /// longer holds; approve again.
+    #[error("approval is {age_ms} ms old (at most {ttl_ms} ms): approve again")]
+    Stale { age_ms: u64, ttl_ms: u64 },
 }
 
 /// ArduPilot Copter custom modes.
@@ -648,9 +652,16 @@ impl AutopilotLink {
     /// Carries out an envelope-approved command. Nothing else moves the vehicle.
     pub fn execute(
         &mut self,
-        command: &ApprovedCommand,
+        command: ApprovedCommand,
         now: MissionTime,
     ) -> Result<(), ExecuteError> {
+        let age = now.since(command.approved_at());
+        if age > crate::safety::APPROVAL_TTL {
+            return Err(ExecuteError::Stale {
+                age_ms: age.as_millis() as u64,
+                ttl_ms: crate::safety::APPROVAL_TTL.as_millis() as u64,
+            });
+        }
         let Some(flavour) = self.flavour else {
             return Err(ExecuteError::NoHeartbeat);
         };
@@ -1088,7 +1099,7 @@ mod tests {
         settle(&mut l, t(0));
         let env = envelope();
         let hold = env.approve_hold(flying_state().position.unwrap(), t(100));
-        l.execute(&hold, t(100)).unwrap();
+        l.execute(hold, t(100)).unwrap();
         let out = drain(&mut l);
         assert!(out.iter().any(|m| matches!(m, MavMessage::SET_POSITION_TARGET_GLOBAL_INT(s) if s.coordinate_frame == MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT && (s.alt - 20.0).abs() < 1e-3)));
         let modes: Vec<f32> = out
@@ -1128,7 +1139,7 @@ mod tests {
         let (cmd, _) = env
             .approve_goto(&flying_state(), &target, 6.0, t(0))
             .unwrap();
-        l.execute(&cmd, t(0)).unwrap();
+        l.execute(cmd, t(0)).unwrap();
         let mut setpoints_before_mode = 0;
         let mut mode_at = None;
         let mut n_setpoints = 0;
@@ -1176,7 +1187,7 @@ mod tests {
         );
         settle(&mut l, t(0));
         let env = envelope();
-        l.execute(&env.approve_rtl(t(0)), t(0)).unwrap();
+        l.execute(env.approve_rtl(t(0)), t(0)).unwrap();
         let mut confirmations = Vec::new();
         for step in 0..60u64 {
             // keep the link alive
@@ -1199,6 +1210,35 @@ mod tests {
     }
 
     #[test]
+    fn an_old_approval_is_refused_and_nothing_is_sent() {
+        let mut l = AutopilotLink::new(AutopilotConfig::default());
+        l.handle_message(
+            1,
+            1,
+            &heartbeat(
+                MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                ardupilot_mode::GUIDED,
+                true,
+            ),
+            t(0),
+        );
+        settle(&mut l, t(0));
+        drain(&mut l);
+        let env = envelope();
+        let old = env.approve_land(t(0));
+        let e = l.execute(old, t(5_000)).unwrap_err();
+        assert!(
+            matches!(e, ExecuteError::Stale { age_ms: 5_000, .. }),
+            "{e}"
+        );
+        assert!(e.to_string().contains("approve again"), "{e}");
+        assert!(drain(&mut l).is_empty(), "a stale approval sends nothing");
+        // The same command approved now goes out.
+        l.execute(env.approve_land(t(5_000)), t(5_000)).unwrap();
+        assert!(!drain(&mut l).is_empty());
+    }
+
+    #[test]
     fn ack_matching_in_progress_and_denied() {
         let mut l = AutopilotLink::new(AutopilotConfig::default());
         l.handle_message(
@@ -1213,7 +1253,7 @@ mod tests {
         );
         settle(&mut l, t(0));
         let env = envelope();
-        l.execute(&env.approve_land(t(0)), t(0)).unwrap();
+        l.execute(env.approve_land(t(0)), t(0)).unwrap();
         drain(&mut l);
         // An ACK for a different command is unsolicited and rejected.
         l.handle_message(
@@ -1280,7 +1320,7 @@ mod tests {
                 .any(|e| matches!(e, AutopilotEvent::LinkLost { .. }))
         );
         let env = envelope();
-        assert!(l.execute(&env.approve_land(t(3100)), t(3100)).is_err());
+        assert!(l.execute(env.approve_land(t(3100)), t(3100)).is_err());
         l.handle_message(
             1,
             1,

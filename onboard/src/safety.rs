@@ -415,13 +415,27 @@ pub enum Approved {
 }
 
 /// The only value the MAVLink link accepts as a flight command. Its fields are private and it
-/// has no public constructor: only [`SafetyEnvelope`] makes one.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// has no public constructor: only [`SafetyEnvelope`] makes one. It is not `Clone` and
+/// [`crate::autopilot::AutopilotLink::execute`] takes it by value, so an approval is sent at
+/// most once; and it goes stale [`APPROVAL_TTL`] after it was made, so an old approval
+/// cannot be sent later.
+///
+/// ```compile_fail
+/// use cairn_onboard::safety::ApprovedCommand;
+/// fn send_twice(c: ApprovedCommand) -> (ApprovedCommand, ApprovedCommand) {
+///     (c.clone(), c)
+/// }
+/// ```
+#[derive(Debug, PartialEq, Serialize)]
 pub struct ApprovedCommand {
     action: Approved,
     approved_at: MissionTime,
     reason: String,
 }
+
+/// Mission time an approval stays good for: the envelope's check was of the vehicle's state
+/// then; a command sent later than this must be approved again.
+pub const APPROVAL_TTL: std::time::Duration = std::time::Duration::from_secs(2);
 
 impl ApprovedCommand {
     fn new(action: Approved, approved_at: MissionTime, reason: impl Into<String>) -> Self {
