@@ -42,7 +42,7 @@ pub enum ExecuteError {
     LinkDown,
     #[error("PX4 takeoff needs HOME_POSITION")]
     NoHome,
-    /// The approval is older than [`crate::safety::APPROVAL_TTL`]: the envelope's check no
+    /// The approval is older than `[autopilot] approval_max_age_s`: the envelope's check no
     /// longer holds; approve again.
     #[error("approval is {age_ms} ms old (at most {ttl_ms} ms): approve again")]
     Stale { age_ms: u64, ttl_ms: u64 },
@@ -656,10 +656,11 @@ impl AutopilotLink {
         now: MissionTime,
     ) -> Result<(), ExecuteError> {
         let age = now.since(command.approved_at());
-        if age > crate::safety::APPROVAL_TTL {
+        let max_age = self.cfg.approval_max_age();
+        if age > max_age {
             return Err(ExecuteError::Stale {
                 age_ms: age.as_millis() as u64,
-                ttl_ms: crate::safety::APPROVAL_TTL.as_millis() as u64,
+                ttl_ms: max_age.as_millis() as u64,
             });
         }
         let Some(flavour) = self.flavour else {

@@ -96,6 +96,19 @@ pub struct AutopilotConfig {
     pub setpoint_rate_hz: f64,
     /// What to command when the flight-controller link comes back after a loss.
     pub on_link_regained: FailsafeAction,
+    /// An envelope approval older than this is refused (approve again), s; unset = one
+    /// telemetry interval (`1 / telemetry_rate_hz`), the age of the state it was checked on.
+    pub approval_max_age_s: Option<f64>,
+}
+
+impl AutopilotConfig {
+    /// [`AutopilotConfig::approval_max_age_s`], or one telemetry interval.
+    pub fn approval_max_age(&self) -> std::time::Duration {
+        std::time::Duration::from_secs_f64(
+            self.approval_max_age_s
+                .unwrap_or(1.0 / self.telemetry_rate_hz),
+        )
+    }
 }
 
 impl Default for AutopilotConfig {
@@ -111,6 +124,7 @@ impl Default for AutopilotConfig {
             command_retries: 3,
             setpoint_rate_hz: 5.0,
             on_link_regained: FailsafeAction::Hold,
+            approval_max_age_s: None,
         }
     }
 }
@@ -271,6 +285,9 @@ impl OnboardConfig {
         positive("autopilot.heartbeat_timeout_s", a.heartbeat_timeout_s)?;
         positive("autopilot.telemetry_rate_hz", a.telemetry_rate_hz)?;
         positive("autopilot.command_timeout_s", a.command_timeout_s)?;
+        if let Some(age) = a.approval_max_age_s {
+            positive("autopilot.approval_max_age_s", age)?;
+        }
         if !(a.setpoint_rate_hz.is_finite() && a.setpoint_rate_hz > 2.0) {
             return field_err(
                 "autopilot.setpoint_rate_hz",

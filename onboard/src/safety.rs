@@ -417,8 +417,8 @@ pub enum Approved {
 /// The only value the MAVLink link accepts as a flight command. Its fields are private and it
 /// has no public constructor: only [`SafetyEnvelope`] makes one. It is not `Clone` and
 /// [`crate::autopilot::AutopilotLink::execute`] takes it by value, so an approval is sent at
-/// most once; and it goes stale [`APPROVAL_TTL`] after it was made, so an old approval
-/// cannot be sent later.
+/// most once; and it goes stale after `[autopilot] approval_max_age_s` (one telemetry
+/// interval by default), so an old approval cannot be sent later.
 ///
 /// ```compile_fail
 /// use cairn_onboard::safety::ApprovedCommand;
@@ -432,10 +432,6 @@ pub struct ApprovedCommand {
     approved_at: MissionTime,
     reason: String,
 }
-
-/// Mission time an approval stays good for: the envelope's check was of the vehicle's state
-/// then; a command sent later than this must be approved again.
-pub const APPROVAL_TTL: std::time::Duration = std::time::Duration::from_secs(2);
 
 impl ApprovedCommand {
     fn new(action: Approved, approved_at: MissionTime, reason: impl Into<String>) -> Self {
