@@ -136,6 +136,8 @@ pub fn serve(
         if let Some(u) = &serving.console_url {
             println!("console {u}");
         }
+        // Under systemd (Type=notify): started, journal resumed, console up.
+        let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
         let mut shown = serving.service.read(|mc| mc.timeline().len());
         let mut complete = false;
         let stop = stop_signal();

@@ -26,7 +26,11 @@ pub struct MissionService {
     revision: watch::Sender<u64>,
     broker_connected: AtomicBool,
     log_errors: AtomicU64,
+    slow_inputs: AtomicU64,
 }
+
+/// An input the core takes longer than this on is logged at WARN and counted.
+pub const SLOW_INPUT: std::time::Duration = std::time::Duration::from_millis(1000);
 
 /// The core with what it queued for the drones and where its inputs are written down.
 struct Core {
@@ -78,6 +82,7 @@ impl MissionService {
             revision: watch::Sender::new(0),
             broker_connected: AtomicBool::new(false),
             log_errors: AtomicU64::new(0),
+            slow_inputs: AtomicU64::new(0),
         })
     }
 
@@ -127,7 +132,19 @@ impl MissionService {
                 log_error("journal write", e);
             }
         }
+        let started = std::time::Instant::now();
         let (result, fx) = core.mc.apply_collect(&stamped.input, now);
+        let took = started.elapsed();
+        if took > SLOW_INPUT {
+            // The core holds its lock this long: ticks, the console and the drones wait.
+            self.slow_inputs.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!(
+                input = stamped.input.kind(),
+                at = %now,
+                took_ms = took.as_millis() as u64,
+                "the mission core took too long on one input"
+            );
+        }
         if let Some(rec) = &mut core.log.recording {
             let r = rec.input(&stamped).and_then(|()| rec.effects(now, &fx));
             if let Err(e) = r {
@@ -205,6 +222,11 @@ impl MissionService {
     /// Journal and recording writes that failed.
     pub fn log_errors(&self) -> u64 {
         self.log_errors.load(Ordering::Relaxed)
+    }
+
+    /// Inputs the core took longer than [`SLOW_INPUT`] on.
+    pub fn slow_inputs(&self) -> u64 {
+        self.slow_inputs.load(Ordering::Relaxed)
     }
 
     /// Inputs in the journal (0 without one).

@@ -354,6 +354,10 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
                     ticks += 1;
                     if ticks.is_multiple_of(ticks_per_sync) {
                         service.sync();
+                        // The core answered its ticks for another second: tell systemd's
+                        // watchdog (a no-op without NOTIFY_SOCKET). A GCS that stops
+                        // ticking is restarted by `WatchdogSec` and resumes its journal.
+                        let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
                     }
                 }
                 _ = stop_rx.changed() => break,

@@ -416,3 +416,46 @@ fn serve_rides_out_a_broker_restart() {
     let _ = broker.kill();
     let _ = broker.wait();
 }
+
+/// Under systemd (`deploy/cairn-gcs.service`, Type=notify, WatchdogSec): READY once the
+/// mission is up, then a watchdog ping every second while the core answers its ticks.
+#[test]
+fn serve_tells_systemd_it_is_ready_and_pings_the_watchdog() {
+    let dir = tempfile::tempdir().unwrap();
+    let sock_path = dir.path().join("notify.sock");
+    let sock = std::os::unix::net::UnixDatagram::bind(&sock_path).unwrap();
+    sock.set_read_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    let mission = user_mission(dir.path(), |_| {});
+    let mut child = Command::new(exe())
+        .args(["serve", "--mission"])
+        .arg(&mission)
+        .arg("--state-dir")
+        .arg(dir.path().join("state"))
+        .args([
+            "--embedded-broker",
+            &format!("127.0.0.1:{}", free_port()),
+            "--bind",
+            "127.0.0.1:0",
+        ])
+        .env("NOTIFY_SOCKET", &sock_path)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut got = Vec::new();
+    let mut buf = [0u8; 256];
+    while !(got.iter().any(|m: &String| m.contains("READY=1"))
+        && got.iter().filter(|m| m.contains("WATCHDOG=1")).count() >= 2)
+    {
+        match sock.recv(&mut buf) {
+            Ok(n) => got.push(String::from_utf8_lossy(&buf[..n]).into_owned()),
+            Err(e) => {
+                let _ = child.kill();
+                panic!("no notification ({e}); got {got:?}");
+            }
+        }
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}

@@ -47,6 +47,18 @@ pub struct StampedInput {
 }
 
 impl MissionInput {
+    /// The input's name, e.g. `envelope` or `tick`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            MissionInput::Envelope { .. } => "envelope",
+            MissionInput::Tick => "tick",
+            MissionInput::Decision { .. } => "decision",
+            MissionInput::Operator { .. } => "operator",
+            MissionInput::EndSearch { .. } => "end_search",
+            MissionInput::Resumed => "resumed",
+        }
+    }
+
     /// Whether the operator is waiting on the answer (the journal syncs these at once).
     pub fn is_operator(&self) -> bool {
         matches!(

@@ -114,6 +114,7 @@ pub async fn health(State(s): State<Shared>) -> Json<Value> {
     v["broker_connected"] = json!(s.service.broker_connected());
     v["journal_records"] = json!(s.service.journal_records());
     v["log_errors"] = json!(s.service.log_errors());
+    v["slow_inputs"] = json!(s.service.slow_inputs());
     Json(v)
 }
 
