@@ -488,6 +488,10 @@ impl MissionControl {
             for d in mc.ctx.briefing.drones.clone() {
                 mc.planner.handle(PlannerInput::DroneOffline(d), now);
             }
+            // What the planner allocated before it knew went to nobody: drop it, not send it
+            // (its tasks are back in the queue).
+            while mc.planner.poll_assignment().is_some() {}
+            while mc.planner.poll_cancellation().is_some() {}
         }
         let b = *mc.belief.distribution();
         mc.planner.handle(PlannerInput::BeliefChanged(b), now);

@@ -775,7 +775,18 @@ fn with_await_presence_a_drone_gets_no_task_until_it_is_heard() {
     };
     mc.tick(MissionTime::from_millis(1_000));
     let out = drain(&mut mc);
-    assert_eq!(tasks_to(&out, "uav-1"), 0, "nobody has spoken yet");
+    let any_task = out
+        .iter()
+        .any(|(_, e)| matches!(e.message, Message::TaskAssignment(_)));
+    assert!(!any_task, "nobody has spoken yet: {out:?}");
+    assert_eq!(
+        events_of(&mc, |k| matches!(
+            k,
+            EventKind::TaskAssigned { .. } | EventKind::TaskReassigned { .. }
+        )),
+        0,
+        "no task went out, none was taken back"
+    );
     // Unheard drones are not "lost" by the silence timeout either.
     mc.tick(MissionTime::from_millis(120_000));
     assert_eq!(
