@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use cairn_gcs::mission::{MissionConfig, MissionInput, UnattendedPolicy};
 use cairn_gcs::oversight::example::Scenario;
 use cairn_gcs::planner::PlannerConfig;
+use cairn_gcs::recording::Entry;
 use cairn_gcs::serve::{self, ServeError, ServeOptions, ServeSetup, Serving};
 use cairn_gcs::shell::MqttConfig;
 use cairn_kb::KnowledgeBase;
@@ -143,22 +144,10 @@ fn a_killed_gcs_resumes_the_same_mission_and_replays_identically() {
     assert_eq!(before["clues"], after["clues"]);
     assert_eq!(before["timeline"], after["timeline"]);
     assert_eq!(before["counts"], after["counts"]);
-    // Every drone's current task goes out again (the assignment may have been lost with the
-    // crash; an agent ignores a task it already holds).
-    let resent: Vec<String> = s
-        .service
-        .take_outbox()
-        .into_iter()
-        .filter_map(|o| match o.envelope.message {
-            Message::TaskAssignment(t) => Some(t.drone.to_string()),
-            _ => None,
-        })
-        .collect();
     let on_task = s
         .service
         .read(|mc| mc.drones().iter().filter(|d| d.task.is_some()).count());
     assert!(on_task > 0);
-    assert_eq!(resent.len(), on_task, "{resent:?}");
 
     // The agent re-sends the red hat (never acked before the crash): known, not counted twice.
     let dup = clue_input(&s, &clues[RED_HAT], 12);
@@ -185,6 +174,22 @@ fn a_killed_gcs_resumes_the_same_mission_and_replays_identically() {
     let stopped = rt.block_on(s.shutdown());
     let second = stopped.recording.expect("a finished recording");
     assert!(second.ends_with("recording-2.mcap"), "{}", second.display());
+    // Every drone's current task went out again on resuming (the assignment may have been
+    // lost with the crash; an agent ignores a task it already holds): the recording holds
+    // what the core queued for the `resumed` input.
+    let entries = cairn_gcs::recording::read(&second).unwrap().entries;
+    let at = entries
+        .iter()
+        .position(|e| matches!(e, Entry::Input(i) if i.input == MissionInput::Resumed))
+        .expect("a resumed input");
+    let resent = entries[at + 1..]
+        .iter()
+        .take_while(|e| !matches!(e, Entry::Input(_)))
+        .filter(|e| {
+            matches!(e, Entry::Output(o) if matches!(o.envelope.message, Message::TaskAssignment(_)))
+        })
+        .count();
+    assert_eq!(resent, on_task);
 
     // Both recordings replay to the same messages, decisions and beliefs: the first was
     // cut off by the crash, the second holds the catch-up, the re-sent tasks and the rest.
