@@ -485,13 +485,7 @@ impl MissionControl {
         mc.event(EventKind::MissionStarted, rationale);
         if mc.cfg.await_presence {
             // No drone has spoken yet: none gets a task before it does.
-            for d in mc.ctx.briefing.drones.clone() {
-                mc.planner.handle(PlannerInput::DroneOffline(d), now);
-            }
-            // What the planner allocated before it knew went to nobody: drop it, not send it
-            // (its tasks are back in the queue).
-            while mc.planner.poll_assignment().is_some() {}
-            while mc.planner.poll_cancellation().is_some() {}
+            mc.planner.start_with_drones_unheard();
         }
         let b = *mc.belief.distribution();
         mc.planner.handle(PlannerInput::BeliefChanged(b), now);

@@ -447,6 +447,14 @@ impl GlobalPlanner {
         self.tasks.len() - 1
     }
 
+    /// Every drone starts offline: nobody gets a task until its `DroneOnline`. Before the
+    /// first input only (nothing is allocated, nothing is requeued).
+    pub fn start_with_drones_unheard(&mut self) {
+        for d in &mut self.drones {
+            d.online = false;
+        }
+    }
+
     /// Feeds one input at `now`; assignments and cancellations queue up for polling.
     pub fn handle(&mut self, input: PlannerInput, now: MissionTime) {
         self.now = now;
