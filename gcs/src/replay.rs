@@ -89,14 +89,10 @@ pub fn replay(rec: &RecordedMission, kb: &KnowledgeBase) -> Result<ReplayReport,
         if rec.truncated.is_some() && i == last {
             break;
         }
-        let at = format!("input {} ({} at {})", i + 1, kind(&input), input.at);
+        let at = format!("input {} ({} at {})", i + 1, input.input.kind(), input.at);
         compare(&mut report, &at, &want, &got);
     }
     Ok(report)
-}
-
-fn kind(i: &StampedInput) -> &'static str {
-    i.input.kind()
 }
 
 /// Each input with what was recorded after it (until the next input).

@@ -152,20 +152,24 @@ struct Served {
 }
 
 impl Served {
+    /// `serve` with its own embedded broker on `broker_port`.
     fn start(mission: &Path, state: &Path, broker_port: u16) -> Served {
+        let broker = format!("127.0.0.1:{broker_port}");
+        Served::spawn(
+            mission,
+            state,
+            &["--embedded-broker", &broker, "--speedup", "20"],
+        )
+    }
+
+    fn spawn(mission: &Path, state: &Path, extra: &[&str]) -> Served {
         let mut child = Command::new(exe())
             .args(["serve", "--mission"])
             .arg(mission)
             .arg("--state-dir")
             .arg(state)
-            .args([
-                "--embedded-broker",
-                &format!("127.0.0.1:{broker_port}"),
-                "--bind",
-                "127.0.0.1:0",
-                "--speedup",
-                "20",
-            ])
+            .args(["--bind", "127.0.0.1:0"])
+            .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
@@ -376,34 +380,9 @@ fn serve_rides_out_a_broker_restart() {
         return;
     };
     let mission = user_mission(dir.path(), |_| {});
-    let mut child = Command::new(exe())
-        .args(["serve", "--mission"])
-        .arg(&mission)
-        .arg("--state-dir")
-        .arg(dir.path().join("state"))
-        .args([
-            "--broker",
-            &format!("mqtt://127.0.0.1:{port}"),
-            "--bind",
-            "127.0.0.1:0",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    // Keep reading its stdout to the end: a closed pipe would fail its next line.
-    let out = child.stdout.take().unwrap();
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for l in BufReader::new(out).lines().map_while(Result::ok) {
-            if let Some(u) = l.strip_prefix("console ") {
-                let _ = tx.send(u.to_owned());
-            }
-        }
-    });
-    let url = rx
-        .recv_timeout(Duration::from_secs(60))
-        .expect("serve prints its console");
+    let url_arg = format!("mqtt://127.0.0.1:{port}");
+    let mut s = Served::spawn(&mission, &dir.path().join("state"), &["--broker", &url_arg]);
+    let url = s.url();
     wait_status(&url, "broker: connected");
     broker.kill().unwrap();
     broker.wait().unwrap();
@@ -411,8 +390,8 @@ fn serve_rides_out_a_broker_restart() {
     let mut broker = mosquitto(dir.path(), port).unwrap();
     // The shell reconnects with backoff (at most `reconnect_max_ms`, 10 s by default).
     wait_status(&url, "broker: connected");
-    let _ = child.kill();
-    let _ = child.wait();
+    let _ = s.child.kill();
+    let _ = s.child.wait();
     let _ = broker.kill();
     let _ = broker.wait();
 }

@@ -79,22 +79,8 @@ pub enum BrokerChoice {
 impl BrokerChoice {
     /// Parses `mqtt://host:port`.
     pub fn parse(url: &str) -> Result<BrokerChoice, String> {
-        let rest = url
-            .strip_prefix("mqtt://")
-            .ok_or_else(|| format!("--broker `{url}`: expected mqtt://HOST:PORT"))?;
-        let (host, port) = rest
-            .rsplit_once(':')
-            .ok_or_else(|| format!("--broker `{url}`: expected mqtt://HOST:PORT"))?;
-        let port: u16 = port
-            .parse()
-            .map_err(|e| format!("--broker `{url}`: port: {e}"))?;
-        if host.is_empty() || port == 0 {
-            return Err(format!("--broker `{url}`: expected mqtt://HOST:PORT"));
-        }
-        Ok(BrokerChoice::External {
-            host: host.to_owned(),
-            port,
-        })
+        let (host, port) = cairn_gcs::shell::parse_url(url).map_err(|e| format!("--broker {e}"))?;
+        Ok(BrokerChoice::External { host, port })
     }
 }
 
