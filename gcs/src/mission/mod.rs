@@ -71,6 +71,18 @@ pub struct MissionConfig {
     /// telemetry message), as in the field where the GCS may start before the swarm.
     /// Off: every briefed drone is taken as online at the start (the swarm was up first).
     pub await_presence: bool,
+    /// Ablation (benchmark `cairn-no-clues`), off by default: clue reports are received,
+    /// assessed and logged, but never move the belief (no Eq. 2 update), the active strategy
+    /// or the plan; a clue that is not a sighting of the person is dropped after its
+    /// assessment (no tasks, no approval). A sighting of the person still sends its inspect
+    /// tasks and asks the operator to confirm the find, so a find still ends the search.
+    /// Negative evidence from coverage is not affected.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub ablate_clue_updates: bool,
+    /// Ablation (benchmark `cairn-no-negative`), off by default: coverage is never fed into
+    /// the belief as negative evidence (Sec. 2.2); the planner still tracks what was swept.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub ablate_negative_evidence: bool,
 }
 
 impl Default for MissionConfig {
@@ -84,6 +96,8 @@ impl Default for MissionConfig {
             inspect_radius_m: 20.0,
             recall_timeout_s: 900.0,
             await_presence: false,
+            ablate_clue_updates: false,
+            ablate_negative_evidence: false,
         }
     }
 }
@@ -1090,6 +1104,10 @@ impl MissionControl {
             self.ask_to_confirm_find(a, &c, held);
             return;
         }
+        if self.cfg.ablate_clue_updates {
+            // Ablation: the clue moves neither the belief nor the plan.
+            return;
+        }
         match kind {
             DecisionKind::Ignore => {}
             DecisionKind::Act | DecisionKind::ActAndNotify => {
@@ -1373,9 +1391,13 @@ impl MissionControl {
     }
 
     /// Negative evidence (Sec. 2.2): each strategy's cumulative POD from the planner's
-    /// coverage goes into the belief (deferred below the belief's threshold).
+    /// coverage goes into the belief (deferred below the belief's threshold); nothing with
+    /// `ablate_negative_evidence`.
     fn apply_coverage(&mut self) {
         self.last_coverage = self.now;
+        if self.cfg.ablate_negative_evidence {
+            return;
+        }
         let pod = self.planner.coverage().pod;
         for s in Strategy::ALL {
             let v = pod.get(s).clamp(0.0, 1.0);

@@ -851,3 +851,135 @@ fn a_drone_still_out_after_the_recall_timeout_is_reported_overdue_once() {
         "once each"
     );
 }
+
+#[test]
+fn ablate_clue_updates_keeps_the_belief_and_plan_but_still_confirms_a_find() {
+    for ablate in [false, true] {
+        let mut mc = mission_with(MissionConfig {
+            unattended: UnattendedPolicy::AlwaysWait,
+            drone_timeout_s: 1e6,
+            ablate_clue_updates: ablate,
+            ..MissionConfig::default()
+        });
+        drain(&mut mc);
+        let rev = mc.belief().revision();
+        mc.handle(
+            from_drone(1, "uav-2", Message::ClueReport(clue("doll", 1))),
+            t(60.0),
+        );
+        mc.handle(
+            from_drone(2, "uav-3", Message::ClueReport(clue("red_hat_in_water", 2))),
+            t(120.0),
+        );
+        // Both clues are received and assessed either way.
+        assert_eq!(mc.counts().clues, 2);
+        assert_eq!(decisions(&mc).len(), 2);
+        if ablate {
+            assert_eq!(mc.belief().revision(), rev, "no clue moves the belief");
+            assert_eq!(mc.pending().count(), 0, "no switch is put to the operator");
+            assert_eq!(mc.active_strategy(), Strategy::Region);
+        } else {
+            assert!(mc.belief().revision() > rev, "the doll updates the belief");
+            assert_eq!(mc.pending().count(), 1, "the red hat asks for a switch");
+        }
+        // A sighting of the person still goes to the operator, and confirming it ends the search.
+        drain(&mut mc);
+        mc.handle(
+            from_drone(3, "uav-1", Message::ClueReport(person_sighting(3))),
+            t(180.0),
+        );
+        let ask = mc
+            .pending()
+            .find(|p| matches!(p.request.subject, ApprovalSubject::ConfirmClue))
+            .map(|p| p.request.approval.clone())
+            .expect("the find is put to the operator");
+        if ablate {
+            assert_eq!(mc.belief().revision(), rev, "the sighting does not either");
+        }
+        mc.decide(
+            &ask,
+            OperatorDecision {
+                approval: ask.clone(),
+                verdict: Verdict::Approve,
+                operator: "ic".into(),
+                note: None,
+                decided_at: t(200.0),
+            },
+        )
+        .unwrap();
+        assert!(
+            mc.found().is_some(),
+            "ablate {ablate}: the find ends the search"
+        );
+    }
+}
+
+/// Completes the planner's tasks one by one (as in the coverage test above) and says whether
+/// coverage reached the belief as negative evidence.
+fn coverage_reaches_the_belief(cfg: MissionConfig) -> bool {
+    let mut mc = mission_with(cfg);
+    let mut open: Vec<TaskAssignment> = Vec::new();
+    let mut id = 100;
+    let mut now = 0.0;
+    let covered = |mc: &MissionControl| {
+        mc.belief()
+            .history()
+            .iter()
+            .any(|u| matches!(u.cause, crate::belief::UpdateCause::Coverage { .. }))
+    };
+    for _ in 0..300 {
+        for (_, e) in drain(&mut mc) {
+            if let Message::TaskAssignment(t) = e.message {
+                open.push(t);
+            }
+        }
+        if covered(&mc) {
+            return true;
+        }
+        let Some(task) = open.pop() else { break };
+        now += 15.0;
+        id += 1;
+        mc.handle(
+            from_drone(
+                id,
+                task.drone.as_str(),
+                Message::TaskStatus(TaskStatus {
+                    task: task.task.clone(),
+                    drone: task.drone.clone(),
+                    state: TaskState::Completed,
+                    progress: 1.0,
+                    area_covered_m2: 100_000.0,
+                    distance_flown_m: 4_000.0,
+                }),
+            ),
+            t(now),
+        );
+        mc.tick(t(now + 1.0));
+    }
+    covered(&mc)
+}
+
+#[test]
+fn ablate_negative_evidence_keeps_coverage_out_of_the_belief() {
+    let base = MissionConfig {
+        unattended: UnattendedPolicy::AlwaysWait,
+        drone_timeout_s: 1e6,
+        ..MissionConfig::default()
+    };
+    assert!(coverage_reaches_the_belief(base.clone()));
+    assert!(!coverage_reaches_the_belief(MissionConfig {
+        ablate_negative_evidence: true,
+        ..base
+    }));
+}
+
+#[test]
+fn the_ablation_switches_are_off_by_default_and_not_written_unless_on() {
+    let d = MissionConfig::default();
+    assert!(!d.ablate_clue_updates && !d.ablate_negative_evidence);
+    let toml = toml::to_string(&d).unwrap();
+    assert!(!toml.contains("ablate"), "{toml}");
+    let on: MissionConfig =
+        toml::from_str("ablate_clue_updates = true\nablate_negative_evidence = true\n").unwrap();
+    assert!(on.ablate_clue_updates && on.ablate_negative_evidence);
+}
