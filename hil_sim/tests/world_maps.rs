@@ -198,3 +198,48 @@ fn scenario_errors_name_the_entry_and_field() {
         .unwrap_err();
     assert_eq!(err.field, "briefing.profile");
 }
+
+/// Real map data has lakes with islands and areas in several parts (OSM multipolygons): the
+/// reader keeps holes, splits MultiPolygons into features, and the world honours both.
+#[test]
+fn lakes_with_islands_and_multipolygon_areas_load_and_are_honoured() {
+    let sq = |w: f64, s: f64, e: f64, n: f64| {
+        serde_json::json!([[w, s], [e, s], [e, n], [w, n], [w, s]])
+    };
+    let text = serde_json::json!({
+        "type": "FeatureCollection", "name": "Island lake", "source": "test",
+        "eco_region": "temperate", "terrain": "flat",
+        "features": [
+            {"type": "Feature", "properties": {"kind": "landcover", "cover": "forest", "canopy": 0.7, "name": "Two woods"},
+             "geometry": {"type": "MultiPolygon", "coordinates": [
+                [sq(-105.70, 40.30, -105.69, 40.31)], [sq(-105.67, 40.30, -105.66, 40.31)]]}},
+            {"type": "Feature", "properties": {"kind": "lake", "name": "Island lake"},
+             "geometry": {"type": "Polygon", "coordinates": [
+                sq(-105.69, 40.30, -105.67, 40.32), sq(-105.682, 40.308, -105.678, 40.312)]}}
+        ]
+    })
+    .to_string();
+    let map = MapData::parse("island.geojson", &text).unwrap();
+    assert_eq!((map.count("landcover"), map.count("lake")), (2, 1));
+    // The outer shore and the island's shore.
+    assert_eq!(map.shorelines().len(), 2);
+    let world = cairn_sim::world::World::new(map);
+    use cairn_proto::LatLon;
+    assert!(world.in_water(LatLon::new(40.302, -105.688)), "open water");
+    assert!(
+        !world.in_water(LatLon::new(40.310, -105.680)),
+        "the island is land"
+    );
+    for p in [LatLon::new(40.305, -105.695), LatLon::new(40.305, -105.665)] {
+        assert_eq!(
+            world.cover_at(p).map(|c| c.0),
+            Some(cairn_sim::world::Cover::Forest),
+            "both parts of the wood at {p:?}"
+        );
+    }
+
+    // A broken hole is named by its ring.
+    let bad = text.replace("[-105.682,40.308]", "[-105.682,140.308]");
+    let err = MapData::parse("island.geojson", &bad).unwrap_err();
+    assert_eq!(err.field, "geometry.coordinates[1][0]", "{err}");
+}

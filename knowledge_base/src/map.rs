@@ -6,10 +6,10 @@
 //! | `trail` | LineString | `name`, `surface` (dirt, sand, rock, paved, boardwalk) |
 //! | `road` | LineString | `name`, `surface` |
 //! | `waterway` | LineString, drawn downstream | `name` |
-//! | `lake` | Polygon | `name` (ponds too) |
+//! | `lake` | Polygon or MultiPolygon, holes (islands) kept | `name` (ponds, reservoirs and the sea too) |
 //! | `shoreline` | LineString | `name` (optional: derived from lakes when absent) |
-//! | `structure`, `shelter` | Point or Polygon | `name`, `category`; a shelter is a structure a person can take refuge in |
-//! | `landcover` | Polygon | `cover` (forest, shrub, open, sand, rock), `canopy` in [0, 1]; later features override earlier ones where they overlap |
+//! | `structure`, `shelter` | Point, Polygon or MultiPolygon | `name`, `category`; a shelter is a structure a person can take refuge in |
+//! | `landcover` | Polygon or MultiPolygon, holes kept | `cover` (forest, shrub, open, sand, rock), `canopy` in [0, 1]; later features override earlier ones where they overlap |
 //! | `contour` | LineString | `elevation_m` |
 //! | `elevation_grid` | Polygon (the grid's extent) | `rows`, `cols`, `elevations_m` (row-major, row 0 south, column 0 west) |
 //!
@@ -288,7 +288,7 @@ impl MapData {
                 index: i,
                 name: fname.clone(),
             };
-            let geom = f
+            let whole = f
                 .geometry
                 .as_ref()
                 .map(|g| &g.value)
@@ -297,118 +297,136 @@ impl MapData {
                 .get("kind")
                 .and_then(JsonValue::as_str)
                 .ok_or_else(|| ctx.err("properties.kind", "missing or not a string".into()))?;
-            let feature = match kind {
-                "trail" => MapFeature::Trail {
-                    name: fname,
-                    line: ctx.line(geom)?,
-                    surface: props
-                        .get("surface")
-                        .and_then(JsonValue::as_str)
-                        .map(str::to_owned),
-                },
-                "road" => MapFeature::Road {
-                    name: fname,
-                    line: ctx.line(geom)?,
-                },
-                "waterway" => MapFeature::Waterway {
-                    name: fname,
-                    line: ctx.line(geom)?,
-                },
-                "shoreline" => MapFeature::Shoreline {
-                    name: fname,
-                    line: ctx.line(geom)?,
-                },
-                "lake" => MapFeature::Lake {
-                    name: fname,
-                    outline: ctx.polygon(geom)?,
-                },
-                "structure" | "shelter" => {
-                    let category: StructureCategory = serde_json::from_value(
-                        props.get("category").cloned().unwrap_or(JsonValue::Null),
-                    )
-                    .map_err(|e| ctx.err("properties.category", e.to_string()))?;
-                    let (location, outline) = match geom {
-                        GeometryValue::Point { coordinates } => {
-                            (ctx.position(coordinates, "geometry.coordinates")?, None)
+            // A MultiPolygon area (a lake in parts, a forest split by a road) is one feature
+            // per part with the same properties, as OSM multipolygons are.
+            let parts: Vec<GeometryValue> = match whole {
+                GeometryValue::MultiPolygon { coordinates }
+                    if matches!(kind, "lake" | "landcover" | "structure" | "shelter") =>
+                {
+                    coordinates
+                        .iter()
+                        .map(|c| GeometryValue::Polygon {
+                            coordinates: c.clone(),
+                        })
+                        .collect()
+                }
+                g => vec![g.clone()],
+            };
+            for geom in &parts {
+                let fname = fname.clone();
+                let feature = match kind {
+                    "trail" => MapFeature::Trail {
+                        name: fname,
+                        line: ctx.line(geom)?,
+                        surface: props
+                            .get("surface")
+                            .and_then(JsonValue::as_str)
+                            .map(str::to_owned),
+                    },
+                    "road" => MapFeature::Road {
+                        name: fname,
+                        line: ctx.line(geom)?,
+                    },
+                    "waterway" => MapFeature::Waterway {
+                        name: fname,
+                        line: ctx.line(geom)?,
+                    },
+                    "shoreline" => MapFeature::Shoreline {
+                        name: fname,
+                        line: ctx.line(geom)?,
+                    },
+                    "lake" => MapFeature::Lake {
+                        name: fname,
+                        outline: ctx.polygon(geom)?,
+                    },
+                    "structure" | "shelter" => {
+                        let category: StructureCategory = serde_json::from_value(
+                            props.get("category").cloned().unwrap_or(JsonValue::Null),
+                        )
+                        .map_err(|e| ctx.err("properties.category", e.to_string()))?;
+                        let (location, outline) = match geom {
+                            GeometryValue::Point { coordinates } => {
+                                (ctx.position(coordinates, "geometry.coordinates")?, None)
+                            }
+                            GeometryValue::Polygon { .. } => {
+                                let poly = ctx.polygon(geom)?;
+                                (vertex_mean(&poly.exterior), Some(poly))
+                            }
+                            other => {
+                                return Err(ctx.err(
+                                    "geometry",
+                                    format!(
+                                        "a {kind} is a Point or Polygon, not {}",
+                                        other.type_name()
+                                    ),
+                                ));
+                            }
+                        };
+                        MapFeature::Structure {
+                            name: fname,
+                            category,
+                            shelter: kind == "shelter",
+                            location,
+                            outline,
                         }
-                        GeometryValue::Polygon { .. } => {
-                            let poly = ctx.polygon(geom)?;
-                            (vertex_mean(&poly.exterior), Some(poly))
+                    }
+                    "landcover" => {
+                        let cover: Cover = serde_json::from_value(
+                            props.get("cover").cloned().unwrap_or(JsonValue::Null),
+                        )
+                        .map_err(|e| {
+                            ctx.err(
+                                "properties.cover",
+                                format!("expected forest, shrub, open, sand or rock: {e}"),
+                            )
+                        })?;
+                        let canopy = ctx.number(&props, "canopy")?;
+                        if !(0.0..=1.0).contains(&canopy) {
+                            return Err(
+                                ctx.err("properties.canopy", format!("{canopy} is outside [0, 1]"))
+                            );
                         }
-                        other => {
+                        MapFeature::Landcover {
+                            name: fname,
+                            cover,
+                            canopy,
+                            area: ctx.polygon(geom)?,
+                        }
+                    }
+                    "contour" => {
+                        let elevation_m = ctx.number(&props, "elevation_m")?;
+                        if !(-500.0..=9000.0).contains(&elevation_m) {
                             return Err(ctx.err(
-                                "geometry",
-                                format!(
-                                    "a {kind} is a Point or Polygon, not {}",
-                                    other.type_name()
-                                ),
+                                "properties.elevation_m",
+                                format!("{elevation_m} m is not a terrain elevation"),
                             ));
                         }
-                    };
-                    MapFeature::Structure {
-                        name: fname,
-                        category,
-                        shelter: kind == "shelter",
-                        location,
-                        outline,
+                        MapFeature::Contour {
+                            elevation_m,
+                            line: ctx.line(geom)?,
+                        }
                     }
-                }
-                "landcover" => {
-                    let cover: Cover = serde_json::from_value(
-                        props.get("cover").cloned().unwrap_or(JsonValue::Null),
-                    )
-                    .map_err(|e| {
-                        ctx.err(
-                            "properties.cover",
-                            format!("expected forest, shrub, open, sand or rock: {e}"),
-                        )
-                    })?;
-                    let canopy = ctx.number(&props, "canopy")?;
-                    if !(0.0..=1.0).contains(&canopy) {
-                        return Err(
-                            ctx.err("properties.canopy", format!("{canopy} is outside [0, 1]"))
-                        );
+                    "elevation_grid" => {
+                        if elevation.is_some() {
+                            return Err(ctx.err(
+                                "properties.kind",
+                                "a map has at most one elevation_grid".into(),
+                            ));
+                        }
+                        elevation = Some(ctx.grid(geom, &props)?);
+                        continue;
                     }
-                    MapFeature::Landcover {
-                        name: fname,
-                        cover,
-                        canopy,
-                        area: ctx.polygon(geom)?,
-                    }
-                }
-                "contour" => {
-                    let elevation_m = ctx.number(&props, "elevation_m")?;
-                    if !(-500.0..=9000.0).contains(&elevation_m) {
+                    other => {
                         return Err(ctx.err(
-                            "properties.elevation_m",
-                            format!("{elevation_m} m is not a terrain elevation"),
-                        ));
-                    }
-                    MapFeature::Contour {
-                        elevation_m,
-                        line: ctx.line(geom)?,
-                    }
-                }
-                "elevation_grid" => {
-                    if elevation.is_some() {
-                        return Err(ctx.err(
-                            "properties.kind",
-                            "a map has at most one elevation_grid".into(),
-                        ));
-                    }
-                    elevation = Some(ctx.grid(geom, &props)?);
-                    continue;
-                }
-                other => {
-                    return Err(ctx.err(
                         "properties.kind",
                         format!(
                             "unknown kind `{other}`: expected trail, road, waterway, lake, shoreline, structure, shelter, landcover, contour or elevation_grid"
                         ),
                     ));
-                }
-            };
-            features.push(feature);
+                    }
+                };
+                features.push(feature);
+            }
         }
         if features.is_empty() {
             return Err(top("features", "a map needs at least one feature".into()));
@@ -424,8 +442,8 @@ impl MapData {
         })
     }
 
-    /// Shorelines: the explicit `shoreline` features, or every lake's outline when the map has
-    /// none.
+    /// Shorelines: the explicit `shoreline` features, or every lake's outline and islands when
+    /// the map has none.
     pub fn shorelines(&self) -> Vec<Vec<LatLon>> {
         let explicit: Vec<Vec<LatLon>> = self
             .features
@@ -441,15 +459,22 @@ impl MapData {
         self.features
             .iter()
             .filter_map(|f| match f {
-                MapFeature::Lake { outline, .. } => {
-                    let mut ring = outline.exterior.clone();
-                    if let Some(first) = ring.first().copied() {
-                        ring.push(first);
-                    }
-                    Some(ring)
-                }
+                // An island's shore is a shore too.
+                MapFeature::Lake { outline, .. } => Some(
+                    std::iter::once(&outline.exterior)
+                        .chain(&outline.holes)
+                        .map(|r| {
+                            let mut ring = r.clone();
+                            if let Some(first) = ring.first().copied() {
+                                ring.push(first);
+                            }
+                            ring
+                        })
+                        .collect::<Vec<_>>(),
+                ),
                 _ => None,
             })
+            .flatten()
             .collect()
     }
 
@@ -560,21 +585,25 @@ impl FeatureCtx<'_> {
                 "a polygon needs an outer ring".into(),
             ));
         };
-        if coordinates.len() > 1 {
-            return Err(self.err(
-                "geometry.coordinates",
-                "holes are not supported; split the polygon".into(),
-            ));
-        }
-        let mut ring: Vec<LatLon> = outer
+        let ring = |k: usize, r: &[Position]| -> Result<Vec<LatLon>, MapError> {
+            let mut ring: Vec<LatLon> = r
+                .iter()
+                .enumerate()
+                .map(|(j, p)| self.position(p, &format!("geometry.coordinates[{k}][{j}]")))
+                .collect::<Result<_, _>>()?;
+            if ring.len() >= 2 && ring.first() == ring.last() {
+                ring.pop();
+            }
+            Ok(ring)
+        };
+        let exterior = ring(0, outer)?;
+        let holes = coordinates
             .iter()
             .enumerate()
-            .map(|(j, p)| self.position(p, &format!("geometry.coordinates[0][{j}]")))
-            .collect::<Result<_, _>>()?;
-        if ring.len() >= 2 && ring.first() == ring.last() {
-            ring.pop();
-        }
-        let poly = GeoPolygon::new(ring);
+            .skip(1)
+            .map(|(k, r)| ring(k, r))
+            .collect::<Result<Vec<_>, _>>()?;
+        let poly = GeoPolygon::with_holes(exterior, holes);
         poly.check()
             .map_err(|m| self.err("geometry.coordinates", m))?;
         Ok(poly)

@@ -244,26 +244,39 @@ impl EnuFrame {
     }
 }
 
-/// A simple polygon (outer ring only) in WGS84; the ring need not repeat its first vertex.
+/// A polygon in WGS84: an outer ring and optional holes (an island in a lake, a clearing in
+/// a forest); rings need not repeat their first vertex.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GeoPolygon {
     pub exterior: Vec<LatLon>,
+    /// Interior rings; absent on the wire when there are none (geofences and sweep areas).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub holes: Vec<Vec<LatLon>>,
 }
 
 impl GeoPolygon {
     pub fn new(exterior: Vec<LatLon>) -> Self {
-        Self { exterior }
+        Self {
+            exterior,
+            holes: Vec::new(),
+        }
     }
 
-    /// As a georust polygon (x = lon, y = lat).
+    pub fn with_holes(exterior: Vec<LatLon>, holes: Vec<Vec<LatLon>>) -> Self {
+        Self { exterior, holes }
+    }
+
+    /// As a georust polygon (x = lon, y = lat), holes included.
     pub fn to_geo(&self) -> geo::Polygon<f64> {
-        geo::Polygon::new(
-            self.exterior
-                .iter()
+        let ring = |r: &[LatLon]| -> geo::LineString<f64> {
+            r.iter()
                 .map(|p| geo::coord! { x: p.lon, y: p.lat })
-                .collect(),
-            vec![],
+                .collect()
+        };
+        geo::Polygon::new(
+            ring(&self.exterior),
+            self.holes.iter().map(|h| ring(h)).collect(),
         )
     }
 
@@ -277,6 +290,17 @@ impl GeoPolygon {
         }
         if let Some(i) = self.exterior.iter().position(|p| !p.is_valid()) {
             return Err(format!("vertex {i} is not a valid WGS84 position"));
+        }
+        for (h, hole) in self.holes.iter().enumerate() {
+            if hole.len() < 3 {
+                return Err(format!(
+                    "hole {h} has {} vertices, needs at least 3",
+                    hole.len()
+                ));
+            }
+            if let Some(i) = hole.iter().position(|p| !p.is_valid()) {
+                return Err(format!("hole {h} vertex {i} is not a valid WGS84 position"));
+            }
         }
         Ok(())
     }

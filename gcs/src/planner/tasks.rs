@@ -85,13 +85,20 @@ impl Plane {
         l.iter().map(|p| self.xy(*p)).collect()
     }
     pub fn polygon(&self, ring: &[LatLon]) -> Polygon<f64> {
+        Polygon::new(self.ring(ring), vec![])
+    }
+    /// A map polygon with its holes (an island stays land).
+    pub fn area(&self, p: &GeoPolygon) -> Polygon<f64> {
         Polygon::new(
-            LineString::from(
-                ring.iter()
-                    .map(|p| to_coord(self.xy(*p)))
-                    .collect::<Vec<_>>(),
-            ),
-            vec![],
+            self.ring(&p.exterior),
+            p.holes.iter().map(|h| self.ring(h)).collect(),
+        )
+    }
+    fn ring(&self, ring: &[LatLon]) -> LineString<f64> {
+        LineString::from(
+            ring.iter()
+                .map(|p| to_coord(self.xy(*p)))
+                .collect::<Vec<_>>(),
         )
     }
     pub fn to_geo_polygon(&self, p: &Polygon<f64>) -> GeoPolygon {
@@ -419,7 +426,7 @@ impl Builder<'_> {
         let mut out = self.lines_from_lkp(Strategy::Waterways, &lines);
         let a_max = self.max_area_m2();
         for (i, lake) in self.map.lakes.iter().enumerate() {
-            let poly = self.plane.polygon(&lake.exterior);
+            let poly = self.plane.area(lake);
             let area = poly.unsigned_area();
             if area > self.cfg.small_water_m2 {
                 continue;

@@ -120,11 +120,9 @@ impl World {
             let v = frame.latlon_to_enu(p);
             Coord { x: v.e, y: v.n }
         };
-        let poly = |ring: &[LatLon]| {
-            Polygon::new(
-                LineString::from(ring.iter().map(to).collect::<Vec<_>>()),
-                vec![],
-            )
+        let ring = |r: &[LatLon]| LineString::from(r.iter().map(to).collect::<Vec<_>>());
+        let poly = |p: &cairn_proto::GeoPolygon| {
+            Polygon::new(ring(&p.exterior), p.holes.iter().map(|h| ring(h)).collect())
         };
         let segs = |lines: Vec<&Vec<LatLon>>| {
             let mut v = Vec::new();
@@ -147,8 +145,8 @@ impl World {
                     canopy,
                     area,
                     ..
-                } => landcover.push((poly(&area.exterior), *cover, *canopy)),
-                MapFeature::Lake { outline, .. } => lakes.push(poly(&outline.exterior)),
+                } => landcover.push((poly(area), *cover, *canopy)),
+                MapFeature::Lake { outline, .. } => lakes.push(poly(outline)),
                 MapFeature::Trail { line, .. } => trails.push(line),
                 MapFeature::Road { line, .. } => roads.push(line),
                 MapFeature::Waterway { line, .. } => streams.push(line),
