@@ -67,6 +67,7 @@ pub mod guidance;
 pub mod kb;
 pub mod map;
 pub mod network;
+pub mod osm;
 pub mod profile;
 pub mod prompts;
 pub mod retrieval;
