@@ -61,7 +61,9 @@ pub fn distinct_points(coords: &[Coord<f64>]) -> usize {
     v.len()
 }
 
-/// Lines clipped to the bbox: the pieces inside it (a line crossing it twice gives two).
+/// Lines clipped to the bbox: the pieces inside it, each in the line's own direction (a line
+/// crossing the bbox twice gives two). The clipper may cut a piece at vertices or reverse it,
+/// so the pieces are put back in order along the line and joined where they meet.
 pub fn clip_line(bbox: &Bbox, line: LineString<f64>) -> Vec<LineString<f64>> {
     let Some(rect) = line.bounding_rect() else {
         return vec![];
@@ -72,9 +74,36 @@ pub fn clip_line(bbox: &Bbox, line: LineString<f64>) -> Vec<LineString<f64>> {
     if !bbox.rect().intersects(&rect) {
         return vec![];
     }
-    bbox.polygon()
-        .clip(&MultiLineString::new(vec![line]), false)
+    let mut pieces: Vec<(f64, LineString<f64>)> = bbox
+        .polygon()
+        .clip(&MultiLineString::new(vec![line.clone()]), false)
         .0
+        .into_iter()
+        .filter(|p| p.0.len() >= 2)
+        .map(|mut p| {
+            let (a, b) = (
+                param_on(&line.0, p.0[0]),
+                param_on(&line.0, p.0[p.0.len() - 1]),
+            );
+            if a > b {
+                p.0.reverse();
+            }
+            (a.min(b), p)
+        })
+        .collect();
+    pieces.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let near =
+        |a: Coord<f64>, b: Coord<f64>| (a.x - b.x).abs() < 1e-12 && (a.y - b.y).abs() < 1e-12;
+    let mut out: Vec<LineString<f64>> = Vec::new();
+    for (_, p) in pieces {
+        match out.last_mut() {
+            Some(last) if near(last.0[last.0.len() - 1], p.0[0]) => {
+                last.0.extend_from_slice(&p.0[1..]);
+            }
+            _ => out.push(p),
+        }
+    }
+    out
 }
 
 /// Areas clipped to the bbox and closed along it.
@@ -133,20 +162,10 @@ fn param_on(line: &[Coord<f64>], p: Coord<f64>) -> f64 {
 /// The coastline chains clipped to the bbox, each piece in the coastline's direction (land on
 /// its left): the shoreline lines.
 pub fn coast_pieces(bbox: &Bbox, chains: &[LineString<f64>]) -> Vec<LineString<f64>> {
-    let mut pieces = Vec::new();
-    for chain in chains {
-        for mut piece in clip_line(bbox, chain.clone()) {
-            let n = piece.0.len();
-            if n < 2 {
-                continue;
-            }
-            if param_on(&chain.0, piece.0[0]) > param_on(&chain.0, piece.0[n - 1]) {
-                piece.0.reverse();
-            }
-            pieces.push(piece);
-        }
-    }
-    pieces
+    chains
+        .iter()
+        .flat_map(|c| clip_line(bbox, c.clone()))
+        .collect()
 }
 
 /// The sea inside the bbox from coastline pieces (land on the left of the coastline): land
