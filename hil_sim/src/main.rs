@@ -6,7 +6,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use cairn_proto::LatLon;
 use cairn_sim::config::{Flavour, HomeConfig, SimConfig};
+use cairn_sim::world::procedural::{self, MapKind, MapStats};
 use cairn_sim::world::{ScenarioFile, World};
 use cairn_sim::{bench, camera_feed, runner};
 use clap::{Args, Parser, Subcommand};
@@ -114,6 +116,34 @@ enum Command {
     },
     /// Print the effective configuration as TOML.
     PrintConfig,
+    /// Write a procedural map (GeoJSON) of a kind from `--seed` (default 0).
+    GenMap {
+        /// mountain-forest, farmland-water or park-shore.
+        #[arg(long)]
+        kind: MapKind,
+        /// Side of the square map, km (0.5 to 10).
+        #[arg(long, default_value_t = 3.0)]
+        size_km: f64,
+        /// Centre of the map as LAT,LON.
+        #[arg(long, value_parser = parse_latlon, default_value = "44.27,-71.3")]
+        center: LatLon,
+        /// Where to write the GeoJSON.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn parse_latlon(s: &str) -> Result<LatLon, String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [lat, lon] = parts.as_slice() else {
+        return Err("expected LAT,LON".into());
+    };
+    let f = |v: &str, what: &str| v.parse::<f64>().map_err(|e| format!("{what} '{v}': {e}"));
+    let p = LatLon::new(f(lat, "latitude")?, f(lon, "longitude")?);
+    if !p.is_valid() || p.lat.abs() > 80.0 {
+        return Err(format!("{s} is not a position within 80° of the equator"));
+    }
+    Ok(p)
 }
 
 fn parse_home(s: &str) -> Result<HomeConfig, String> {
@@ -409,6 +439,27 @@ fn main() -> Result<()> {
         Some(Command::PrintConfig) => {
             let cfg = build_config(&cli.opts, None)?;
             print!("{}", toml::to_string(&cfg)?);
+            Ok(())
+        }
+        Some(Command::GenMap {
+            kind,
+            size_km,
+            center,
+            out,
+        }) => {
+            let seed = cli.opts.seed.unwrap_or(0);
+            let t0 = Instant::now();
+            let map = procedural::generate(kind, seed, center, size_km);
+            let text = procedural::to_geojson(&map);
+            let dt = t0.elapsed();
+            std::fs::write(&out, &text).with_context(|| format!("writing {}", out.display()))?;
+            println!(
+                "{kind} seed {seed}: {} -> {} ({} bytes, {:.0} ms)",
+                MapStats::of(&map).summary(),
+                out.display(),
+                text.len(),
+                dt.as_secs_f64() * 1e3
+            );
             Ok(())
         }
     }

@@ -17,6 +17,7 @@ pub mod generator;
 /// The map format lives in the knowledge base (maps are KB data); re-exported here.
 pub use cairn_kb::map;
 pub mod model;
+pub mod procedural;
 pub mod render;
 /// The scenario format lives in the knowledge base too; re-exported here.
 pub use cairn_kb::scenario_file as scenario;
@@ -25,5 +26,6 @@ pub use camera::{CameraModel, CameraPose, CameraSpec, Detection, DetectionSource
 pub use generator::{GeneratedMission, GeneratorConfig, MissionGenerator};
 pub use map::{Cover, ElevationGrid, MapData, MapError, MapFeature, StructureCategory};
 pub use model::{World, WorldError, WorldObject, WorldObjectKind};
+pub use procedural::{MapKind, MapStats};
 pub use render::{Renderer, Sprite};
 pub use scenario::{ClueTruth, GroundTruth, ScenarioError, ScenarioFile, TrajectoryPoint};
