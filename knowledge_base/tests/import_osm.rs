@@ -453,3 +453,19 @@ fn bad_input_gives_a_clear_error() {
     );
     assert!(!Path::new(out).exists(), "nothing written on error");
 }
+
+#[test]
+fn the_imported_osm_maps_load() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/maps/osm");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let path = e.unwrap().path();
+        if path.extension().is_some_and(|x| x == "geojson") {
+            let map = MapData::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            assert!(map.source.contains("OpenStreetMap contributors, ODbL"));
+            assert!(map.count("trail") > 0, "{}: trails", path.display());
+            n += 1;
+        }
+    }
+    assert!(n >= 1, "no map in {}", dir.display());
+}
