@@ -14,10 +14,12 @@
 //!    roads and structures, the grid flattened to the lake level (its lowest shore point).
 //!    `park-shore` also has a sea or bay along one side (a `lake` polygon plus a `shoreline`).
 //! 4. **Streams**: priority-flood depression filling (Barnes et al. 2014) from the map edge
-//!    and the water bodies, D8 flow accumulation, channels where the contributing area passes
-//!    a threshold chosen for the drawn drainage density; drawn downstream from the head, a
-//!    tributary ending on a vertex of the stream it joins. The written grid is the filled one,
-//!    so every stream runs downhill on it.
+//!    and the water bodies (each cell drains to the cell the flood reached it from; in a
+//!    filled flat the flood follows the original valley, so the flat drains along one
+//!    channel), flow accumulation, channels where the contributing area passes a threshold
+//!    chosen for the drawn drainage density; drawn downstream from the head, a tributary
+//!    ending on a vertex of the stream it joins. The written grid is the filled one, so no
+//!    stream runs uphill on it (heads, junctions and mouths sit on grid nodes).
 //! 5. **Trail network**: nodes by Poisson-disk dart throwing with a noise-modulated spacing
 //!    (dense and sparse parts) on land, candidate edges to the nearest neighbours that stay
 //!    out of water, a minimum spanning forest by a slope-weighted length (trails prefer to
@@ -1154,18 +1156,22 @@ impl Gen {
             .collect();
         let mut z = self.grid.z.clone();
         let key = |v: f64| (v * 1000.0).round() as i64;
-        let mut heap: BinaryHeap<Reverse<(i64, usize)>> = BinaryHeap::new();
+        // Ordered by filled elevation, then by the original one: inside a filled depression the
+        // flood runs from the spill point down the original valley first, so the flow there
+        // converges on one channel through it instead of fanning out in straight lines.
+        let orig = self.grid.z.clone();
+        let mut heap: BinaryHeap<Reverse<(i64, i64, usize)>> = BinaryHeap::new();
         let mut seen = vec![false; nn];
         let mut dir = vec![usize::MAX; nn];
         for i in 0..nn {
             let (r, c) = (i / n, i % n);
             if water[i] || r == 0 || c == 0 || r == n - 1 || c == n - 1 {
                 seen[i] = true;
-                heap.push(Reverse((key(z[i]), i)));
+                heap.push(Reverse((key(z[i]), key(orig[i]), i)));
             }
         }
         let mut order = Vec::with_capacity(nn);
-        while let Some(Reverse((_, i))) = heap.pop() {
+        while let Some(Reverse((_, _, i))) = heap.pop() {
             order.push(i);
             let (r, c) = ((i / n) as i64, (i % n) as i64);
             for (dr, dc) in [
@@ -1187,9 +1193,9 @@ impl Gen {
                     continue;
                 }
                 seen[j] = true;
-                z[j] = z[j].max(z[i] + 0.01);
+                z[j] = z[j].max(z[i]);
                 dir[j] = i;
-                heap.push(Reverse((key(z[j]), j)));
+                heap.push(Reverse((key(z[j]), key(orig[j]), j)));
             }
         }
         self.grid.z = z;
