@@ -78,3 +78,106 @@ fn the_mission_that_once_never_ended_ends_within_its_limit() {
     assert!(r.sim_s <= cfg.time_limit_min * 60.0 + 1.0, "{r:?}");
     assert_eq!(r.safety_violations, 0, "{r:?}");
 }
+
+/// Issue 19: the benchmark flies the user's own map files and procedural maps, reports per
+/// map group and per map with paired intervals; issue 20: a mission over its budget is a
+/// reported failure with its seed, map, profile and last messages, not a stalled run.
+#[test]
+fn user_and_procedural_maps_are_benchmarked_and_a_mission_over_budget_is_reported() {
+    use bench::missions::MapSpec;
+    let dir = tempfile::tempdir().expect("tempdir");
+    // A user's map: a procedural park-shore map written to a file, read back by path.
+    let user = cairn_sim::world::procedural::generate(
+        "park-shore".parse().expect("kind"),
+        42,
+        cairn_proto::LatLon::new(52.0, 5.0),
+        2.5,
+    );
+    let file = dir.path().join("my_park.geojson");
+    std::fs::write(&file, cairn_sim::world::procedural::to_geojson(&user)).expect("write");
+    let cfg = BenchConfig {
+        missions: 4,
+        seed: 3,
+        drones: 3,
+        time_limit_min: 8.0,
+        methods: vec![Method::Cairn, Method::Grid],
+        maps: vec![
+            MapSpec::Path(file.clone()),
+            "procedural:mountain-forest:1".parse().expect("spec"),
+        ],
+        ..BenchConfig::default()
+    };
+    let run = bench::run(&cfg, |_, _| {}).expect("the benchmark runs");
+    assert_eq!(run.results.len(), 8);
+    let maps: std::collections::BTreeSet<(&str, &str)> = run
+        .results
+        .iter()
+        .map(|r| (r.map.as_str(), r.map_group.as_str()))
+        .collect();
+    assert_eq!(
+        maps.into_iter().collect::<Vec<_>>(),
+        vec![
+            ("my_park", "user"),
+            ("procedural-mountain-forest-1", "procedural:mountain-forest")
+        ]
+    );
+    for r in &run.results {
+        assert_eq!(r.safety_violations, 0, "{r:?}");
+        assert!(r.failure.is_none(), "{r:?}");
+        assert!(r.distance_km > 0.1, "drones flew on {}: {r:?}", r.map);
+    }
+    let md = report::markdown(&run);
+    for part in [
+        "#### Per map group",
+        "| my_park | user |",
+        "Strongest baseline",
+        "95 % CI",
+        "Runs with a drone repeating a refused move for more than 60 s:",
+    ] {
+        assert!(md.contains(part), "{part} missing from\n{md}");
+    }
+    let out = dir.path().join("report");
+    let files = report::write(&run, &out).expect("report");
+    assert!(
+        files
+            .iter()
+            .any(|f| f.ends_with("found_over_time_procedural_mountain-forest.svg")),
+        "{files:?}"
+    );
+
+    // A budget no mission can meet: every mission ends at once and says why.
+    let tight = BenchConfig {
+        missions: 1,
+        methods: vec![Method::Grid],
+        maps: vec![MapSpec::Path(file)],
+        mission_wall_budget_s: 1e-6,
+        ..cfg
+    };
+    let run = bench::run(&tight, |_, _| {}).expect("the benchmark runs");
+    let r = &run.results[0];
+    let why = r.failure.as_deref().expect("over budget");
+    assert!(
+        !r.found && why.contains("wall clock") && why.contains("last messages"),
+        "{why}"
+    );
+    let md = report::markdown(&run);
+    assert!(
+        md.contains("Missions over budget: 1")
+            && md.contains(&format!("seed {}", r.seed))
+            && md.contains("my_park"),
+        "{md}"
+    );
+
+    // A map that is not a map is refused with its name.
+    let bad = dir.path().join("broken.geojson");
+    std::fs::write(&bad, "{\"type\": \"FeatureCollection\"}").expect("write");
+    let err = bench::missions::load(&[MapSpec::Path(bad)])
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(err.contains("broken.geojson"), "{err}");
+    assert!(
+        "procedural:volcano".parse::<MapSpec>().is_err()
+            && "procedural:park-shore:0".parse::<MapSpec>().is_err()
+    );
+}

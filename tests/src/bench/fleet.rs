@@ -132,6 +132,83 @@ pub struct Fleet {
     /// When the person was first in a detection (any drone), if ever.
     pub person_first_seen: Option<MissionTime>,
     ever_airborne: bool,
+    /// Envelope refusals, per drone.
+    pub refusals: RefusalTracker,
+}
+
+/// A drone whose envelope refused the same kind of move again and again (issue 19: a drone
+/// once repeated a refused inspection for 20 minutes).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RefusalRun {
+    pub drone: usize,
+    /// From the first to the last refusal of the run, s.
+    pub seconds: f64,
+    pub refusals: u64,
+    pub reason: String,
+}
+
+/// Refusals with the same reason, each within [`REFUSAL_GAP`] of the last, with no approved
+/// command between them.
+#[derive(Debug, Clone, Default)]
+struct RefusalStreak {
+    reason: String,
+    first: MissionTime,
+    last: MissionTime,
+    count: u64,
+}
+
+const REFUSAL_GAP: Duration = Duration::from_secs(10);
+
+/// Follows each drone's `/envelope/decision` log records and keeps the longest refusal run.
+#[derive(Debug, Clone, Default)]
+pub struct RefusalTracker {
+    streaks: Vec<RefusalStreak>,
+    /// The longest time any drone kept having the same move refused by its envelope.
+    pub longest: Option<RefusalRun>,
+}
+
+impl RefusalTracker {
+    pub fn new(drones: usize) -> Self {
+        RefusalTracker {
+            streaks: vec![RefusalStreak::default(); drones],
+            longest: None,
+        }
+    }
+
+    /// One `/envelope/decision` record of drone `i`: a refusal extends or starts its run, an
+    /// approved command ends it.
+    pub fn observe(&mut self, i: usize, data: &serde_json::Value, now: MissionTime) {
+        let Some(st) = self.streaks.get_mut(i) else {
+            return;
+        };
+        if data.get("refused").is_none() {
+            if data.get("approved").is_some() {
+                *st = RefusalStreak::default();
+            }
+            return;
+        }
+        let reason = data["reason"].as_str().unwrap_or_default();
+        if st.count > 0 && st.reason == reason && now.since(st.last) <= REFUSAL_GAP {
+            st.last = now;
+            st.count += 1;
+        } else {
+            *st = RefusalStreak {
+                reason: reason.to_owned(),
+                first: now,
+                last: now,
+                count: 1,
+            };
+        }
+        let seconds = st.last.since(st.first).as_secs_f64();
+        if self.longest.as_ref().is_none_or(|l| seconds > l.seconds) {
+            self.longest = Some(RefusalRun {
+                drone: i,
+                seconds,
+                refusals: st.count,
+                reason: st.reason.clone(),
+            });
+        }
+    }
 }
 
 fn polygon(p: &GeoPolygon) -> Polygon<f64> {
@@ -246,6 +323,7 @@ impl Fleet {
             detections: 0,
             person_first_seen: None,
             ever_airborne: false,
+            refusals: RefusalTracker::new(n),
         })
     }
 
@@ -417,7 +495,9 @@ impl Fleet {
             }
         }
         while let Some(r) = a.poll_log() {
-            if r.topic == "/planner/decision" {
+            if r.topic == "/envelope/decision" {
+                self.refusals.observe(i, &r.data, now);
+            } else if r.topic == "/planner/decision" {
                 let c = &mut self.planner;
                 match r.data["action"]["action"].as_str() {
                     Some("ignore") => c.ignore += 1,
@@ -430,5 +510,40 @@ impl Fleet {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn a_refused_move_repeated_is_one_run_until_a_command_is_approved() {
+        let t = |s: u64| MissionTime::from_secs_f64(s as f64);
+        let refused = json!({ "refused": { "kind": "goto" }, "reason": "outside the geofence" });
+        let mut tr = RefusalTracker::new(2);
+        for s in (0..=90).step_by(5) {
+            tr.observe(1, &refused, t(100 + s));
+        }
+        let l = tr.longest.clone().expect("a run");
+        assert_eq!((l.drone, l.refusals, l.seconds), (1, 19, 90.0));
+        // An approved command ends the run; a new one starts from zero.
+        tr.observe(0, &refused, t(300));
+        tr.observe(0, &json!({ "approved": "goto", "reason": "ok" }), t(301));
+        tr.observe(0, &refused, t(302));
+        // A gap longer than REFUSAL_GAP, or another reason, starts a new run too.
+        tr.observe(0, &refused, t(330));
+        tr.observe(0, &json!({ "refused": {}, "reason": "too high" }), t(331));
+        assert_eq!(tr.longest.map(|l| l.seconds), Some(90.0));
+        let mut tr = RefusalTracker::new(1);
+        tr.observe(0, &refused, t(0));
+        tr.observe(0, &json!({ "event": "envelope_armed" }), t(1));
+        tr.observe(0, &refused, t(8));
+        assert_eq!(
+            tr.longest.map(|l| l.seconds),
+            Some(8.0),
+            "other records do not end a run"
+        );
     }
 }

@@ -11,6 +11,7 @@
 //! - [`methods`]: CAIRN and the baselines as ground stations; the simulated operator.
 //! - [`report`]: per-method statistics, the markdown table and the SVG plot.
 
+pub mod compare;
 pub mod fleet;
 pub mod methods;
 pub mod missions;
@@ -25,9 +26,9 @@ use cairn_proto::{Envelope, MissionTime};
 use cairn_sim::world::{CameraSpec, GeneratorConfig};
 use serde::Serialize;
 
-use fleet::{Breach, Fidelity, Fleet, PlannerCounts};
+use fleet::{Breach, Fidelity, Fleet, PlannerCounts, RefusalRun};
 use methods::{Base, Method};
-use missions::{BenchMap, BenchMission};
+use missions::{BenchMap, BenchMission, MapSpec};
 
 /// Benchmark errors.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -58,6 +59,11 @@ pub struct BenchConfig {
     pub threads: usize,
     pub fidelity: Fidelity,
     pub camera: CameraSpec,
+    /// The maps missions are generated on, in turn.
+    pub maps: Vec<MapSpec>,
+    /// Wall-clock seconds one mission may take before it is stopped and reported as failed
+    /// (a hang is a result, not a stalled benchmark).
+    pub mission_wall_budget_s: f64,
 }
 
 impl Default for BenchConfig {
@@ -73,6 +79,8 @@ impl Default for BenchConfig {
             threads: 0,
             fidelity: Fidelity::default(),
             camera: CameraSpec::default(),
+            maps: vec![MapSpec::Builtin],
+            mission_wall_budget_s: 300.0,
         }
     }
 }
@@ -96,6 +104,12 @@ impl BenchConfig {
             if !(v.is_finite() && v > 0.0) {
                 return bad(format!("{f}: {v} must be > 0"));
             }
+        }
+        if !(self.mission_wall_budget_s.is_finite() && self.mission_wall_budget_s > 0.0) {
+            return bad(format!(
+                "mission_wall_budget_s: {} must be > 0",
+                self.mission_wall_budget_s
+            ));
         }
         if !(self.operator_delay_s.is_finite() && self.operator_delay_s >= 0.0) {
             return bad(format!(
@@ -122,6 +136,8 @@ pub struct MissionResult {
     pub mission: usize,
     pub method: Method,
     pub map: String,
+    /// The corpus part the map belongs to (`repository`, `procedural:KIND`, a directory).
+    pub map_group: String,
     pub profile: String,
     pub seed: u64,
     /// The person was found (a true sighting accepted) within the time limit.
@@ -139,6 +155,11 @@ pub struct MissionResult {
     pub clues_reported: u64,
     pub detections: u64,
     pub local_planner: PlannerCounts,
+    /// The longest run of one drone's envelope refusing the same move (none: never refused).
+    pub longest_refusal: Option<RefusalRun>,
+    /// The mission overran its step or wall-clock budget and was stopped: what, when, and the
+    /// last messages exchanged.
+    pub failure: Option<String>,
     /// Mission seconds simulated.
     pub sim_s: f64,
     /// Wall-clock milliseconds this mission took.
@@ -193,13 +214,35 @@ pub fn fly(
         fleet.now(),
     )?;
     let limit = MissionTime::from_secs_f64(cfg.time_limit_min * 60.0);
+    // Twice the steps the time limit needs: the clock not advancing is a hang too.
+    let step_budget = (2.0 * cfg.time_limit_min * 60.0 / cfg.fidelity.step_s) as u64 + 1000;
+    let wall_budget = Duration::from_secs_f64(cfg.mission_wall_budget_s);
+    let mut steps = 0u64;
+    let mut failure = None;
+    let mut recent = RecentEvents::default();
     let mut next_tick = fleet.now();
     let mut inbox: Vec<Envelope> = Vec::new();
     loop {
-        exchange(&mut fleet, &mut base, &mut inbox);
+        exchange(&mut fleet, &mut base, &mut inbox, &mut recent);
         let now = fleet.now();
         let o = base.outcome();
         if o.found.is_some() || now >= limit || fleet.all_down() {
+            break;
+        }
+        steps += 1;
+        let over = if steps > step_budget {
+            Some(format!("{step_budget} steps"))
+        } else if steps % 256 == 0 && wall.elapsed() > wall_budget {
+            Some(format!("{} s of wall clock", cfg.mission_wall_budget_s))
+        } else {
+            None
+        };
+        if let Some(what) = over {
+            failure = Some(format!(
+                "exceeded its budget of {what} at mission time {:.1} s; last messages: {}",
+                now.as_secs_f64(),
+                recent.describe()
+            ));
             break;
         }
         fleet.step(&mut inbox);
@@ -210,17 +253,18 @@ pub fn fly(
     }
     let o = base.outcome();
     let found_at = o.found.as_ref().map(|(_, t)| t.as_secs_f64());
-    let map = maps
+    let (map, map_group) = maps
         .get(mission.map)
-        .map(|m| m.file.trim_end_matches(".geojson").to_string())
+        .map(|m| (m.name.clone(), m.group.clone()))
         .unwrap_or_default();
     Ok(MissionResult {
         mission: mission.index,
         method,
         map,
+        map_group,
         profile: mission.profile.clone(),
         seed: mission.seed,
-        found: o.found.is_some() && !o.false_find,
+        found: o.found.is_some() && !o.false_find && failure.is_none(),
         time_to_find_s: if o.false_find { None } else { found_at },
         false_find: o.false_find,
         person_first_seen_s: fleet.person_first_seen.map(|t| t.as_secs_f64()),
@@ -231,21 +275,55 @@ pub fn fly(
         clues_reported: o.clues,
         detections: fleet.detections,
         local_planner: fleet.planner,
+        longest_refusal: fleet.refusals.longest.clone(),
+        failure,
         sim_s: fleet.now().as_secs_f64(),
         wall_ms: wall.elapsed().as_secs_f64() * 1000.0,
     })
 }
 
+/// The last messages of a mission, for the report of one that overran its budget.
+#[derive(Default)]
+struct RecentEvents(std::collections::VecDeque<String>);
+
+impl RecentEvents {
+    const KEEP: usize = 8;
+    fn push(&mut self, dir: &str, env: &Envelope) {
+        if self.0.len() == Self::KEEP {
+            self.0.pop_front();
+        }
+        self.0.push_back(format!(
+            "{:.1} s {dir} {} {}",
+            env.mission_time.as_secs_f64(),
+            env.sender,
+            env.message.kind()
+        ));
+    }
+    fn describe(&self) -> String {
+        if self.0.is_empty() {
+            return "none".into();
+        }
+        self.0.iter().cloned().collect::<Vec<_>>().join("; ")
+    }
+}
+
 /// Moves messages both ways until neither side has anything to say.
-fn exchange(fleet: &mut Fleet, base: &mut Base, inbox: &mut Vec<Envelope>) {
+fn exchange(
+    fleet: &mut Fleet,
+    base: &mut Base,
+    inbox: &mut Vec<Envelope>,
+    recent: &mut RecentEvents,
+) {
     for _ in 0..16 {
         let now = fleet.now();
         let mut moved = false;
         for env in inbox.drain(..) {
+            recent.push("from", &env);
             base.handle(env, now, fleet);
             moved = true;
         }
         while let Some((topic, env)) = base.poll_outgoing() {
+            recent.push("to", &env);
             fleet.deliver(&topic, &env, inbox);
             moved = true;
         }
@@ -264,7 +342,7 @@ pub fn run(
     cfg.validate()?;
     let wall = Instant::now();
     let kb = KnowledgeBase::embedded().map_err(|e| BenchError::Setup(e.to_string()))?;
-    let maps = missions::load_maps()?;
+    let maps = missions::load(&cfg.maps)?;
     let list = missions::generate(&maps, &kb, cfg.missions, cfg.seed, &cfg.generator())?;
     let jobs: Vec<(usize, Method)> = cfg
         .methods

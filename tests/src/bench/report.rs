@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use super::compare::{self, Comparison};
 use super::methods::Method;
 use super::{BenchRun, MissionResult};
 
@@ -31,6 +32,10 @@ pub struct MethodStats {
     pub mean_human_interventions: f64,
     pub safety_violations: usize,
     pub false_finds: usize,
+    /// The longest time one drone had the same move refused, over all missions, s.
+    pub longest_refusal_s: f64,
+    /// Missions that overran their step or wall-clock budget.
+    pub failures: usize,
 }
 
 /// The `q`-quantile (0..=1) of sorted values, linear between ranks.
@@ -89,11 +94,19 @@ fn of(results: &[MissionResult], m: Method) -> Vec<&MissionResult> {
 }
 
 pub fn stats(run: &BenchRun) -> Vec<MethodStats> {
+    stats_where(run, &|_| true)
+}
+
+/// [`stats`] over the missions `keep` admits (one map, one map group).
+pub fn stats_where(run: &BenchRun, keep: &dyn Fn(&MissionResult) -> bool) -> Vec<MethodStats> {
     run.config
         .methods
         .iter()
         .map(|&m| {
-            let rs = of(&run.results, m);
+            let rs: Vec<&MissionResult> = of(&run.results, m)
+                .into_iter()
+                .filter(|r| keep(r))
+                .collect();
             let n = rs.len();
             let mut ttf: Vec<f64> = rs
                 .iter()
@@ -126,6 +139,11 @@ pub fn stats(run: &BenchRun) -> Vec<MethodStats> {
                 mean_human_interventions: mean(&|r| r.human_interventions as f64),
                 safety_violations: rs.iter().map(|r| r.safety_violations).sum(),
                 false_finds: rs.iter().filter(|r| r.false_find).count(),
+                longest_refusal_s: rs
+                    .iter()
+                    .filter_map(|r| r.longest_refusal.as_ref().map(|l| l.seconds))
+                    .fold(0.0, f64::max),
+                failures: rs.iter().filter(|r| r.failure.is_some()).count(),
             }
         })
         .collect()
@@ -140,13 +158,13 @@ pub fn markdown(run: &BenchRun) -> String {
     let st = stats(run);
     let mut s = String::new();
     s.push_str(
-        "| method | missions | success | mean time-to-find capped at the limit (min) | median time-to-find, all missions (min) | median time-to-find, found (min) | p90 time-to-find, found (min) | distance flown / mission (km) | human interventions / mission | safety violations | false finds |\n",
+        "| method | missions | success | mean time-to-find capped at the limit (min) | median time-to-find, all missions (min) | median time-to-find, found (min) | p90 time-to-find, found (min) | distance flown / mission (km) | human interventions / mission | safety violations | false finds | longest refused-move run (s) | missions over budget |\n",
     );
-    s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in &st {
         let _ = writeln!(
             s,
-            "| {} | {} | {:.1} % ({}) | {:.1} | {} | {} | {} | {:.1} | {:.2} | {} | {} |",
+            "| {} | {} | {:.1} % ({}) | {:.1} | {} | {} | {} | {:.1} | {:.2} | {} | {} | {:.0} | {} |",
             r.method.name(),
             r.missions,
             100.0 * r.success_rate,
@@ -161,9 +179,12 @@ pub fn markdown(run: &BenchRun) -> String {
             r.mean_distance_km,
             r.mean_human_interventions,
             r.safety_violations,
-            r.false_finds
+            r.false_finds,
+            r.longest_refusal_s,
+            r.failures
         );
     }
+    corpus(run, &mut s);
     let grid = st.iter().find(|r| r.method == Method::Grid);
     let cairn = st.iter().find(|r| r.method == Method::Cairn);
     if let (Some(g), Some(c)) = (grid, cairn) {
@@ -203,7 +224,11 @@ pub fn markdown(run: &BenchRun) -> String {
         s,
         "\n{} missions per method ({} maps × {} profiles × seeds from {}), {} drones, time limit {} min, {} min since the LKP; {} runs in {:.1} s wall on {} threads.",
         c.missions,
-        super::missions::MAPS.len(),
+        run.results
+            .iter()
+            .map(|r| r.map.as_str())
+            .collect::<std::collections::BTreeSet<_>>()
+            .len(),
         run.results
             .iter()
             .map(|r| r.profile.as_str())
@@ -220,10 +245,209 @@ pub fn markdown(run: &BenchRun) -> String {
     s
 }
 
-const COLOURS: [&str; 4] = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd"];
+fn comparison_line(c: &Comparison) -> String {
+    format!(
+        "{} vs {} on {} paired missions: success {:+.1} pp [95 % CI {:+.1}, {:+.1}]; capped mean time-to-find {:+.1} min [{:+.1}, {:+.1}], {:+.1} % [{:+.1}, {:+.1}]",
+        c.a.name(),
+        c.b.name(),
+        c.missions,
+        c.success_diff_pp,
+        c.success_ci_pp.0,
+        c.success_ci_pp.1,
+        c.capped_diff_min,
+        c.capped_ci_min.0,
+        c.capped_ci_min.1,
+        100.0 * c.capped_rel,
+        100.0 * c.capped_rel_ci.0,
+        100.0 * c.capped_rel_ci.1,
+    )
+}
+
+/// CAIRN below the baseline beyond the interval: its success interval lies below zero or its
+/// capped-mean interval above zero.
+pub fn worse_beyond_interval(c: &Comparison) -> bool {
+    c.success_ci_pp.1 < 0.0 || c.capped_ci_min.0 > 0.0
+}
+
+/// The corpus sections: CAIRN against the strongest baseline overall, per map group and per
+/// map, with paired bootstrap intervals; the ablations; the missions that overran.
+fn corpus(run: &BenchRun, s: &mut String) {
+    let methods = &run.config.methods;
+    let cairn = methods.contains(&Method::Cairn);
+    if cairn && let Some(b) = compare::strongest_baseline(run, &|_| true) {
+        let p = compare::pairs(run, Method::Cairn, b, &|_| true);
+        if let Some(c) = compare::compare(Method::Cairn, b, &p) {
+            let _ = writeln!(
+                s,
+                "\nStrongest baseline (lowest capped mean over all missions): **{}**. {}.",
+                b.name(),
+                comparison_line(&c)
+            );
+        }
+    }
+    // Ablations: what each part of CAIRN adds.
+    if cairn {
+        for m in methods
+            .iter()
+            .filter(|m| **m != Method::Cairn && !compare::is_baseline(**m))
+        {
+            let p = compare::pairs(run, Method::Cairn, *m, &|_| true);
+            if let Some(c) = compare::compare(Method::Cairn, *m, &p) {
+                let _ = writeln!(s, "\nAblation: {}.", comparison_line(&c));
+            }
+        }
+    }
+    let groups: std::collections::BTreeSet<&str> =
+        run.results.iter().map(|r| r.map_group.as_str()).collect();
+    if groups.len() > 1 {
+        let _ = writeln!(s, "\n#### Per map group\n");
+        let _ = writeln!(
+            s,
+            "| map group | maps | method | missions | success | capped mean (min) |\n|---|---:|---|---:|---:|---:|"
+        );
+        for g in &groups {
+            let keep = |r: &MissionResult| r.map_group == *g;
+            let maps = run
+                .results
+                .iter()
+                .filter(|r| keep(r))
+                .map(|r| r.map.as_str())
+                .collect::<std::collections::BTreeSet<_>>()
+                .len();
+            for st in stats_where(run, &keep) {
+                let _ = writeln!(
+                    s,
+                    "| {g} | {maps} | {} | {} | {:.1} % | {:.1} |",
+                    st.method.name(),
+                    st.missions,
+                    100.0 * st.success_rate,
+                    st.capped_mean_ttf_min
+                );
+            }
+        }
+        if cairn {
+            let _ = writeln!(s);
+            for g in &groups {
+                let keep = |r: &MissionResult| r.map_group == *g;
+                if let Some(b) = compare::strongest_baseline(run, &keep)
+                    && let Some(c) = compare::compare(
+                        Method::Cairn,
+                        b,
+                        &compare::pairs(run, Method::Cairn, b, &keep),
+                    )
+                {
+                    let _ = writeln!(s, "- {g}: {}.", comparison_line(&c));
+                }
+            }
+        }
+    }
+    if cairn {
+        let maps: std::collections::BTreeSet<(&str, &str)> = run
+            .results
+            .iter()
+            .map(|r| (r.map_group.as_str(), r.map.as_str()))
+            .collect();
+        let _ = writeln!(
+            s,
+            "\n#### Per map: CAIRN against that map's strongest baseline\n\n| map | group | missions | baseline | success CAIRN / baseline | capped mean CAIRN / baseline (min) | difference [95 % CI] (min) | below beyond its interval |\n|---|---|---:|---|---:|---:|---:|---|"
+        );
+        let mut below = 0;
+        for (g, m) in &maps {
+            let keep = |r: &MissionResult| r.map == *m && r.map_group == *g;
+            let Some(b) = compare::strongest_baseline(run, &keep) else {
+                continue;
+            };
+            let st = stats_where(run, &keep);
+            let row = |x: Method| st.iter().find(|r| r.method == x);
+            let (Some(cs), Some(bs)) = (row(Method::Cairn), row(b)) else {
+                continue;
+            };
+            let Some(c) = compare::compare(
+                Method::Cairn,
+                b,
+                &compare::pairs(run, Method::Cairn, b, &keep),
+            ) else {
+                continue;
+            };
+            let worse = worse_beyond_interval(&c);
+            below += usize::from(worse);
+            let _ = writeln!(
+                s,
+                "| {m} | {g} | {} | {} | {:.0} % / {:.0} % | {:.1} / {:.1} | {:+.1} [{:+.1}, {:+.1}] | {} |",
+                c.missions,
+                b.name(),
+                100.0 * cs.success_rate,
+                100.0 * bs.success_rate,
+                cs.capped_mean_ttf_min,
+                bs.capped_mean_ttf_min,
+                c.capped_diff_min,
+                c.capped_ci_min.0,
+                c.capped_ci_min.1,
+                if worse { "**yes**" } else { "no" }
+            );
+        }
+        let _ = writeln!(
+            s,
+            "\nMaps where CAIRN is below its strongest baseline beyond the interval: {below} of {}.",
+            maps.len()
+        );
+    }
+    let long: Vec<&MissionResult> = run
+        .results
+        .iter()
+        .filter(|r| r.longest_refusal.as_ref().is_some_and(|l| l.seconds > 60.0))
+        .collect();
+    let _ = writeln!(
+        s,
+        "\nRuns with a drone repeating a refused move for more than 60 s: {}.",
+        long.len()
+    );
+    for r in long.iter().take(10) {
+        if let Some(l) = &r.longest_refusal {
+            let _ = writeln!(
+                s,
+                "- {} mission {} (seed {}, {} , {}): drone {} for {:.0} s, {} refusals: {}",
+                r.method.name(),
+                r.mission,
+                r.seed,
+                r.map,
+                r.profile,
+                l.drone,
+                l.seconds,
+                l.refusals,
+                l.reason
+            );
+        }
+    }
+    let failed: Vec<&MissionResult> = run.results.iter().filter(|r| r.failure.is_some()).collect();
+    if !failed.is_empty() {
+        let _ = writeln!(s, "\n**Missions over budget: {}.**", failed.len());
+        for r in failed {
+            let _ = writeln!(
+                s,
+                "- {} mission {} (seed {}, map {}, profile {}): {}",
+                r.method.name(),
+                r.mission,
+                r.seed,
+                r.map,
+                r.profile,
+                r.failure.as_deref().unwrap_or_default()
+            );
+        }
+    }
+}
+
+const COLOURS: [&str; 8] = [
+    "#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#7f7f7f",
+];
 
 /// Fraction of missions found by mission time t, per method (a step line each).
 pub fn svg(run: &BenchRun) -> String {
+    svg_where(run, &|_| true, "")
+}
+
+/// [`svg`] over the missions `keep` admits; `title` names them.
+pub fn svg_where(run: &BenchRun, keep: &dyn Fn(&MissionResult) -> bool, title: &str) -> String {
     let (w, h) = (720.0, 420.0);
     let (l, r, t, b) = (60.0, 200.0, 30.0, 50.0);
     let tmax = run.config.time_limit_min;
@@ -237,9 +461,12 @@ pub fn svg(run: &BenchRun) -> String {
     let _ = writeln!(s, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
     let _ = writeln!(
         s,
-        r#"<text x="{}" y="18" text-anchor="middle" font-size="14">Missions found by mission time ({} missions per method)</text>"#,
+        r#"<text x="{}" y="18" text-anchor="middle" font-size="14">Missions found by mission time{title} ({} missions per method)</text>"#,
         (l + w - r) / 2.0,
-        run.config.missions
+        run.results
+            .iter()
+            .filter(|r| r.method == run.config.methods[0] && keep(r))
+            .count()
     );
     for k in 0..=5 {
         let f = k as f64 / 5.0;
@@ -278,7 +505,10 @@ pub fn svg(run: &BenchRun) -> String {
         h - t - b
     );
     for (k, &method) in run.config.methods.iter().enumerate() {
-        let rs = of(&run.results, method);
+        let rs: Vec<&MissionResult> = of(&run.results, method)
+            .into_iter()
+            .filter(|r| keep(r))
+            .collect();
         let n = rs.len().max(1) as f64;
         let mut ttf: Vec<f64> = rs
             .iter()
@@ -325,19 +555,40 @@ pub fn write(run: &BenchRun, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     let mut files = crate::ReportFiles::create(dir)?;
     files.put("summary.md", markdown(run))?;
     files.put("found_over_time.svg", svg(run))?;
+    let groups: std::collections::BTreeSet<&str> =
+        run.results.iter().map(|r| r.map_group.as_str()).collect();
+    if groups.len() > 1 {
+        for g in groups {
+            let file: String = g
+                .chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || c == '-' {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
+                .collect();
+            files.put(
+                &format!("found_over_time_{file}.svg"),
+                svg_where(run, &|r| r.map_group == g, &format!(", {g}")),
+            )?;
+        }
+    }
     let json = serde_json::to_string_pretty(run).map_err(std::io::Error::other)?;
     files.put("results.json", json)?;
     let mut csv = String::from(
-        "mission,method,map,profile,seed,found,time_to_find_s,false_find,person_first_seen_s,distance_km,human_interventions,safety_violations,clues_reported,detections,inspections,sim_s,wall_ms\n",
+        "mission,method,map,map_group,profile,seed,found,time_to_find_s,false_find,person_first_seen_s,distance_km,human_interventions,safety_violations,clues_reported,detections,inspections,longest_refusal_s,over_budget,sim_s,wall_ms\n",
     );
     for r in &run.results {
         let o = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:.1}"));
         let _ = writeln!(
             csv,
-            "{},{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{},{:.1},{:.1}",
+            "{},{},{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{},{},{},{:.1},{:.1}",
             r.mission,
             r.method.name(),
             r.map,
+            r.map_group,
             r.profile,
             r.seed,
             r.found,
@@ -350,6 +601,8 @@ pub fn write(run: &BenchRun, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
             r.clues_reported,
             r.detections,
             r.local_planner.inspect,
+            o(r.longest_refusal.as_ref().map(|l| l.seconds)),
+            r.failure.is_some(),
             r.sim_s,
             r.wall_ms
         );

@@ -6,13 +6,14 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use cairn::bench::methods::Method;
+use cairn::bench::missions::MapSpec;
 use cairn::bench::{self, BenchConfig, report};
 use clap::{Args, Subcommand};
 
 #[derive(Subcommand, Debug)]
 pub enum BenchCmd {
-    /// Fly N seeded random missions (3 maps × all profiles × seeds) with each method and
-    /// write the table, the plot and per-mission results.
+    /// Fly N seeded random missions (maps × all profiles × seeds) with each method and
+    /// write the tables, the plots and per-mission results.
     Missions(MissionsArgs),
 }
 
@@ -27,13 +28,19 @@ pub struct MissionsArgs {
     /// Seed of the first mission (mission i uses seed + i).
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Methods to fly, comma-separated: cairn, grid, spiral, region-only.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "cairn,grid,spiral,region-only"
-    )]
+    /// Methods to fly, comma-separated (default: every method and ablation; `--help` of
+    /// the error lists the names).
+    #[arg(long, value_delimiter = ',')]
     methods: Vec<Method>,
+    /// Maps, comma-separated, flown in turn: `builtin` (the three repository maps), a map
+    /// file or a directory of `*.geojson` maps, `procedural:KIND[:N]` (N generated maps of a
+    /// kind: mountain-forest, farmland-water, park-shore; default N = 3).
+    #[arg(long, value_delimiter = ',', default_value = "builtin")]
+    maps: Vec<MapSpec>,
+    /// Wall-clock seconds one mission may take before it is stopped and reported as over
+    /// budget (with its seed, map, profile and last messages).
+    #[arg(long, default_value_t = 300.0)]
+    mission_wall_budget_s: f64,
     /// Drones per mission.
     #[arg(long, default_value_t = 4)]
     drones: u8,
@@ -56,7 +63,13 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
     let cfg = BenchConfig {
         missions: a.missions,
         seed: a.seed,
-        methods: a.methods,
+        methods: if a.methods.is_empty() {
+            Method::ALL.to_vec()
+        } else {
+            a.methods
+        },
+        maps: a.maps,
+        mission_wall_budget_s: a.mission_wall_budget_s,
         drones: a.drones,
         minutes_since_lkp: a.minutes_since_lkp,
         time_limit_min: a.time_limit_min,
