@@ -904,6 +904,18 @@ impl Gen {
         self.rng.random_range(lo..=hi)
     }
 
+    /// A count drawn for a 3 km map, scaled to this map's area (at least 1 if `lo` is).
+    fn count_per_area(&mut self, lo: usize, hi: usize) -> usize {
+        let n = self.count(lo, hi) as f64 * self.area_km2() / 9.0;
+        (n.round() as usize).max(lo.min(1))
+    }
+
+    /// A count drawn for a 3 km map, scaled to this map's side.
+    fn count_per_side(&mut self, lo: usize, hi: usize) -> usize {
+        let n = self.count(lo, hi) as f64 * self.area_km2().sqrt() / 3.0;
+        (n.round() as usize).max(lo.min(1))
+    }
+
     fn word(&mut self) -> &'static str {
         WORDS[self.rng.random_range(0..WORDS.len())]
     }
@@ -1726,6 +1738,7 @@ impl Gen {
             11..17 => 2,
             _ => 3,
         };
+        let lakes = ((lakes as f64 * self.area_km2() / 9.0).round() as usize).max(1);
         let region = [-h * 0.85, -h * 0.85, h * 0.85, h * 0.85];
         for i in 0..lakes {
             let r = if i == 0 {
@@ -1782,7 +1795,7 @@ impl Gen {
                 t => lake_names.get(t as usize - 1).map(|n| format!("{n} Loop")),
             },
         );
-        let (n_cabin, n_lean) = (self.count(1, 3), self.count(1, 3));
+        let (n_cabin, n_lean) = (self.count_per_area(1, 3), self.count_per_area(1, 3));
         self.sites_on_trails(
             n_cabin,
             StructureCategory::Cabin,
@@ -1817,10 +1830,10 @@ impl Gen {
             round_to(canopy, 2),
             vec![(-h, -h), (h, -h), (h, h), (-h, h)],
         ));
-        for _ in 0..self.count(2, 6) {
+        for _ in 0..self.count_per_area(2, 6) {
             self.patch(Cover::Open, (0.03, 0.1), (80.0, 250.0), all);
         }
-        for _ in 0..self.count(1, 4) {
+        for _ in 0..self.count_per_area(1, 4) {
             self.patch(Cover::Shrub, (0.2, 0.35), (60.0, 180.0), all);
         }
         let mut peaks: Vec<(f64, P)> = (0..self.grid.z.len())
@@ -1837,7 +1850,7 @@ impl Gen {
         for p in chosen {
             self.patch_at(Cover::Rock, (0.0, 0.0), (90.0, 260.0), p, all);
         }
-        for _ in 0..self.count(0, 3) {
+        for _ in 0..self.count_per_area(0, 3) {
             self.patch(Cover::Rock, (0.0, 0.0), (30.0, 90.0), all);
         }
     }
@@ -1850,7 +1863,7 @@ impl Gen {
         let tilt = self.r(0.2, 0.6);
         self.terrain(base, relief, 1.0, wl, 0.0, tilt);
         // Country roads from edge to edge.
-        let n_roads = self.count(2, 4);
+        let n_roads = self.count_per_side(2, 4);
         for i in 0..n_roads {
             let s1 = self.rng.random_range(0..4u8);
             let s2 = (s1 + self.rng.random_range(1..4u8)) % 4;
@@ -1928,7 +1941,7 @@ impl Gen {
         }
         // Car parks and trailheads off the roads.
         let mut ths = Vec::new();
-        for _ in 0..self.count(1, 2) {
+        for _ in 0..self.count_per_side(1, 2) {
             for _ in 0..20 {
                 let ri = self.rng.random_range(0..self.roads.len());
                 let line = self.roads[ri].1.clone();
@@ -1969,7 +1982,7 @@ impl Gen {
             let r = self.r(120.0, 280.0);
             self.place_lake(r, &keep, region, "Lake");
         }
-        for _ in 0..self.count(2, 5) {
+        for _ in 0..self.count_per_area(2, 5) {
             let r = self.r(30.0, 80.0);
             self.place_lake(r, &keep, region, "Pond");
         }
@@ -2015,7 +2028,7 @@ impl Gen {
             },
         );
         let from = ths.first().copied().unwrap_or((0.0, 0.0));
-        let n = self.count(0, 2);
+        let n = self.count_per_area(0, 2);
         self.sites_on_trails(
             n,
             StructureCategory::LeanTo,
@@ -2048,10 +2061,10 @@ impl Gen {
         let all = [-h, -h, h, h];
         self.cover
             .push((Cover::Open, 0.02, vec![(-h, -h), (h, -h), (h, h), (-h, h)]));
-        for _ in 0..self.count(4, 10) {
+        for _ in 0..self.count_per_area(4, 10) {
             self.patch(Cover::Forest, (0.55, 0.8), (80.0, 300.0), all);
         }
-        for _ in 0..self.count(2, 6) {
+        for _ in 0..self.count_per_area(2, 6) {
             self.patch(Cover::Shrub, (0.2, 0.4), (40.0, 120.0), all);
         }
         if self.chance(0.3) {
@@ -2312,7 +2325,7 @@ impl Gen {
             },
         );
         let from = entrances.first().copied().unwrap_or((0.0, y_city));
-        let n = self.count(2, 4);
+        let n = self.count_per_area(2, 4);
         self.sites_on_trails(
             n,
             StructureCategory::Restroom,
@@ -2321,7 +2334,7 @@ impl Gen {
             (from, 0.0),
             "restroom",
         );
-        let n = self.count(2, 5);
+        let n = self.count_per_area(2, 5);
         self.sites_on_trails(
             n,
             StructureCategory::PicnicShelter,
@@ -2330,7 +2343,7 @@ impl Gen {
             (from, 0.0),
             "pavilion",
         );
-        let n = self.count(1, 3);
+        let n = self.count_per_side(1, 3);
         let mut towers = 0;
         for _ in 0..n * 10 {
             if towers >= n {
@@ -2362,14 +2375,14 @@ impl Gen {
             vec![(-h, -h), (h, -h), (h, h), (-h, h)],
         ));
         let park_box = [-h, -h, h, y_city - 5.0];
-        for _ in 0..self.count(4, 10) {
+        for _ in 0..self.count_per_area(4, 10) {
             let c = (
                 self.r(-h, h),
                 self.r(coast_max.min(y_city - 100.0), y_city - 20.0),
             );
             self.patch_at(Cover::Forest, (0.4, 0.7), (40.0, 160.0), c, park_box);
         }
-        for _ in 0..self.count(2, 6) {
+        for _ in 0..self.count_per_area(2, 6) {
             let c = (
                 self.r(-h, h),
                 self.r(coast_max.min(y_city - 100.0), y_city - 20.0),
