@@ -82,8 +82,10 @@
 //! # Guarantees
 //! Every coordinate lies in the requested square (which the elevation grid covers); lakes
 //! hold no structure; trails stay out of lakes and the sea; the same kind, seed, centre and
-//! size give a byte-identical [`to_geojson`]. Generation of a 3 km map takes a few tens of
-//! milliseconds in a release build (see the tests for the measured figure).
+//! size give a byte-identical [`to_geojson`]. Generating and writing a 3 km map takes about
+//! 5 ms (`mountain-forest`, `farmland-water`) and 20 ms (`park-shore`, ~2300 features) with
+//! the crate optimised, 20–250 ms in the unoptimised test build; a 10 km park-shore map
+//! (~20 000 features) 1.4 s unoptimised. `a_three_km_map_takes_well_under_a_second` prints it.
 
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap};
