@@ -8,6 +8,16 @@
 //!   geofence) cut into one strip per drone, each swept as a lawnmower.
 //! - [`Method::Spiral`]: one expanding spiral per drone from the LKP, the drones' spirals
 //!   interleaved so together they keep the planner's sweep spacing.
+//! - [`Method::ProbGreedy`]: the probability-map greedy search of SARenv / IGT4SAR
+//!   ([`super::baselines::ProbMap`], [`super::baselines::Greedy`]): ISRID ring density ×
+//!   the profile's find-location shares over a grid of cells; each free drone sweeps the
+//!   cell of highest probability per minute of flight, and a swept cell's probability is
+//!   discounted by the sweep's POD.
+//! - [`Method::Rings`]: concentric ISRID rings from the LKP, innermost first (the 25 % disc,
+//!   then the 25-50, 50-75 and 75-95 % annuli), one sector per drone, flown as arcs
+//!   ([`super::baselines::rings_tasks`]).
+//! - [`Method::CairnNoClues`], [`Method::CairnNoNegative`]: CAIRN with one part off
+//!   (`MissionConfig::ablate_clue_updates`, `MissionConfig::ablate_negative_evidence`).
 //!
 //! Every method uses the same simulated operator ([`Operator`]): approvals are answered after
 //! a delay; a sighting labelled `person` that is not the person is rejected (the operator
@@ -28,6 +38,7 @@ use cairn_proto::{
 use serde::{Deserialize, Serialize};
 
 use super::BenchError;
+use super::baselines;
 use super::fleet::{Fleet, Seen};
 use super::missions::{BenchMap, BenchMission};
 
@@ -39,22 +50,36 @@ pub enum Method {
     Grid,
     Spiral,
     RegionOnly,
+    ProbGreedy,
+    Rings,
+    CairnNoClues,
+    CairnNoNegative,
 }
 
 impl Method {
-    pub const ALL: [Method; 4] = [
+    /// Every method (the default of `--methods`).
+    pub const ALL: [Method; 8] = [
         Method::Cairn,
         Method::Grid,
         Method::Spiral,
         Method::RegionOnly,
+        Method::ProbGreedy,
+        Method::Rings,
+        Method::CairnNoClues,
+        Method::CairnNoNegative,
     ];
 
+    /// The method's name on the command line and in reports (a CLI contract).
     pub fn name(self) -> &'static str {
         match self {
             Method::Cairn => "cairn",
             Method::Grid => "grid",
             Method::Spiral => "spiral",
             Method::RegionOnly => "region-only",
+            Method::ProbGreedy => "prob-greedy",
+            Method::Rings => "rings",
+            Method::CairnNoClues => "cairn-no-clues",
+            Method::CairnNoNegative => "cairn-no-negative",
         }
     }
 
@@ -64,7 +89,18 @@ impl Method {
             Method::Grid => "lawnmower grid over the 95 % ring",
             Method::Spiral => "expanding spiral from the LKP",
             Method::RegionOnly => "Global Planner, Region strategy only, no clue reasoning",
+            Method::ProbGreedy => {
+                "probability-map greedy (ISRID rings × find locations, POD discounting)"
+            }
+            Method::Rings => "concentric ISRID rings, innermost first, a sector per drone",
+            Method::CairnNoClues => "CAIRN ablation: clues never move the belief or the plan",
+            Method::CairnNoNegative => "CAIRN ablation: no negative evidence from coverage",
         }
+    }
+
+    /// The names of every method, comma-separated.
+    pub fn names() -> String {
+        Method::ALL.map(Method::name).join(", ")
     }
 }
 
@@ -74,7 +110,7 @@ impl std::str::FromStr for Method {
         Method::ALL
             .into_iter()
             .find(|m| m.name() == s)
-            .ok_or_else(|| format!("unknown method `{s}` (cairn, grid, spiral, region-only)"))
+            .ok_or_else(|| format!("unknown method `{s}` ({})", Method::names()))
     }
 }
 
@@ -154,9 +190,11 @@ impl Base {
             .ok_or_else(|| BenchError::Setup("no map".into()))?;
         let planner_cfg = PlannerConfig::default();
         match method {
-            Method::Cairn => {
+            Method::Cairn | Method::CairnNoClues | Method::CairnNoNegative => {
                 let cfg = MissionConfig {
                     unattended: UnattendedPolicy::AlwaysWait,
+                    ablate_clue_updates: method == Method::CairnNoClues,
+                    ablate_negative_evidence: method == Method::CairnNoNegative,
                     ..MissionConfig::default()
                 };
                 let mc = MissionControl::embedded(
@@ -195,11 +233,27 @@ impl Base {
                     now,
                 ))))
             }
-            Method::Grid | Method::Spiral => {
-                let tasks = if method == Method::Grid {
-                    grid_tasks(mission, &planner_cfg)
-                } else {
-                    spiral_tasks(mission, &planner_cfg)
+            Method::ProbGreedy => {
+                let profile = baselines::profile(&mission.profile)?;
+                let prior = baselines::ProbMap::prior(
+                    mission,
+                    map,
+                    &profile,
+                    baselines::cell_size_m(&planner_cfg),
+                )?;
+                let greedy = baselines::Greedy::new(mission, prior, &planner_cfg)?;
+                Ok(Base::Simple(Box::new(SimpleBase::new(
+                    mission,
+                    Plan::Greedy(Box::new(greedy)),
+                    op,
+                    now,
+                ))))
+            }
+            Method::Grid | Method::Spiral | Method::Rings => {
+                let tasks = match method {
+                    Method::Grid => grid_tasks(mission, &planner_cfg),
+                    Method::Spiral => spiral_tasks(mission, &planner_cfg),
+                    _ => baselines::rings_tasks(mission, &planner_cfg),
                 }?;
                 Ok(Base::Simple(Box::new(SimpleBase::new(
                     mission,
@@ -302,6 +356,8 @@ pub enum Plan {
     Fixed(BTreeMap<DroneId, VecDeque<TaskKind>>),
     /// The Global Planner on a fixed belief.
     Global(Box<GlobalPlanner>),
+    /// The probability-map greedy: one cell at a time per drone.
+    Greedy(Box<baselines::Greedy>),
 }
 
 /// An approval waiting for the operator: (asked at, clue, label, asking drone).
@@ -345,6 +401,7 @@ impl SimpleBase {
         let drones = mission.ctx.briefing.drones.clone();
         for d in &drones {
             b.next_fixed_task(d);
+            b.next_greedy_task(d);
         }
         b.drain_global();
         b
@@ -358,11 +415,11 @@ impl SimpleBase {
             .push_back((topics::drone_topic(&self.mission, drone, channel), env));
     }
 
-    fn assign(&mut self, drone: &DroneId, kind: TaskKind) {
+    fn assign(&mut self, drone: &DroneId, kind: TaskKind) -> TaskId {
         self.next_task += 1;
         let task = TaskId::from_counter(self.next_task);
         let t = TaskAssignment {
-            task,
+            task: task.clone(),
             drone: drone.clone(),
             kind,
             priority: 0,
@@ -371,19 +428,36 @@ impl SimpleBase {
             preempt: false,
         };
         self.send(drone, Channel::Tasks, Message::TaskAssignment(t));
+        task
     }
 
     fn next_fixed_task(&mut self, drone: &DroneId) {
         let next = match &mut self.plan {
             Plan::Fixed(q) => q.get_mut(drone).map(|q| q.pop_front()),
-            Plan::Global(_) => None,
+            Plan::Global(_) | Plan::Greedy(_) => None,
         };
         match next {
-            Some(Some(kind)) => self.assign(drone, kind),
+            Some(Some(kind)) => {
+                self.assign(drone, kind);
+            }
             Some(None) if self.sent_home.insert(drone.clone()) => {
-                self.assign(drone, TaskKind::ReturnHome)
+                self.assign(drone, TaskKind::ReturnHome);
             }
             _ => {}
+        }
+    }
+
+    /// The greedy's next cell (or the way home) for a free drone.
+    fn next_greedy_task(&mut self, drone: &DroneId) {
+        let Plan::Greedy(g) = &mut self.plan else {
+            return;
+        };
+        let Some(kind) = g.next(drone) else {
+            return;
+        };
+        let id = self.assign(drone, kind);
+        if let Plan::Greedy(g) = &mut self.plan {
+            g.assigned(drone, id);
         }
     }
 
@@ -416,18 +490,18 @@ impl SimpleBase {
             );
         }
         match env.message {
-            Message::Telemetry(t) => {
-                if let Plan::Global(gp) = &mut self.plan {
-                    gp.handle(
-                        PlannerInput::DroneTelemetry {
-                            drone,
-                            position: t.position,
-                            battery_pct: t.battery_pct,
-                        },
-                        self.now,
-                    );
-                }
-            }
+            Message::Telemetry(t) => match &mut self.plan {
+                Plan::Global(gp) => gp.handle(
+                    PlannerInput::DroneTelemetry {
+                        drone,
+                        position: t.position,
+                        battery_pct: t.battery_pct,
+                    },
+                    self.now,
+                ),
+                Plan::Greedy(g) => g.telemetry(&drone, t.position.latlon(), t.battery_pct),
+                Plan::Fixed(_) => {}
+            },
             Message::TaskStatus(s) => {
                 let finished = matches!(
                     s.state,
@@ -436,7 +510,12 @@ impl SimpleBase {
                 match &mut self.plan {
                     Plan::Global(gp) => gp.handle(PlannerInput::TaskStatus(s), self.now),
                     Plan::Fixed(_) if finished => self.next_fixed_task(&drone),
-                    Plan::Fixed(_) => {}
+                    Plan::Greedy(g) if finished => {
+                        if g.finished(&drone, &s.task, s.state == TaskState::Completed) {
+                            self.next_greedy_task(&drone);
+                        }
+                    }
+                    Plan::Fixed(_) | Plan::Greedy(_) => {}
                 }
             }
             Message::ClueReport(c) => {
@@ -499,10 +578,10 @@ impl SimpleBase {
 }
 
 /// The geofence in the LKP's plane, shrunk by `margin` for waypoint checks.
-struct Fence {
-    frame: EnuFrame,
-    pts: Vec<[f64; 2]>,
-    margin: f64,
+pub(super) struct Fence {
+    pub(super) frame: EnuFrame,
+    pub(super) pts: Vec<[f64; 2]>,
+    pub(super) margin: f64,
 }
 
 impl Fence {
@@ -520,7 +599,12 @@ impl Fence {
     }
 
     /// Inside the polygon and at least `margin` from every edge.
-    fn ok(&self, p: [f64; 2]) -> bool {
+    pub(super) fn ok(&self, p: [f64; 2]) -> bool {
+        self.within(p, self.margin)
+    }
+
+    /// Inside the polygon and at least `margin` from every edge.
+    pub(super) fn within(&self, p: [f64; 2], margin: f64) -> bool {
         let n = self.pts.len();
         let mut inside = false;
         let mut dmin = f64::MAX;
@@ -540,15 +624,20 @@ impl Fence {
             };
             dmin = dmin.min((p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy));
         }
-        inside && dmin >= self.margin
+        inside && dmin >= margin
     }
 
-    fn ll(&self, p: [f64; 2]) -> LatLon {
+    pub(super) fn xy(&self, p: LatLon) -> [f64; 2] {
+        let e = self.frame.latlon_to_enu(&p);
+        [e.e, e.n]
+    }
+
+    pub(super) fn ll(&self, p: [f64; 2]) -> LatLon {
         self.frame.enu_to_latlon(&Enu::new(p[0], p[1], 0.0))
     }
 }
 
-fn fence_of(m: &BenchMission) -> Result<Fence, BenchError> {
+pub(super) fn fence_of(m: &BenchMission) -> Result<Fence, BenchError> {
     let b = &m.ctx.briefing;
     let g = b
         .geofence

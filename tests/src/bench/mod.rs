@@ -11,6 +11,7 @@
 //! - [`methods`]: CAIRN and the baselines as ground stations; the simulated operator.
 //! - [`report`]: per-method statistics, the markdown table and the SVG plot.
 
+pub mod baselines;
 pub mod compare;
 pub mod fleet;
 pub mod methods;
