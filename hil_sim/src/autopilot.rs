@@ -364,6 +364,25 @@ impl Autopilot {
         self.mode
     }
 
+    /// The crew swaps the battery of a vehicle on the ground, disarmed: full charge, and a
+    /// battery failsafe is cleared (as a real autopilot's is by the new pack's voltage).
+    /// Refused (false) while armed or in the air.
+    pub fn swap_battery(&mut self) -> bool {
+        if self.is_armed() || !self.truth().landed {
+            return false;
+        }
+        self.model.battery.used_wh = 0.0;
+        self.bat_level = 0;
+        self.apm_low_volt_since = None;
+        if matches!(
+            self.failsafe,
+            Some(Failsafe::BatteryLow | Failsafe::BatteryCritical | Failsafe::BatteryEmergency)
+        ) {
+            self.failsafe = None;
+        }
+        true
+    }
+
     pub fn is_armed(&self) -> bool {
         self.armed
     }

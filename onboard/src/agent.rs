@@ -836,6 +836,44 @@ impl Agent {
                     );
                 }
             }
+        } else if cmd == MissionCommand::Start
+            && !self.state.airborne()
+            && self
+                .envelope
+                .as_ref()
+                .is_some_and(|e| e.failsafe().is_some())
+        {
+            // A failsafe that brought the drone down (a spent battery) latches; on the ground
+            // a new launch clears it once no breach remains (the crew swapped the battery).
+            let cleared = match self.envelope.as_mut() {
+                Some(env) => env.clear_failsafe(&self.state, now),
+                None => Ok(()),
+            };
+            match cleared {
+                Ok(()) => {
+                    self.log(
+                        now,
+                        "/envelope/failsafe",
+                        json!({ "event": "cleared", "by": "start command on the ground" }),
+                    );
+                    self.mission
+                        .failsafe_cleared(self.envelope.as_ref(), &self.state, now);
+                    self.mission.command(cmd, now);
+                }
+                Err(why) => {
+                    self.log(
+                        now,
+                        "/envelope/failsafe",
+                        json!({ "event": "clear_refused", "reason": why, "by": "start command" }),
+                    );
+                    self.alert(
+                        Severity::Warning,
+                        "safety_envelope",
+                        format!("start refused: {why}"),
+                        now,
+                    );
+                }
+            }
         } else {
             self.mission.command(cmd, now);
         }

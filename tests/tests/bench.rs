@@ -181,3 +181,56 @@ fn user_and_procedural_maps_are_benchmarked_and_a_mission_over_budget_is_reporte
             && "procedural:park-shore:0".parse::<MapSpec>().is_err()
     );
 }
+
+/// Issue 19, real operations: a drone back home on a spent battery gets a fresh one from the
+/// crew and flies again, so the search goes on past the first battery.
+#[test]
+fn a_drone_home_on_a_spent_battery_is_swapped_and_searches_again() {
+    for method in [Method::Cairn] {
+        // The first mission this method does not find on its first batteries.
+        let (a, b) = (7..20)
+            .find_map(|seed| {
+                let without = BenchConfig {
+                    missions: 1,
+                    seed,
+                    drones: 2,
+                    time_limit_min: 50.0,
+                    methods: vec![method],
+                    battery_swap_min: None,
+                    ..BenchConfig::default()
+                };
+                let b = bench::run(&without, |_, _| {})
+                    .expect("runs")
+                    .results
+                    .remove(0);
+                if b.found {
+                    return None;
+                }
+                let with = BenchConfig {
+                    battery_swap_min: Some(3.0),
+                    ..without
+                };
+                let a = bench::run(&with, |_, _| {})
+                    .expect("runs")
+                    .results
+                    .remove(0);
+                Some((a, b))
+            })
+            .expect("a mission not found on the first batteries");
+        assert!(a.battery_swaps >= 1, "{method}: {a:?}");
+        assert_eq!(b.battery_swaps, 0);
+        assert_eq!(a.safety_violations, 0, "{method}: {a:?}");
+        // Nothing repeats a refused move after the relaunch (the spent battery's failsafe
+        // is cleared on the ground by the start command).
+        assert!(
+            a.longest_refusal.as_ref().is_none_or(|l| l.seconds < 60.0),
+            "{method}: {a:?}"
+        );
+        assert!(
+            a.found || a.distance_km > b.distance_km + 1.0,
+            "{method}: the relaunched drones fly on: {:.1} vs {:.1} km",
+            a.distance_km,
+            b.distance_km
+        );
+    }
+}

@@ -134,7 +134,18 @@ pub struct Fleet {
     ever_airborne: bool,
     /// Envelope refusals, per drone.
     pub refusals: RefusalTracker,
+    /// The crew's battery swap: how long it takes, `None` for no swaps.
+    swap: Option<Duration>,
+    /// Since when a drone has been on the ground, disarmed, with a spent battery.
+    spent_since: Vec<Option<MissionTime>>,
+    mission: cairn_proto::MissionId,
+    crew_msgs: u64,
+    /// Batteries swapped (each followed by a relaunch).
+    pub battery_swaps: u64,
 }
+
+/// A drone back on the ground below this charge gets a fresh battery (when swaps are on).
+const SPENT_PCT: f64 = 60.0;
 
 /// A drone whose envelope refused the same kind of move again and again (issue 19: a drone
 /// once repeated a refused inspection for 20 minutes).
@@ -231,6 +242,7 @@ impl Fleet {
         fidelity: &Fidelity,
         camera: CameraSpec,
         seed: u64,
+        battery_swap: Option<Duration>,
     ) -> Result<Fleet, BenchError> {
         fidelity.validate()?;
         let b = &mission.ctx.briefing;
@@ -324,6 +336,11 @@ impl Fleet {
             person_first_seen: None,
             ever_airborne: false,
             refusals: RefusalTracker::new(n),
+            swap: battery_swap,
+            spent_since: vec![None; n],
+            mission: b.mission.clone(),
+            crew_msgs: 0,
+            battery_swaps: 0,
         })
     }
 
@@ -340,13 +357,57 @@ impl Fleet {
         self.truth_of.get(clue).copied()
     }
 
-    /// Whether every drone that flew is back on the ground (nothing more can happen).
+    /// Whether every drone that flew is back on the ground and none will relaunch (nothing
+    /// more can happen).
     pub fn all_down(&self) -> bool {
         self.ever_airborne
+            && self.swap.is_none()
             && self.swarm.vehicles().iter().all(|v| {
                 let t = v.truth();
                 !t.armed || t.landed
             })
+    }
+
+    /// The crew at home: a drone that landed with a spent battery gets a fresh one after the
+    /// swap time and is relaunched with a `start` command (standard practice: the search
+    /// does not stop at the first battery).
+    fn swap_batteries(&mut self, now: MissionTime, out: &mut Vec<Envelope>) {
+        let Some(swap) = self.swap else { return };
+        for i in 0..self.agents.len() {
+            let Some(t) = self.swarm.truth(i) else {
+                continue;
+            };
+            let spent =
+                !t.armed && t.landed && self.distance_m[i] > 0.0 && t.battery_pct < SPENT_PCT;
+            if !spent {
+                self.spent_since[i] = None;
+                continue;
+            }
+            let since = *self.spent_since[i].get_or_insert(now);
+            if now.since(since) < swap {
+                continue;
+            }
+            if !self.swarm.vehicle_mut(i).is_some_and(|v| v.swap_battery()) {
+                continue;
+            }
+            self.spent_since[i] = None;
+            self.battery_swaps += 1;
+            self.crew_msgs += 1;
+            let node = cairn_proto::NodeId::Drone(self.drones[i].clone());
+            let topic = topics::topic(&self.mission, &node, topics::Channel::Commands);
+            let env = Envelope::new(
+                cairn_proto::MessageId::from_u128(
+                    (0xc4e3u128 << 96) | u128::from(self.crew_msgs) | ((i as u128) << 64),
+                ),
+                cairn_proto::NodeId::Gcs,
+                self.crew_msgs,
+                now,
+                cairn_proto::Message::MissionCommand(cairn_proto::MissionCommand::Start),
+            );
+            let bytes = cairn_proto::encode(&env);
+            self.agents[i].handle_mqtt(&topic, &bytes, now);
+            self.drain(i, now, out);
+        }
     }
 
     /// A GCS message to the drones, as the broker would deliver it.
@@ -386,6 +447,7 @@ impl Fleet {
             self.drain(i, now, out);
         }
         self.check_truth(now);
+        self.swap_batteries(now, out);
         if now >= self.next_frame {
             self.next_frame = now + self.frame_period;
             self.camera(now, out);

@@ -11,7 +11,6 @@
 //! - [`methods`]: CAIRN and the baselines as ground stations; the simulated operator.
 //! - [`report`]: per-method statistics, the markdown table and the SVG plot.
 
-pub mod baselines;
 pub mod compare;
 pub mod fleet;
 pub mod methods;
@@ -62,6 +61,9 @@ pub struct BenchConfig {
     pub camera: CameraSpec,
     /// The maps missions are generated on, in turn.
     pub maps: Vec<MapSpec>,
+    /// Minutes the crew takes to swap a landed drone's spent battery before relaunching it;
+    /// `None`: no swaps (a drone's first battery is its last).
+    pub battery_swap_min: Option<f64>,
     /// Wall-clock seconds one mission may take before it is stopped and reported as failed
     /// (a hang is a result, not a stalled benchmark).
     pub mission_wall_budget_s: f64,
@@ -81,6 +83,7 @@ impl Default for BenchConfig {
             fidelity: Fidelity::default(),
             camera: CameraSpec::default(),
             maps: vec![MapSpec::Builtin],
+            battery_swap_min: Some(3.0),
             mission_wall_budget_s: 300.0,
         }
     }
@@ -105,6 +108,11 @@ impl BenchConfig {
             if !(v.is_finite() && v > 0.0) {
                 return bad(format!("{f}: {v} must be > 0"));
             }
+        }
+        if let Some(m) = self.battery_swap_min
+            && !(m.is_finite() && (0.0..=60.0).contains(&m))
+        {
+            return bad(format!("battery_swap_min: {m} must be in [0, 60]"));
         }
         if !(self.mission_wall_budget_s.is_finite() && self.mission_wall_budget_s > 0.0) {
             return bad(format!(
@@ -156,6 +164,8 @@ pub struct MissionResult {
     pub clues_reported: u64,
     pub detections: u64,
     pub local_planner: PlannerCounts,
+    /// Batteries the crew swapped (each followed by a relaunch).
+    pub battery_swaps: u64,
     /// The longest run of one drone's envelope refusing the same move (none: never refused).
     pub longest_refusal: Option<RefusalRun>,
     /// The mission overran its step or wall-clock budget and was stopped: what, when, and the
@@ -194,6 +204,8 @@ pub fn fly(
         &cfg.fidelity,
         cfg.camera,
         mission.seed.wrapping_mul(1_000_003),
+        cfg.battery_swap_min
+            .map(|m| Duration::from_secs_f64(m * 60.0)),
     )?;
     let mut out: Vec<Envelope> = Vec::new();
     // Boot: every agent sees its vehicle's home (the envelope is armed) before tasks go out.
@@ -276,6 +288,7 @@ pub fn fly(
         clues_reported: o.clues,
         detections: fleet.detections,
         local_planner: fleet.planner,
+        battery_swaps: fleet.battery_swaps,
         longest_refusal: fleet.refusals.longest.clone(),
         failure,
         sim_s: fleet.now().as_secs_f64(),

@@ -37,6 +37,12 @@ pub struct MissionsArgs {
     /// kind: mountain-forest, farmland-water, park-shore; default N = 3).
     #[arg(long, value_delimiter = ',', default_value = "builtin")]
     maps: Vec<MapSpec>,
+    /// Minutes the crew takes to swap a landed drone's spent battery and relaunch it.
+    #[arg(long, default_value_t = 3.0)]
+    battery_swap_min: f64,
+    /// No battery swaps: a drone's first battery is its last.
+    #[arg(long)]
+    no_battery_swaps: bool,
     /// Wall-clock seconds one mission may take before it is stopped and reported as over
     /// budget (with its seed, map, profile and last messages).
     #[arg(long, default_value_t = 300.0)]
@@ -69,6 +75,7 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
             a.methods
         },
         maps: a.maps,
+        battery_swap_min: (!a.no_battery_swaps).then_some(a.battery_swap_min),
         mission_wall_budget_s: a.mission_wall_budget_s,
         drones: a.drones,
         minutes_since_lkp: a.minutes_since_lkp,
