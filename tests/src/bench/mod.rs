@@ -11,6 +11,7 @@
 //! - [`methods`]: CAIRN and the baselines as ground stations; the simulated operator.
 //! - [`report`]: per-method statistics, the markdown table and the SVG plot.
 
+pub mod baselines;
 pub mod compare;
 pub mod fleet;
 pub mod methods;
@@ -75,7 +76,7 @@ impl Default for BenchConfig {
             missions: 300,
             seed: 1,
             methods: Method::ALL.to_vec(),
-            drones: 4,
+            drones: 7,
             minutes_since_lkp: 60.0,
             time_limit_min: 45.0,
             operator_delay_s: 30.0,

@@ -47,8 +47,8 @@ pub struct MissionsArgs {
     /// budget (with its seed, map, profile and last messages).
     #[arg(long, default_value_t = 300.0)]
     mission_wall_budget_s: f64,
-    /// Drones per mission.
-    #[arg(long, default_value_t = 4)]
+    /// Drones per mission (7, as in the paper's field tests).
+    #[arg(long, default_value_t = 7)]
     drones: u8,
     /// Mission minutes before the search is called off.
     #[arg(long, default_value_t = 45.0)]
