@@ -186,7 +186,12 @@ fn user_and_procedural_maps_are_benchmarked_and_a_mission_over_budget_is_reporte
 /// crew and flies again, so the search goes on past the first battery.
 #[test]
 fn a_drone_home_on_a_spent_battery_is_swapped_and_searches_again() {
-    for method in [Method::Cairn] {
+    for method in [
+        Method::Cairn,
+        Method::Grid,
+        Method::ProbGreedy,
+        Method::RegionOnly,
+    ] {
         // The first mission this method does not find on its first batteries.
         let (a, b) = (7..20)
             .find_map(|seed| {

@@ -520,6 +520,18 @@ impl Greedy {
 
     /// `drone`'s `task` ended (completed or not). True when it was a cell's sweep, so the
     /// drone is free for the next.
+    /// A drone back in the air on a fresh battery (the crew swapped it at home): it starts
+    /// from home again and may be sent out.
+    pub fn relaunched(&mut self, drone: &DroneId) {
+        let home = self.home;
+        if let Some(s) = self.drones.get_mut(drone) {
+            s.home_sent = false;
+            s.failures = 0;
+            s.pos = home;
+            s.end = home;
+        }
+    }
+
     pub fn finished(&mut self, drone: &DroneId, task: &TaskId, completed: bool) -> bool {
         let Some(s) = self.drones.get_mut(drone) else {
             return false;

@@ -376,6 +376,11 @@ pub struct SimpleBase {
     labels: HashMap<ClueId, String>,
     /// Drones sent home after their pattern.
     sent_home: HashSet<DroneId>,
+    /// Tasks out, by drone, with what they ask (to give a pattern's leg back after a failsafe).
+    in_flight: HashMap<DroneId, (TaskId, TaskKind)>,
+    /// Drones a failsafe took off their pattern (a spent battery): no new task until they are
+    /// back in the air on a fresh battery.
+    grounded: HashSet<DroneId>,
     next_id: u128,
     next_task: u64,
     next_approval: u64,
@@ -393,6 +398,8 @@ impl SimpleBase {
             pending: BTreeMap::new(),
             labels: HashMap::new(),
             sent_home: HashSet::new(),
+            in_flight: HashMap::new(),
+            grounded: HashSet::new(),
             next_id: 0,
             next_task: 0,
             next_approval: 0,
@@ -427,6 +434,8 @@ impl SimpleBase {
             rationale: "baseline pattern".into(),
             preempt: false,
         };
+        self.in_flight
+            .insert(drone.clone(), (task.clone(), t.kind.clone()));
         self.send(drone, Channel::Tasks, Message::TaskAssignment(t));
         task
     }
@@ -490,6 +499,21 @@ impl SimpleBase {
             );
         }
         match env.message {
+            Message::Telemetry(t)
+                if self.grounded.contains(&drone)
+                    && t.mission_state == "awaiting_task"
+                    && t.battery_pct > 90.0 =>
+            {
+                // Relaunched on a fresh battery: back to its pattern.
+                self.grounded.remove(&drone);
+                if let Plan::Greedy(g) = &mut self.plan {
+                    g.relaunched(&drone);
+                    g.telemetry(&drone, t.position.latlon(), t.battery_pct);
+                }
+                self.sent_home.remove(&drone);
+                self.next_fixed_task(&drone);
+                self.next_greedy_task(&drone);
+            }
             Message::Telemetry(t) => match &mut self.plan {
                 Plan::Global(gp) => gp.handle(
                     PlannerInput::DroneTelemetry {
@@ -507,6 +531,40 @@ impl SimpleBase {
                     s.state,
                     TaskState::Completed | TaskState::Rejected { .. } | TaskState::Aborted { .. }
                 );
+                let failsafe = match &s.state {
+                    TaskState::Rejected { reason } | TaskState::Aborted { reason } => {
+                        reason.contains("failsafe")
+                    }
+                    _ => false,
+                };
+                if finished
+                    && self
+                        .in_flight
+                        .get(&drone)
+                        .is_some_and(|(t, _)| *t == s.task)
+                    && let Some((_, kind)) = self.in_flight.remove(&drone)
+                    && failsafe
+                {
+                    // The leg was not flown: it waits for the drone's next battery.
+                    self.grounded.insert(drone.clone());
+                    match &mut self.plan {
+                        Plan::Fixed(q) if !matches!(kind, TaskKind::ReturnHome) => {
+                            if let Some(q) = q.get_mut(&drone) {
+                                q.push_front(kind);
+                            }
+                        }
+                        Plan::Greedy(g) => {
+                            g.finished(&drone, &s.task, false);
+                        }
+                        _ => {}
+                    }
+                    if matches!(self.plan, Plan::Fixed(_) | Plan::Greedy(_)) {
+                        return;
+                    }
+                }
+                if self.grounded.contains(&drone) && !matches!(self.plan, Plan::Global(_)) {
+                    return;
+                }
                 match &mut self.plan {
                     Plan::Global(gp) => gp.handle(PlannerInput::TaskStatus(s), self.now),
                     Plan::Fixed(_) if finished => self.next_fixed_task(&drone),
