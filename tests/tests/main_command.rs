@@ -95,3 +95,55 @@ fn the_main_command_runs_clean_with_its_output_in_a_file() {
         "belief.svg has its time ticks"
     );
 }
+
+/// Issue 19: `cairn mission --map FILE` flies a mission generated on any map in the format
+/// (here one `cairn-sim gen-map` would write), with the profile named; the scenario it flew is
+/// in the report. A profile that does not exist is refused with the list.
+#[test]
+fn a_mission_flies_on_a_map_given_by_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let map = dir.path().join("farm.geojson");
+    let data = cairn_sim::world::procedural::generate(
+        "farmland-water".parse().unwrap(),
+        5,
+        cairn_proto::LatLon::new(47.3, 8.5),
+        2.0,
+    );
+    std::fs::write(&map, cairn_sim::world::procedural::to_geojson(&data)).unwrap();
+    let report = dir.path().join("report");
+    let out = Command::new(env!("CARGO_BIN_EXE_cairn"))
+        .args(["mission", "--map"])
+        .arg(&map)
+        .args(["--profile", "hiker", "--drones", "3", "--speedup", "40"])
+        .args(["--time-limit-min", "4", "--report"])
+        .arg(&report)
+        .stdin(Stdio::null())
+        .output()
+        .expect("cairn runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // Found (0) or not within four minutes (2); never a crash or a recall timeout (3).
+    assert!(
+        matches!(out.status.code(), Some(0 | 2)),
+        "exit {:?}\n--- stdout\n{stdout}\n--- stderr\n{stderr}",
+        out.status
+    );
+    let scenario = std::fs::read_to_string(report.join("scenario.toml")).unwrap();
+    assert!(scenario.contains("farm.geojson"), "{scenario}");
+    assert!(scenario.contains("hiker"), "{scenario}");
+    let summary = std::fs::read_to_string(report.join("summary.md")).unwrap();
+    assert!(summary.contains("uav-3"), "{summary}");
+
+    let out = Command::new(env!("CARGO_BIN_EXE_cairn"))
+        .args(["mission", "--map"])
+        .arg(&map)
+        .args(["--profile", "astronaut", "--report"])
+        .arg(dir.path().join("r2"))
+        .output()
+        .expect("cairn runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("astronaut") && stderr.contains("hiker"),
+        "{stderr}"
+    );
+}

@@ -65,6 +65,58 @@ pub fn scenario_path(name: &str) -> Result<PathBuf, String> {
     }
 }
 
+/// `cairn mission --map FILE`: a mission generated on the user's map by the simulator's
+/// seeded generator (ISRID rings and find locations of the profile, clues from the library),
+/// written as a scenario file into `dir` (the map referenced by its absolute path) and
+/// returned. `profile`: a knowledge-base profile id; default the seed's pick of all of them.
+pub fn scenario_on_map(
+    map: &Path,
+    profile: Option<&str>,
+    seed: u64,
+    drones: Option<u8>,
+    dir: &Path,
+) -> Result<PathBuf, String> {
+    use cairn_sim::world::{GeneratorConfig, MapData, MissionGenerator, World};
+    let kb = KnowledgeBase::embedded().map_err(|e| e.to_string())?;
+    let data = MapData::load(map).map_err(|e| format!("--map: {e}"))?;
+    let abs = std::fs::canonicalize(map).map_err(|e| format!("--map {}: {e}", map.display()))?;
+    let profiles = kb.profiles();
+    let chosen = match profile {
+        Some(id) => profiles.iter().find(|p| p.id == id).ok_or_else(|| {
+            format!(
+                "--profile `{id}`: not a knowledge-base profile ({})",
+                profiles
+                    .iter()
+                    .map(|p| p.id.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        })?,
+        None => profiles
+            .get((seed as usize) % profiles.len().max(1))
+            .ok_or("the knowledge base has no profiles")?,
+    };
+    let world = World::new(data);
+    let cfg = GeneratorConfig {
+        drones: drones.unwrap_or(GeneratorConfig::default().drones),
+        ..GeneratorConfig::default()
+    };
+    let generator = MissionGenerator::new(&world, &kb, cfg.fence_margin_m);
+    let mut g = generator.generate(chosen, &cfg, seed).map_err(|e| {
+        format!(
+            "--map {}: no {} mission fits this map: {e}",
+            map.display(),
+            chosen.id
+        )
+    })?;
+    g.scenario.map = abs.display().to_string();
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let out = dir.join("scenario.toml");
+    let text = toml::to_string_pretty(&g.scenario).map_err(|e| e.to_string())?;
+    std::fs::write(&out, text).map_err(|e| format!("{}: {e}", out.display()))?;
+    Ok(out)
+}
+
 /// Where the MQTT broker is.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum BrokerChoice {

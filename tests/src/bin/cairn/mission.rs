@@ -16,6 +16,15 @@ pub struct MissionArgs {
     /// A known scenario (`lost-girl`) or a scenario TOML file.
     #[arg(long, default_value = "lost-girl")]
     scenario: String,
+    /// Fly a mission generated on this map file instead of `--scenario` (any map in the
+    /// format, e.g. from `cairn-kb import-osm` or `cairn-sim gen-map`); the scenario is
+    /// written to the report directory as `scenario.toml`.
+    #[arg(long, conflicts_with = "scenario")]
+    map: Option<PathBuf>,
+    /// With --map: the lost person's profile (a knowledge-base id, e.g. `hiker`,
+    /// `dementia`); default: picked by the seed.
+    #[arg(long, requires = "map")]
+    profile: Option<String>,
     /// Mission seconds per wall-clock second (simulator, agents and GCS alike).
     #[arg(long, default_value_t = 10.0)]
     speedup: f64,
@@ -132,7 +141,17 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
     }
     let console = console_config(&a)?;
     let opts = MissionOptions {
-        scenario: mission::scenario_path(&a.scenario).map_err(anyhow::Error::msg)?,
+        scenario: match &a.map {
+            Some(map) => mission::scenario_on_map(
+                map,
+                a.profile.as_deref(),
+                a.seed,
+                a.drones.and_then(|d| u8::try_from(d).ok()),
+                &a.report,
+            )
+            .map_err(anyhow::Error::msg)?,
+            None => mission::scenario_path(&a.scenario).map_err(anyhow::Error::msg)?,
+        },
         speedup: a.speedup,
         drones: a.drones,
         time_limit: Duration::from_secs_f64(a.time_limit_min * 60.0),
