@@ -518,8 +518,6 @@ impl Greedy {
         }
     }
 
-    /// `drone`'s `task` ended (completed or not). True when it was a cell's sweep, so the
-    /// drone is free for the next.
     /// A drone back in the air on a fresh battery (the crew swapped it at home): it starts
     /// from home again and may be sent out.
     pub fn relaunched(&mut self, drone: &DroneId) {
@@ -532,6 +530,8 @@ impl Greedy {
         }
     }
 
+    /// `drone`'s `task` ended (completed or not). True when it was a cell's sweep, so the
+    /// drone is free for the next.
     pub fn finished(&mut self, drone: &DroneId, task: &TaskId, completed: bool) -> bool {
         let Some(s) = self.drones.get_mut(drone) else {
             return false;
