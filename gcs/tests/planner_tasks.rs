@@ -486,3 +486,72 @@ fn all_committed_maps_plan_and_broken_maps_name_the_feature() {
         "{err}"
     );
 }
+
+/// Issue 19: on a shore map the Region rings leave open water out (a person on foot is not
+/// out in the bay); the cells along the shore still reach it.
+#[test]
+fn region_cells_leave_open_water_out() {
+    use geo::{Area, BooleanOps};
+    // 4 km square at 45 N; the sea covers the east half, the LKP is 150 m inland.
+    let (w, s, e, n) = (
+        7.0,
+        45.0,
+        7.0 + 4000.0 / 78_700.0,
+        45.0 + 4000.0 / 111_100.0,
+    );
+    let mid = (w + e) / 2.0;
+    let text = serde_json::json!({
+        "type": "FeatureCollection", "name": "shore", "source": "test",
+        "eco_region": "temperate", "terrain": "flat",
+        "features": [
+            {"type": "Feature", "properties": {"kind": "landcover", "cover": "open", "canopy": 0.0},
+             "geometry": {"type": "Polygon", "coordinates": [[[w, s], [mid, s], [mid, n], [w, n], [w, s]]]}},
+            {"type": "Feature", "properties": {"kind": "lake", "name": "bay"},
+             "geometry": {"type": "Polygon", "coordinates": [[[mid, s], [e, s], [e, n], [mid, n], [mid, s]]]}}
+        ]
+    })
+    .to_string();
+    let data = cairn_kb::MapData::parse("shore.geojson", &text).unwrap();
+    let map = SearchMap::from_map(&data);
+    let (_, mut b) = lost_girl();
+    let lkp = LatLon::new((s + n) / 2.0, mid - 150.0 / 78_700.0);
+    b.lkp = GeoPoint::new(lkp.lat, lkp.lon, 0.0, 0.0);
+    b.home = b.lkp;
+    b.geofence = Some(GeoPolygon::new(vec![
+        LatLon::new(s + 0.001, w + 0.001),
+        LatLon::new(s + 0.001, e - 0.001),
+        LatLon::new(n - 0.001, e - 0.001),
+        LatLon::new(n - 0.001, w + 0.001),
+    ]));
+    let rings = RingDistances {
+        p25_m: 300.0,
+        p50_m: 700.0,
+        p75_m: 1200.0,
+        p95_m: 1800.0,
+    };
+    let mut p = GlobalPlanner::new(map, &b, rings, PlannerConfig::default()).unwrap();
+    p.handle(
+        PlannerInput::BeliefChanged(belief(0.0, 0.0, 0.0, 0.0, 1.0)),
+        MissionTime::ZERO,
+    );
+    let sea = geo::Polygon::new(
+        geo::LineString::from(vec![(mid, s), (e, s), (e, n), (mid, n), (mid, s)]),
+        vec![],
+    );
+    let a = drain(&mut p);
+    assert!(!a.is_empty());
+    let (mut total, mut wet) = (0.0, 0.0);
+    for t in &a {
+        let TaskKind::AreaSweep { area, .. } = &t.kind else {
+            panic!("{t:?}")
+        };
+        let g = area.to_geo();
+        total += g.unsigned_area();
+        wet += g.intersection(&sea).unsigned_area();
+    }
+    assert!(
+        wet < 0.02 * total,
+        "{:.1} % of the swept area is open water",
+        100.0 * wet / total
+    );
+}

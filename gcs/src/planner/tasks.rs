@@ -327,6 +327,18 @@ impl Builder<'_> {
         ];
         let a_max = self.max_area_m2();
         let band = a_max.sqrt().max(150.0);
+        // A person on foot is not out in a lake or the sea: open water is left out of the
+        // cells (the sweep along a cell's shore edge still sees the near-shore water), so
+        // drones do not spend the ring's time over a bay (issue 19: 15-24 % of airborne time
+        // over open sea on a shore map).
+        let open_water = geo::MultiPolygon::new(
+            self.map
+                .lakes
+                .iter()
+                .map(|l| self.plane.area(l))
+                .filter(|p| p.unsigned_area() > self.cfg.small_water_m2)
+                .collect(),
+        );
         let mut out = Vec::new();
         for (ri, (r0, r1, mass)) in rings.into_iter().enumerate() {
             if r1 <= r0 {
@@ -343,7 +355,11 @@ impl Builder<'_> {
                     let t0 = std::f64::consts::TAU * s as f64 / ns as f64;
                     let t1 = std::f64::consts::TAU * (s + 1) as f64 / ns as f64;
                     let cell = sector(self.lkp, a, c, t0, t1);
-                    for piece in cell.intersection(self.fence).0 {
+                    let mut inside = cell.intersection(self.fence);
+                    if !open_water.0.is_empty() {
+                        inside = inside.difference(&open_water);
+                    }
+                    for piece in inside.0 {
                         let area = piece.unsigned_area();
                         if area < 0.02 * a_max {
                             continue;

@@ -246,7 +246,7 @@ pub fn fly(
         steps += 1;
         let over = if steps > step_budget {
             Some(format!("{step_budget} steps"))
-        } else if steps % 256 == 0 && wall.elapsed() > wall_budget {
+        } else if steps.is_multiple_of(256) && wall.elapsed() > wall_budget {
             Some(format!("{} s of wall clock", cfg.mission_wall_budget_s))
         } else {
             None
