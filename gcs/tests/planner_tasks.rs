@@ -555,3 +555,70 @@ fn region_cells_leave_open_water_out() {
         100.0 * wet / total
     );
 }
+
+/// Issue 19: a village of buildings is orbited as groups, not one overlapping orbit per
+/// building; a lone hut keeps its own orbit.
+#[test]
+fn close_structures_are_orbited_as_one_group() {
+    let (w, s) = (7.0, 45.0);
+    let (e, n) = (w + 3000.0 / 78_700.0, s + 3000.0 / 111_100.0);
+    let (cx, cy) = ((w + e) / 2.0, (s + n) / 2.0);
+    let mut features = vec![serde_json::json!({
+        "type": "Feature", "properties": {"kind": "landcover", "cover": "open", "canopy": 0.0},
+        "geometry": {"type": "Polygon", "coordinates": [[[w, s], [e, s], [e, n], [w, n], [w, s]]]}
+    })];
+    // Twelve houses within 20 m of a point 300 m east of the centre, and a hut 500 m west.
+    for k in 0..12 {
+        let a = k as f64 * 0.52;
+        let (x, y) = (
+            cx + (300.0 + 20.0 * a.cos()) / 78_700.0,
+            cy + 20.0 * a.sin() / 111_100.0,
+        );
+        features.push(serde_json::json!({"type": "Feature",
+            "properties": {"kind": "structure", "category": "building", "name": format!("house {k}")},
+            "geometry": {"type": "Point", "coordinates": [x, y]}}));
+    }
+    features.push(serde_json::json!({"type": "Feature",
+        "properties": {"kind": "shelter", "category": "cabin", "name": "hut"},
+        "geometry": {"type": "Point", "coordinates": [cx - 500.0 / 78_700.0, cy]}}));
+    let text = serde_json::json!({"type": "FeatureCollection", "name": "village", "source": "test",
+        "eco_region": "temperate", "terrain": "flat", "features": features})
+    .to_string();
+    let map = SearchMap::from_map(&cairn_kb::MapData::parse("village.geojson", &text).unwrap());
+    let (_, mut b) = lost_girl();
+    b.lkp = GeoPoint::new(cy, cx, 0.0, 0.0);
+    b.home = b.lkp;
+    b.geofence = Some(GeoPolygon::new(vec![
+        LatLon::new(s + 0.002, w + 0.002),
+        LatLon::new(s + 0.002, e - 0.002),
+        LatLon::new(n - 0.002, e - 0.002),
+        LatLon::new(n - 0.002, w + 0.002),
+    ]));
+    let rings = RingDistances {
+        p25_m: 300.0,
+        p50_m: 700.0,
+        p75_m: 1000.0,
+        p95_m: 1300.0,
+    };
+    let mut p = GlobalPlanner::new(map, &b, rings, PlannerConfig::default()).unwrap();
+    p.handle(
+        PlannerInput::BeliefChanged(belief(0.0, 1.0, 0.0, 0.0, 0.0)),
+        MissionTime::ZERO,
+    );
+    let orbits: Vec<(LatLon, f64, String)> = drain(&mut p)
+        .into_iter()
+        .filter_map(|t| match t.kind {
+            TaskKind::Orbit {
+                center, radius_m, ..
+            } => Some((center, radius_m, t.rationale)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(orbits.len(), 2, "{orbits:?}");
+    let village = orbits
+        .iter()
+        .find(|o| o.2.contains("12 structures"))
+        .expect("one orbit round the village");
+    assert!(village.1 >= 30.0 && village.1 <= 90.0, "{village:?}");
+    assert!(orbits.iter().any(|o| o.2.contains("hut")), "{orbits:?}");
+}

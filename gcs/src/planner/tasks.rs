@@ -469,10 +469,38 @@ impl Builder<'_> {
 
     /// Shelter: orbit every structure inside the fence; shelters first, nearer first.
     pub fn shelter(&self) -> Vec<Candidate> {
-        let r = self.cfg.orbit_radius_m;
-        let mut out = Vec::new();
-        for s in &self.map.structures {
+        // Structures close together (a town's buildings, a campground) are one orbit round
+        // the group, not one per building: overlapping orbits fly the same ground again
+        // (issue 19: a real map has thousands of buildings).
+        let r0 = self.cfg.orbit_radius_m;
+        // Leader clustering, nearest the LKP first: a structure within two orbit radii of a
+        // group's first member joins that group (deterministic, and a group stays small).
+        let join = 2.0 * r0;
+        let mut order: Vec<(f64, &super::map::Structure)> = self
+            .map
+            .structures
+            .iter()
+            .map(|s| (dist(self.plane.xy(s.location), self.lkp), s))
+            .collect();
+        order.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut groups: Vec<(Xy, Vec<&super::map::Structure>)> = Vec::new();
+        for (_, s) in order {
             let c = self.plane.xy(s.location);
+            match groups.iter_mut().find(|(lead, _)| dist(*lead, c) < join) {
+                Some((_, members)) => members.push(s),
+                None => groups.push((c, vec![s])),
+            }
+        }
+        let mut out = Vec::new();
+        for (_, members) in &groups {
+            let pts: Vec<Xy> = members.iter().map(|s| self.plane.xy(s.location)).collect();
+            let n = pts.len() as f64;
+            let c = [
+                pts.iter().map(|p| p[0]).sum::<f64>() / n,
+                pts.iter().map(|p| p[1]).sum::<f64>() / n,
+            ];
+            let spread = pts.iter().map(|p| dist(*p, c)).fold(0.0, f64::max);
+            let r = (spread + r0 * 0.5).clamp(r0, 3.0 * r0);
             let ring_inside = (0..8).all(|k| {
                 let a = k as f64 * std::f64::consts::FRAC_PI_4;
                 self.fence
@@ -482,13 +510,21 @@ impl Builder<'_> {
                 continue;
             }
             let d = dist(c, self.lkp);
-            let w = if s.shelter { 1.5 } else { 1.0 } * self.decay(d);
+            let shelter = members.iter().any(|s| s.shelter);
+            // More buildings, more places to be, with diminishing returns.
+            let w = if shelter { 1.5 } else { 1.0 } * self.decay(d) * (1.0 + n.ln());
             let len = std::f64::consts::TAU * r * self.cfg.orbit_turns;
-            let label = s.name.clone().unwrap_or_else(|| s.category.clone());
+            let first = members[0];
+            let label = first.name.clone().unwrap_or_else(|| first.category.clone());
+            let what = if members.len() == 1 {
+                format!("{label} ({})", first.category)
+            } else {
+                format!("{} structures round {label}", members.len())
+            };
             out.push(Candidate {
                 strategy: Strategy::Shelter,
                 kind: TaskKind::Orbit {
-                    center: s.location,
+                    center: self.plane.ll(c),
                     radius_m: r,
                     altitude_rel_m: self.cfg.altitude_rel_m,
                     turns: self.cfg.orbit_turns,
@@ -497,10 +533,7 @@ impl Builder<'_> {
                 area_m2: std::f64::consts::PI * (r + self.cfg.footprint_width_m() / 2.0).powi(2),
                 length_m: len,
                 start: [c[0] + r, c[1]],
-                rationale: format!(
-                    "Shelter search: orbit {label} ({}), {d:.0} m from the LKP",
-                    s.category
-                ),
+                rationale: format!("Shelter search: orbit {what}, {d:.0} m from the LKP"),
             });
         }
         out
