@@ -622,3 +622,51 @@ fn close_structures_are_orbited_as_one_group() {
     assert!(village.1 >= 30.0 && village.1 <= 90.0, "{village:?}");
     assert!(orbits.iter().any(|o| o.2.contains("hut")), "{orbits:?}");
 }
+
+/// A relevant clue shows the direction of travel: with one 600 m east of the LKP, more of the
+/// first Region cells lie east, beyond or round the clue, and their rationale says why.
+#[test]
+fn a_relevant_clue_draws_the_search_in_its_direction_of_travel() {
+    let east_share = |clue: bool| {
+        let (mut p, b) = planner();
+        let lkp = b.lkp.latlon();
+        if clue {
+            p.handle(
+                PlannerInput::ClueAt {
+                    at: lkp.destination(90.0, 600.0),
+                    strength: 1.0,
+                    label: "pink hat (uav-1-c3)".into(),
+                },
+                MissionTime::ZERO,
+            );
+        }
+        p.handle(
+            PlannerInput::BeliefChanged(belief(0.0, 0.0, 0.0, 0.0, 1.0)),
+            MissionTime::ZERO,
+        );
+        let a = drain(&mut p);
+        let east = a
+            .iter()
+            .filter(|t| {
+                let TaskKind::AreaSweep { area, .. } = &t.kind else {
+                    return false;
+                };
+                let n = area.exterior.len() as f64;
+                let lon = area.exterior.iter().map(|q| q.lon).sum::<f64>() / n;
+                lon > lkp.lon
+            })
+            .count();
+        let why = a.iter().any(|t| {
+            t.rationale
+                .contains("direction of travel shown by pink hat")
+        });
+        (east as f64 / a.len() as f64, why)
+    };
+    let (without, why0) = east_share(false);
+    let (with, why1) = east_share(true);
+    assert!(
+        with > without,
+        "east share {with:.2} with the clue, {without:.2} without"
+    );
+    assert!(why1 && !why0);
+}

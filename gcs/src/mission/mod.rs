@@ -1108,6 +1108,22 @@ impl MissionControl {
             // Ablation: the clue moves neither the belief nor the plan.
             return;
         }
+        let strength = match a.relevance.relevance {
+            cairn_proto::Level::High => 1.0,
+            cairn_proto::Level::Medium => 0.5,
+            _ => 0.0,
+        };
+        if kind != DecisionKind::Ignore && strength > 0.0 {
+            // Where the clue lies shows the direction of travel, whatever the strategy.
+            self.planner.handle(
+                PlannerInput::ClueAt {
+                    at: c.position.latlon(),
+                    strength,
+                    label: format!("{} ({})", c.label, c.clue),
+                },
+                self.now,
+            );
+        }
         match kind {
             DecisionKind::Ignore => {}
             DecisionKind::Act | DecisionKind::ActAndNotify => {

@@ -199,6 +199,16 @@ pub enum PlannerInput {
         approval: ApprovalId,
         approved: bool,
     },
+    /// A clue judged relevant (medium or high) at a position: it shows the subject's
+    /// direction of travel (Koester, *Lost Person Behavior*, 2008: clues establish direction
+    /// of travel; the subject is more likely beyond the clue than behind it). Tasks in the
+    /// sector from the LKP through the clue, from near the clue outwards, and round the clue
+    /// itself are worth more in the auction; `strength` 1 for high relevance, 0.5 for medium.
+    ClueAt {
+        at: cairn_proto::LatLon,
+        strength: f64,
+        label: String,
+    },
     /// Nothing new; re-run allocation.
     Tick,
 }
@@ -283,6 +293,40 @@ struct Task {
     attempts: u32,
     /// Requeued after its drone was lost or preempted: goes first.
     resumed: bool,
+    /// Where the task is, for the direction of travel: its area's, line's or orbit's middle.
+    anchor: Xy,
+}
+
+/// How much more a task in a clue's direction of travel is worth, at full strength.
+const TRAVEL_BOOST: f64 = 3.0;
+/// A task this close to a relevant clue is round it.
+const TRAVEL_NEAR_M: f64 = 150.0;
+
+/// The middle of a task's ground: an area's vertex mean, a line's middle point, an orbit's
+/// centre (the start otherwise).
+fn anchor_of(plane: &Plane, c: &Candidate) -> Xy {
+    match &c.kind {
+        TaskKind::AreaSweep { area, .. } if !area.exterior.is_empty() => {
+            let n = area.exterior.len() as f64;
+            let s = area
+                .exterior
+                .iter()
+                .map(|p| plane.xy(*p))
+                .fold([0.0, 0.0], |a, q| [a[0] + q[0], a[1] + q[1]]);
+            [s[0] / n, s[1] / n]
+        }
+        TaskKind::FollowLine { line, .. } if !line.is_empty() => plane.xy(line[line.len() / 2]),
+        TaskKind::Orbit { center, .. } => plane.xy(*center),
+        _ => c.start,
+    }
+}
+
+/// A relevant clue as the planner weighs it: plane position, strength, what it was.
+#[derive(Debug, Clone)]
+struct TravelClue {
+    xy: Xy,
+    strength: f64,
+    label: String,
 }
 
 #[derive(Debug, Clone)]
@@ -307,6 +351,8 @@ pub struct GlobalPlanner {
     assignments: VecDeque<TaskAssignment>,
     cancellations: VecDeque<Cancellation>,
     now: MissionTime,
+    /// Relevant clues, for the direction of travel ([`PlannerInput::ClueAt`]).
+    clues: Vec<TravelClue>,
 }
 
 impl std::fmt::Debug for GlobalPlanner {
@@ -406,6 +452,7 @@ impl GlobalPlanner {
             next_id: 0,
             assignments: VecDeque::new(),
             cancellations: VecDeque::new(),
+            clues: Vec::new(),
             now: MissionTime::ZERO,
             cfg,
         };
@@ -432,8 +479,10 @@ impl GlobalPlanner {
         self.next_id += 1;
         let id = TaskId::new(format!("gp{}", self.next_id))
             .unwrap_or_else(|_| TaskId::from_counter(self.next_id));
+        let anchor = anchor_of(&self.plane, &c);
         self.tasks.push(Task {
             id,
+            anchor,
             c,
             priority,
             planned,
@@ -508,6 +557,20 @@ impl GlobalPlanner {
                             Phase::Dropped
                         };
                     }
+                }
+            }
+            PlannerInput::ClueAt {
+                at,
+                strength,
+                label,
+            } => {
+                let xy = self.plane.xy(at);
+                if strength.is_finite() && strength > 0.0 {
+                    self.clues.push(TravelClue {
+                        xy,
+                        strength: strength.min(1.0),
+                        label,
+                    });
                 }
             }
             PlannerInput::Tick => {}
@@ -752,7 +815,29 @@ impl GlobalPlanner {
             1.0
         };
         let resumed = if t.resumed { 2.0 } else { 1.0 };
-        Some(value * resumed / (self.minutes(transit) + self.minutes(t.c.length_m) + 0.5))
+        let travel = self.travel(t).map_or(1.0, |(b, _)| b);
+        Some(value * resumed * travel / (self.minutes(transit) + self.minutes(t.c.length_m) + 0.5))
+    }
+
+    /// The direction-of-travel factor of a task and the clue that gives it: tasks round a
+    /// relevant clue, or beyond it in a ±30° sector from the LKP through it, count up to
+    /// [`TRAVEL_BOOST`] times more (scaled by the clue's strength); the strongest clue wins.
+    fn travel(&self, t: &Task) -> Option<(f64, &TravelClue)> {
+        let p = t.anchor;
+        let (dp, bp) = (p[0].hypot(p[1]), p[1].atan2(p[0]));
+        self.clues
+            .iter()
+            .filter_map(|c| {
+                let dc = c.xy[0].hypot(c.xy[1]);
+                let near = dist(p, c.xy) < TRAVEL_NEAR_M;
+                let mut off = (bp - c.xy[1].atan2(c.xy[0])).abs();
+                if off > std::f64::consts::PI {
+                    off = std::f64::consts::TAU - off;
+                }
+                let beyond = dc > TRAVEL_NEAR_M && dp > 0.7 * dc && off < 30f64.to_radians();
+                (near || beyond).then_some((1.0 + (TRAVEL_BOOST - 1.0) * c.strength, c))
+            })
+            .max_by(|a, b| a.0.total_cmp(&b.0))
     }
 
     /// Drone `k`'s best task: the highest bid among pending strategy tasks, restricted to
@@ -784,13 +869,23 @@ impl GlobalPlanner {
         let t = &mut self.tasks[i];
         t.phase = Phase::Assigned(drone.clone());
         t.resumed = false;
+        let mut rationale = t.c.rationale.clone();
+        let t = &self.tasks[i];
+        if t.planned
+            && let Some((b, c)) = self.travel(t)
+        {
+            rationale.push_str(&format!(
+                "; weighted x{b:.1} for the direction of travel shown by {}",
+                c.label
+            ));
+        }
         self.assignments.push_back(TaskAssignment {
             task: t.id.clone(),
             drone,
             kind: t.c.kind.clone(),
             priority: t.priority,
             strategy: Some(t.c.strategy),
-            rationale: t.c.rationale.clone(),
+            rationale,
             preempt: preempt || t.preempt,
         });
     }
