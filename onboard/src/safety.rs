@@ -629,28 +629,13 @@ impl Zone {
         let seg = Line::new(a, b);
         let (lo_x, hi_x) = (a.x.min(b.x) - m, a.x.max(b.x) + m);
         let (lo_y, hi_y) = (a.y.min(b.y) - m, a.y.max(b.y) + m);
-        // A vehicle already inside an edge's margin (blown there, or home near the fence)
-        // may still move as long as it never comes closer to that edge than it is: otherwise
-        // every move out would be refused and it would repeat them until its battery ran out
-        // (issue 19: a drone refused for 11 minutes). The target itself keeps the margin.
         self.edges().all(|e| {
             let (s, t) = (e.start, e.end);
-            if s.x.max(t.x) < lo_x
+            s.x.max(t.x) < lo_x
                 || s.x.min(t.x) > hi_x
                 || s.y.max(t.y) < lo_y
                 || s.y.min(t.y) > hi_y
-            {
-                return true;
-            }
-            let d = Euclidean.distance(&seg, &e);
-            if d >= m {
-                return true;
-            }
-            if a == b {
-                return false; // a point (a target) keeps the whole margin
-            }
-            let start = Euclidean.distance(&geo::Point::from(a), &e);
-            start > 0.0 && start < m && d >= start - 1e-6
+                || Euclidean.distance(&seg, &e) >= m
         })
     }
 
@@ -1435,31 +1420,6 @@ mod tests {
             "{:?}",
             st.breaches
         );
-    }
-
-    #[test]
-    fn a_vehicle_inside_the_margin_may_move_inward_but_not_closer() {
-        let env = envelope();
-        // 5 m from the north edge (margin 10 m): inward moves are flown.
-        let from = at(0.0, 495.0, 30.0);
-        assert!(env.check_path(&from, &[at(0.0, 300.0, 30.0)]).is_ok());
-        assert!(env.check_path(&from, &[at(-300.0, 400.0, 30.0)]).is_ok());
-        // Not one that grazes another edge's margin on the way: out of a corner's margin
-        // along the fence to a target that keeps the margin, but past the exclusion zone.
-        assert!(
-            env.check_path(&from, &[at(200.0, -30.0, 30.0)]).is_err(),
-            "through the exclusion zone"
-        );
-        // Nor one that comes closer to the edge it is near.
-        let mut cfg = env.config.clone();
-        cfg.fence_margin_m = 30.0;
-        let env = SafetyEnvelope::new(cfg, HOME);
-        let from = at(0.0, 480.0, 30.0);
-        assert!(env.check_path(&from, &[at(100.0, 460.0, 30.0)]).is_ok());
-        let r = env
-            .check_path(&from, &[at(100.0, 490.0, 30.0)])
-            .unwrap_err();
-        assert!(format!("{r}").contains("margin"), "{r:?}");
     }
 
     #[test]
