@@ -806,36 +806,44 @@ impl Agent {
         }
     }
 
+    /// Clears the envelope's latched failsafe if no breach remains, logged with who asked
+    /// (`by`); a refusal is logged and alerted as "`what` refused". Returns whether cleared.
+    fn clear_failsafe(&mut self, by: &str, what: &str, now: MissionTime) -> bool {
+        let cleared = match self.envelope.as_mut() {
+            Some(env) => env.clear_failsafe(&self.state, now),
+            None => Ok(()),
+        };
+        match cleared {
+            Ok(()) => {
+                self.log(
+                    now,
+                    "/envelope/failsafe",
+                    json!({ "event": "cleared", "by": by }),
+                );
+                self.mission
+                    .failsafe_cleared(self.envelope.as_ref(), &self.state, now);
+                true
+            }
+            Err(why) => {
+                self.log(
+                    now,
+                    "/envelope/failsafe",
+                    json!({ "event": "clear_refused", "reason": why, "by": by }),
+                );
+                self.alert(
+                    Severity::Warning,
+                    "safety_envelope",
+                    format!("{what} refused: {why}"),
+                    now,
+                );
+                false
+            }
+        }
+    }
+
     fn handle_command(&mut self, cmd: MissionCommand, now: MissionTime) {
         if cmd == MissionCommand::Resume && self.mission.state() == MissionState::Failsafe {
-            let cleared = match self.envelope.as_mut() {
-                Some(env) => env.clear_failsafe(&self.state, now),
-                None => Ok(()),
-            };
-            match cleared {
-                Ok(()) => {
-                    self.log(
-                        now,
-                        "/envelope/failsafe",
-                        json!({ "event": "cleared", "by": "operator resume" }),
-                    );
-                    self.mission
-                        .failsafe_cleared(self.envelope.as_ref(), &self.state, now);
-                }
-                Err(why) => {
-                    self.log(
-                        now,
-                        "/envelope/failsafe",
-                        json!({ "event": "clear_refused", "reason": why }),
-                    );
-                    self.alert(
-                        Severity::Warning,
-                        "safety_envelope",
-                        format!("resume refused: {why}"),
-                        now,
-                    );
-                }
-            }
+            self.clear_failsafe("operator resume", "resume", now);
         } else if cmd == MissionCommand::Start
             && !self.state.airborne()
             && self
@@ -845,34 +853,8 @@ impl Agent {
         {
             // A failsafe that brought the drone down (a spent battery) latches; on the ground
             // a new launch clears it once no breach remains (the crew swapped the battery).
-            let cleared = match self.envelope.as_mut() {
-                Some(env) => env.clear_failsafe(&self.state, now),
-                None => Ok(()),
-            };
-            match cleared {
-                Ok(()) => {
-                    self.log(
-                        now,
-                        "/envelope/failsafe",
-                        json!({ "event": "cleared", "by": "start command on the ground" }),
-                    );
-                    self.mission
-                        .failsafe_cleared(self.envelope.as_ref(), &self.state, now);
-                    self.mission.command(cmd, now);
-                }
-                Err(why) => {
-                    self.log(
-                        now,
-                        "/envelope/failsafe",
-                        json!({ "event": "clear_refused", "reason": why, "by": "start command" }),
-                    );
-                    self.alert(
-                        Severity::Warning,
-                        "safety_envelope",
-                        format!("start refused: {why}"),
-                        now,
-                    );
-                }
+            if self.clear_failsafe("start command on the ground", "start", now) {
+                self.mission.command(cmd, now);
             }
         } else {
             self.mission.command(cmd, now);
