@@ -399,6 +399,9 @@ pub struct MissionControl {
     now: MissionTime,
     /// Stage 2-7 traces by clue (the console's clue inspector).
     assessments: BTreeMap<ClueId, Assessment>,
+    /// Relevant clues whose direction of travel waits for the operator's approval (it goes
+    /// to the planner with the approval, as the belief update does).
+    travel_pending: BTreeMap<ClueId, PlannerInput>,
     telemetry: BTreeMap<DroneId, Telemetry>,
     tracks: BTreeMap<DroneId, VecDeque<LatLon>>,
     recalled: BTreeSet<DroneId>,
@@ -478,6 +481,7 @@ impl MissionControl {
             last_belief_revision: None,
             now,
             assessments: BTreeMap::new(),
+            travel_pending: BTreeMap::new(),
             telemetry: BTreeMap::new(),
             tracks: BTreeMap::new(),
             recalled: BTreeSet::new(),
@@ -983,6 +987,9 @@ impl MissionControl {
             return;
         };
         let approved = !matches!(d.verdict, Verdict::Reject);
+        if !approved && let Some(clue) = &p.request.clue {
+            self.travel_pending.remove(clue);
+        }
         let mut rationale = format!("{} decided {:?}", d.operator, d.verdict);
         if let Some(n) = &d.note {
             rationale.push_str(&format!(" ({n})"));
@@ -1014,6 +1021,11 @@ impl MissionControl {
             }
             if target != self.active {
                 self.active = target;
+            }
+            if let Some(clue) = &p.request.clue
+                && let Some(travel) = self.travel_pending.remove(clue)
+            {
+                self.planner.handle(travel, self.now);
             }
         }
         self.planner.handle(
@@ -1108,21 +1120,28 @@ impl MissionControl {
             // Ablation: the clue moves neither the belief nor the plan.
             return;
         }
+        // Where a relevant clue lies shows the direction of travel, whatever the strategy;
+        // like the belief update it waits for the operator when the decision does.
         let strength = match a.relevance.relevance {
             cairn_proto::Level::High => 1.0,
             cairn_proto::Level::Medium => 0.5,
             _ => 0.0,
         };
-        if kind != DecisionKind::Ignore && strength > 0.0 {
-            // Where the clue lies shows the direction of travel, whatever the strategy.
-            self.planner.handle(
-                PlannerInput::ClueAt {
-                    at: c.position.latlon(),
-                    strength,
-                    label: format!("{} ({})", c.label, c.clue),
-                },
-                self.now,
-            );
+        if strength > 0.0 {
+            let travel = PlannerInput::ClueAt {
+                at: c.position.latlon(),
+                strength,
+                label: format!("{} ({})", c.label, c.clue),
+            };
+            match kind {
+                DecisionKind::Act | DecisionKind::ActAndNotify => {
+                    self.planner.handle(travel, self.now);
+                }
+                DecisionKind::AskHuman | DecisionKind::Queue => {
+                    self.travel_pending.insert(c.clue.clone(), travel);
+                }
+                DecisionKind::Ignore => {}
+            }
         }
         match kind {
             DecisionKind::Ignore => {}
