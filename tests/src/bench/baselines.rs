@@ -34,7 +34,7 @@ use std::sync::OnceLock;
 
 use cairn_gcs::planner::{PlannerConfig, RingDistances};
 use cairn_kb::{Cover, FindFeature, KnowledgeBase, MapFeature, Profile};
-use cairn_proto::{DroneId, GeoPoint, LatLon, TaskId, TaskKind};
+use cairn_proto::{DroneId, LatLon, TaskId, TaskKind};
 use cairn_sim::world::World;
 
 use super::BenchError;
@@ -496,17 +496,11 @@ impl Greedy {
         };
         self.claimed[k] = true;
         s.chosen = Some((k, path.last().copied().unwrap_or(pos)));
-        let waypoints = path
-            .iter()
-            .map(|p| {
-                let ll = self.map.fence.ll(*p);
-                GeoPoint::new(ll.lat, ll.lon, 0.0, self.altitude_rel_m)
-            })
-            .collect();
-        Some(TaskKind::WaypointPath {
-            waypoints,
-            speed_m_s: Some(self.speed_m_s),
-        })
+        Some(
+            self.map
+                .fence
+                .path(&path, self.altitude_rel_m, self.speed_m_s),
+        )
     }
 
     /// The task just sent to `drone` for what [`Greedy::next`] chose.
@@ -628,16 +622,7 @@ pub fn rings_tasks(
                 }
             }
             if !pts.is_empty() {
-                q.push_back(TaskKind::WaypointPath {
-                    waypoints: pts
-                        .iter()
-                        .map(|p| {
-                            let ll = fence.ll(*p);
-                            GeoPoint::new(ll.lat, ll.lon, 0.0, cfg.altitude_rel_m)
-                        })
-                        .collect(),
-                    speed_m_s: Some(cfg.speed_m_s),
-                });
+                q.push_back(fence.path(&pts, cfg.altitude_rel_m, cfg.speed_m_s));
             }
             if done {
                 break;
@@ -746,7 +731,7 @@ mod tests {
     }
 
     /// The middle of a cell sweep's first track (inside the cell, off its edges).
-    fn centre_of_first_track(g: &Greedy, w: &[GeoPoint]) -> [f64; 2] {
+    fn centre_of_first_track(g: &Greedy, w: &[cairn_proto::GeoPoint]) -> [f64; 2] {
         let (a, b) = (g.map.fence.xy(w[0].latlon()), g.map.fence.xy(w[1].latlon()));
         [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0]
     }

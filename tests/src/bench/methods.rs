@@ -685,6 +685,20 @@ impl Fence {
         inside && dmin >= margin
     }
 
+    /// Plane points flown as one waypoint path at the planner's altitude and speed.
+    pub(super) fn path(&self, pts: &[[f64; 2]], altitude_rel_m: f64, speed_m_s: f64) -> TaskKind {
+        TaskKind::WaypointPath {
+            waypoints: pts
+                .iter()
+                .map(|p| {
+                    let ll = self.ll(*p);
+                    GeoPoint::new(ll.lat, ll.lon, 0.0, altitude_rel_m)
+                })
+                .collect(),
+            speed_m_s: Some(speed_m_s),
+        }
+    }
+
     pub(super) fn xy(&self, p: LatLon) -> [f64; 2] {
         let e = self.frame.latlon_to_enu(&p);
         [e.e, e.n]
@@ -769,16 +783,7 @@ pub fn grid_tasks(
         }
         let mut q = VecDeque::new();
         if !pts.is_empty() {
-            q.push_back(TaskKind::WaypointPath {
-                waypoints: pts
-                    .iter()
-                    .map(|p| {
-                        let ll = fence.ll(*p);
-                        GeoPoint::new(ll.lat, ll.lon, 0.0, cfg.altitude_rel_m)
-                    })
-                    .collect(),
-                speed_m_s: Some(cfg.speed_m_s),
-            });
+            q.push_back(fence.path(&pts, cfg.altitude_rel_m, cfg.speed_m_s));
         }
         out.insert(d.clone(), q);
     }
@@ -821,19 +826,9 @@ pub fn spiral_tasks(
             // Waypoints about 25 m apart along the arc (and at least 8 per turn).
             theta += (25.0 / r.max(1.0)).min(std::f64::consts::TAU / 8.0);
         }
-        let waypoints: Vec<GeoPoint> = pts
-            .iter()
-            .map(|p| {
-                let ll = fence.ll(*p);
-                GeoPoint::new(ll.lat, ll.lon, 0.0, cfg.altitude_rel_m)
-            })
-            .collect();
         let mut q = VecDeque::new();
-        if !waypoints.is_empty() {
-            q.push_back(TaskKind::WaypointPath {
-                waypoints,
-                speed_m_s: Some(cfg.speed_m_s),
-            });
+        if !pts.is_empty() {
+            q.push_back(fence.path(&pts, cfg.altitude_rel_m, cfg.speed_m_s));
         }
         out.insert(d.clone(), q);
     }
