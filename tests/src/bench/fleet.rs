@@ -12,13 +12,13 @@ use cairn_onboard::agent::Agent;
 use cairn_onboard::config::OnboardConfig;
 use cairn_onboard::vehicle_state::Flavour as AgentFlavour;
 use cairn_proto::topics;
-use cairn_proto::{ClueId, DroneId, Envelope, GeoPolygon, MissionTime};
+use cairn_proto::{ClueId, DroneId, Envelope, MissionTime};
 use cairn_sim::config::{Flavour, HomeConfig};
 use cairn_sim::world::{
     CameraModel, CameraPose, CameraSpec, DetectionSource, World, WorldObjectKind,
 };
 use cairn_sim::{SimConfig, Swarm};
-use geo::{Contains, Coord, LineString, Polygon};
+use geo::{Contains, Coord, Polygon};
 use mavlink::MavHeader;
 use serde::{Deserialize, Serialize};
 
@@ -222,18 +222,6 @@ impl RefusalTracker {
     }
 }
 
-fn polygon(p: &GeoPolygon) -> Polygon<f64> {
-    Polygon::new(
-        LineString::from(
-            p.exterior
-                .iter()
-                .map(|q| Coord { x: q.lon, y: q.lat })
-                .collect::<Vec<_>>(),
-        ),
-        Vec::new(),
-    )
-}
-
 impl Fleet {
     /// Boots `mission`'s drones at its home with the given camera and seed.
     pub fn new(
@@ -325,7 +313,7 @@ impl Fleet {
             frame_period: Duration::from_secs_f64(1.0 / fidelity.frame_hz),
             step: Duration::from_secs_f64(fidelity.step_s),
             mav_seq: 0,
-            fence: polygon(&fence),
+            fence: fence.to_geo(),
             max_alt_rel_m: cairn_onboard::safety::SafetyConfig::default().max_alt_rel_m,
             last_pos: vec![None; n],
             in_breach: vec![false; n],
