@@ -8,6 +8,7 @@
 //! - `cairn-gcs eval [DIR] [--reasoner ...] [--out FILE] [--min-agreement PCT]` scores a
 //!   reasoner on the evaluation set (`knowledge_base/eval/`) and prints the report.
 //! - `cairn-gcs hash-password` reads a password on stdin and prints its argon2 hash.
+//! - `cairn-gcs audit verify FILE` checks the audit log's hash chain (exit 1 if broken).
 //! - `cairn-gcs serve --mission FILE [--state-dir DIR] [--embedded-broker ADDR]` runs a live
 //!   mission against the drones over MQTT; `cairn-gcs status --url URL` asks it how it goes;
 //!   `cairn-gcs replay REC.mcap` checks a recording replays to the same decisions.
@@ -100,6 +101,9 @@ enum Cmd {
     },
     /// Read a password from stdin and print its argon2 hash for `[[oversight.operators]]`.
     HashPassword,
+    /// The operator audit log (`[oversight] audit_log`).
+    #[command(subcommand)]
+    Audit(AuditCmd),
     /// Run a live mission: the drones over MQTT, the operator console and HTTP API, a
     /// journal that a restart resumes from, and an MCAP recording.
     Serve(cli_serve::ServeArgs),
@@ -133,6 +137,13 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         n: u64,
     },
+}
+
+#[derive(Subcommand)]
+enum AuditCmd {
+    /// Check the hash chain: prints OK with the number of entries and the head hash, or
+    /// each edited or missing line, and exits 1.
+    Verify { file: PathBuf },
 }
 
 /// The config file.
@@ -355,6 +366,23 @@ fn main() -> Result<()> {
             let report = cairn_gcs::replay::replay(&rec, &kb)?;
             print!("{report}");
             if !report.identical() {
+                std::process::exit(1);
+            }
+        }
+        Cmd::Audit(AuditCmd::Verify { file }) => {
+            let v = cairn_gcs::oversight::audit::verify_file(&file)?;
+            if v.ok() {
+                println!("OK: {} entries, chain head {}", v.entries, v.head);
+            } else {
+                println!(
+                    "FAILED: {}: {} of {} lines",
+                    file.display(),
+                    v.problems.len(),
+                    v.entries
+                );
+                for p in &v.problems {
+                    println!("{p}");
+                }
                 std::process::exit(1);
             }
         }

@@ -7,7 +7,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use axum::Json;
-use axum::extract::{Path, Query, State};
+use axum::extract::connect_info::ConnectInfo;
+use axum::extract::{Extension, Path, Query, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
@@ -19,6 +20,7 @@ use tokio_stream::wrappers::WatchStream;
 
 use super::audit::{AuditEntry, AuditLog, wall_ms};
 use super::auth::{self, Auth};
+use super::limit::{self, Key, Throttle};
 use super::views;
 use crate::mission::{MissionError, MissionInput, OperatorAction, SearchOutcome};
 use crate::service::MissionService;
@@ -28,6 +30,8 @@ use crate::service::MissionService;
 pub struct AppState {
     pub service: Arc<MissionService>,
     pub auth: Auth,
+    /// Sign-in attempts per name and per address.
+    pub throttle: Throttle,
     pub audit: AuditLog,
     pub map: Value,
     /// Mark the session cookie `Secure` (served over TLS).
@@ -93,6 +97,8 @@ impl AppState {
                 event: event.to_string(),
                 detail,
                 outcome: outcome.to_string(),
+                prev: None,
+                hash: None,
             })
             .map_err(|e| {
                 tracing::error!(error = %e, "audit log write failed; refusing the request");
@@ -265,23 +271,61 @@ pub struct SignIn {
     password: String,
 }
 
-pub async fn sign_in(State(s): State<Shared>, Json(b): Json<SignIn>) -> ApiResult<Response> {
-    let st = s.clone();
+/// Signs an operator in. Throttled per name and per remote address (429 with
+/// `Retry-After` while either waits); a success rotates the token (the session the request
+/// came with ends) and sets the `SameSite=Strict` cookie.
+pub async fn sign_in(
+    State(s): State<Shared>,
+    peer: Option<Extension<ConnectInfo<std::net::SocketAddr>>>,
+    headers: HeaderMap,
+    Json(b): Json<SignIn>,
+) -> ApiResult<Response> {
     let name = b.username.clone();
+    let ip = peer.map(|Extension(ConnectInfo(a))| a.ip());
+    let mut keys = vec![Key::Operator(name.clone())];
+    keys.extend(ip.map(Key::address));
+    let address = ip.map(|a| a.to_string());
+    let backoff = match s.throttle.attempt(&keys, Instant::now()) {
+        Ok(b) => b,
+        Err(wait) => {
+            let secs = limit::retry_after_s(wait);
+            tracing::warn!(operator = %name, ?address, retry_after_s = secs, "oversight: sign-in throttled");
+            let mut resp = ApiError(
+                StatusCode::TOO_MANY_REQUESTS,
+                format!("too many failed sign-ins; try again in {secs} s"),
+            )
+            .into_response();
+            resp.headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from(secs));
+            return Ok(resp);
+        }
+    };
+    let previous = auth::token(&headers);
+    let st = s.clone();
     // argon2 is deliberately slow: keep it off the async workers.
     let token = tokio::task::spawn_blocking(move || {
-        st.auth.sign_in(&b.username, &b.password, Instant::now())
+        st.auth.sign_in(
+            &b.username,
+            &b.password,
+            previous.as_deref(),
+            Instant::now(),
+        )
     })
     .await
     .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
     let Some(token) = token else {
-        s.audit(&name, "sign_in_failed", json!({}), "wrong name or password")?;
+        let mut detail = json!({ "address": address });
+        if let Some(w) = backoff {
+            detail["backoff_s"] = json!(w.as_secs_f64());
+        }
+        s.audit(&name, "sign_in_failed", detail, "wrong name or password")?;
         return Err(ApiError(
             StatusCode::UNAUTHORIZED,
             "wrong name or password".into(),
         ));
     };
-    s.audit(&name, "sign_in", json!({}), "signed in")?;
+    s.throttle.succeeded(&keys);
+    s.audit(&name, "sign_in", json!({ "address": address }), "signed in")?;
     let ttl = s.auth.ttl().as_secs();
     let cookie = format!(
         "{}={token}; Path=/; HttpOnly; SameSite=Strict; Max-Age={ttl}{}",

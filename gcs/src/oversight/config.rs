@@ -24,8 +24,25 @@ pub struct OversightConfig {
     pub map: Option<PathBuf>,
     /// JSON-lines audit log: every sign-in, decision and operator action with who and when.
     pub audit_log: PathBuf,
-    /// Seconds a sign-in stays valid.
+    /// Seconds a sign-in stays valid (absolute, from the sign-in; default 8 h). Each
+    /// sign-in gets a new token and ends the session it was made from; signing out ends the
+    /// token on the server.
     pub session_ttl_s: u64,
+    /// Sign-in attempts per operator name, and per remote address, before the backoff
+    /// starts (default 5). An attempt counts as failed until the password checks out.
+    pub sign_in_free_failures: u32,
+    /// Wait after the last free attempt, seconds (default 1); it doubles with each further
+    /// failure. Meanwhile sign-ins for that name or from that address get 429 with
+    /// `Retry-After`, without the password being checked. A success clears both counters;
+    /// they are forgotten an hour after the last failure.
+    pub sign_in_backoff_s: f64,
+    /// The longest wait, seconds (default 300).
+    pub sign_in_backoff_max_s: f64,
+    /// Origins besides the console's own (`scheme://host[:port]`, e.g. a reverse proxy's
+    /// public URL) whose pages may make state-changing requests with the session cookie.
+    /// Default none: a POST/DELETE whose `Origin` (or `Referer`) is another site is refused
+    /// (403), and a cookie-authenticated one without either is refused too.
+    pub allowed_origins: Vec<String>,
     /// Operators allowed to sign in. Without any, the console is read-only.
     pub operators: Vec<OperatorConfig>,
     /// Serve HTTPS with these PEM files instead of plain HTTP.
@@ -60,6 +77,10 @@ impl Default for OversightConfig {
             map: None,
             audit_log: PathBuf::from("cairn-audit.jsonl"),
             session_ttl_s: 8 * 3600,
+            sign_in_free_failures: 5,
+            sign_in_backoff_s: 1.0,
+            sign_in_backoff_max_s: 300.0,
+            allowed_origins: Vec::new(),
             operators: Vec::new(),
             tls: None,
         }
@@ -94,6 +115,37 @@ impl OversightConfig {
                 "oversight.session_ttl_s: {} must be in 1..=604800",
                 self.session_ttl_s
             ));
+        }
+        if !(1..=1000).contains(&self.sign_in_free_failures) {
+            return bad(format!(
+                "oversight.sign_in_free_failures: {} must be in 1..=1000",
+                self.sign_in_free_failures
+            ));
+        }
+        if !(self.sign_in_backoff_s.is_finite()
+            && self.sign_in_backoff_s > 0.0
+            && self.sign_in_backoff_s <= 3600.0)
+        {
+            return bad(format!(
+                "oversight.sign_in_backoff_s: {} must be in (0, 3600]",
+                self.sign_in_backoff_s
+            ));
+        }
+        if !(self.sign_in_backoff_max_s.is_finite()
+            && self.sign_in_backoff_max_s >= self.sign_in_backoff_s
+            && self.sign_in_backoff_max_s <= 86_400.0)
+        {
+            return bad(format!(
+                "oversight.sign_in_backoff_max_s: {} must be in [sign_in_backoff_s, 86400]",
+                self.sign_in_backoff_max_s
+            ));
+        }
+        for (i, o) in self.allowed_origins.iter().enumerate() {
+            if super::guard::parse_origin(o).is_none() {
+                return bad(format!(
+                    "oversight.allowed_origins[{i}]: `{o}` is not scheme://host[:port] (http or https, no path)"
+                ));
+            }
         }
         let mut names = std::collections::BTreeSet::new();
         for (i, o) in self.operators.iter().enumerate() {
@@ -181,5 +233,31 @@ mod tests {
             ..OversightConfig::default()
         };
         assert!(err(ttl).contains("session_ttl_s"));
+        let free = OversightConfig {
+            sign_in_free_failures: 0,
+            ..OversightConfig::default()
+        };
+        assert!(err(free).contains("sign_in_free_failures"));
+        let backoff = OversightConfig {
+            sign_in_backoff_s: f64::NAN,
+            ..OversightConfig::default()
+        };
+        assert!(err(backoff).contains("sign_in_backoff_s"));
+        let max = OversightConfig {
+            sign_in_backoff_max_s: 0.5,
+            ..OversightConfig::default()
+        };
+        assert!(err(max).contains("sign_in_backoff_max_s"));
+        let origin = OversightConfig {
+            allowed_origins: vec!["https://sar.example/console".into()],
+            ..OversightConfig::default()
+        };
+        assert!(err(origin).contains("allowed_origins[0]"));
+        OversightConfig {
+            allowed_origins: vec!["https://sar.example:8443".into()],
+            ..OversightConfig::default()
+        }
+        .validate()
+        .unwrap();
     }
 }

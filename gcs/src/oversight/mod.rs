@@ -4,6 +4,9 @@
 //! The console (gcs/ui, built with Vite into `static_dir`) uses the same JSON API as
 //! scripts. Reads are open to anyone who can reach the (loopback by default) listener;
 //! decisions and actions need a signed-in operator and are written to the audit log first.
+//! Sign-ins are throttled ([`limit`]), sessions expire and rotate ([`auth`]), cross-site
+//! state-changing requests are refused and every response carries the security headers
+//! ([`guard`]), and the audit log is a hash chain ([`audit`], `cairn-gcs audit verify`).
 //!
 //! | method | path | what |
 //! |---|---|---|
@@ -30,6 +33,8 @@ pub mod audit;
 pub mod auth;
 pub mod config;
 pub mod example;
+pub mod guard;
+pub mod limit;
 pub mod mapview;
 pub mod views;
 
@@ -97,6 +102,11 @@ pub fn router_with(
             cfg.operators.clone(),
             Duration::from_secs(cfg.session_ttl_s),
         ),
+        throttle: limit::Throttle::new(
+            cfg.sign_in_free_failures,
+            cfg.sign_in_backoff_s,
+            cfg.sign_in_backoff_max_s,
+        ),
         audit,
         map,
         secure_cookie: cfg.tls.is_some(),
@@ -127,7 +137,8 @@ pub fn router_with(
             "/api/session",
             post(api::sign_in).get(api::whoami).delete(api::sign_out),
         )
-        .route("/api/audit", get(api::audit_tail));
+        .route("/api/audit", get(api::audit_tail))
+        .route_layer(guard::no_store());
     let dir = cfg.static_dir.clone();
     let router = if dir.join("index.html").is_file() {
         api.fallback_service(ServeDir::new(dir))
@@ -142,7 +153,10 @@ pub fn router_with(
             get(move || async move { Html(msg.clone()).into_response() }),
         )
     };
-    Ok(router.with_state(state))
+    Ok(guard::protect(
+        router.with_state(state),
+        guard::Origins::new(&cfg.allowed_origins),
+    ))
 }
 
 fn missing_console(dir: &std::path::Path) -> String {
@@ -200,14 +214,15 @@ pub async fn serve(
             tracing::info!(%addr, "oversight: serving HTTPS");
             axum_server::bind_rustls(addr, tls)
                 .handle(handle)
-                .serve(router.into_make_service())
+                .serve(router.into_make_service_with_connect_info::<std::net::SocketAddr>())
                 .await
                 .map_err(serve_err)
         }
     }
 }
 
-/// Serves plain HTTP on a bound listener (tests bind port 0 and read the address).
+/// Serves plain HTTP on a bound listener (tests bind port 0 and read the address). Handlers
+/// see the peer's address (`ConnectInfo`), which the sign-in throttle counts by.
 pub async fn serve_listener(
     listener: tokio::net::TcpListener,
     router: Router,
@@ -217,8 +232,11 @@ pub async fn serve_listener(
         .local_addr()
         .map_err(|e| OversightError::Serve(e.to_string()))?;
     tracing::info!(%addr, "oversight: serving HTTP");
-    axum::serve(listener, router)
-        .with_graceful_shutdown(shutdown)
-        .await
-        .map_err(|e| OversightError::Serve(format!("{addr}: {e}")))
+    axum::serve(
+        listener,
+        router.into_make_service_with_connect_info::<std::net::SocketAddr>(),
+    )
+    .with_graceful_shutdown(shutdown)
+    .await
+    .map_err(|e| OversightError::Serve(format!("{addr}: {e}")))
 }
