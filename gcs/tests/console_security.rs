@@ -1,7 +1,7 @@
 //! The console's defences through its HTTP API (issue 18): sign-in throttling with backoff
 //! per name and per address, session expiry, rotation and sign-out, the cross-site request
-//! check on the cookie, the security headers, and the audit log's hash chain with
-//! `cairn-gcs audit verify`.
+//! check on the cookie, the loopback-only Host check, the security headers, and the audit
+//! log's hash chain with `cairn-gcs audit verify`.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures
 
@@ -455,6 +455,32 @@ async fn cross_site_posts_with_the_cookie_are_refused_and_same_origin_ones_allow
         )
         .await;
     assert_eq!(r.status, StatusCode::OK, "{}", r.body);
+}
+
+#[tokio::test]
+async fn a_loopback_console_refuses_a_rebound_host_name() {
+    let f = fixture(|_| {});
+    // A page on evil.example whose name now resolves to 127.0.0.1: the browser sends its
+    // own name as Host, and the mission (personal data included) must not be read.
+    for p in ["/api/state", "/api/clues", "/"] {
+        let r = f
+            .send(Req {
+                headers: vec![("host", "evil.example:8080".into())],
+                ..req("GET", p)
+            })
+            .await;
+        assert_eq!(r.status, StatusCode::FORBIDDEN, "{p}: {}", r.body);
+        assert_security_headers(&r, "a refused host");
+    }
+    for host in ["localhost:8080", "[::1]:8080", HOST] {
+        let r = f
+            .send(Req {
+                headers: vec![("host", host.into())],
+                ..req("GET", "/api/state")
+            })
+            .await;
+        assert_eq!(r.status, StatusCode::OK, "{host}");
+    }
 }
 
 fn assert_security_headers(r: &Resp, what: &str) {

@@ -11,6 +11,11 @@
 //! send their token as `Authorization: Bearer`, which no other page can add, and need no
 //! `Origin`.
 //!
+//! DNS rebinding: a console listening on loopback answers only requests sent to a loopback
+//! `Host` (`localhost`, `127.x.x.x`, `[::1]`) or to one of `allowed_origins`; otherwise a web
+//! page whose own name was made to resolve to 127.0.0.1 could read the mission (reads need
+//! no sign-in). A request without `Host` (not from a browser) is let through.
+//!
 //! Headers: a Content-Security-Policy without inline or evaluated script (the console is
 //! one bundled script file; inline `style` attributes are allowed, `<style>` elements are
 //! not), frame denial (`frame-ancestors 'none'`, `X-Frame-Options: DENY`),
@@ -94,6 +99,44 @@ impl Origins {
     }
 }
 
+/// What the middleware checks against.
+#[derive(Debug, Clone, Default)]
+pub struct Policy {
+    pub origins: Origins,
+    /// Listening on loopback: only loopback `Host` names (or allowed origins) are served.
+    pub loopback_only: bool,
+}
+
+/// Whether `host` (`name[:port]`, lower case) names this machine's loopback interface.
+pub fn loopback_host(host: &str) -> bool {
+    let name = match host.strip_prefix('[') {
+        Some(rest) => rest.split(']').next().unwrap_or(""),
+        None => match host.rsplit_once(':') {
+            Some((n, p)) if p.chars().all(|c| c.is_ascii_digit()) => n,
+            _ => host,
+        },
+    };
+    name == "localhost"
+        || name
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+/// Why a request is refused for the `Host` it was sent to, if it is.
+pub fn foreign_host(host: Option<&str>, policy: &Policy) -> Option<String> {
+    let h = host?;
+    if !policy.loopback_only
+        || loopback_host(h)
+        || policy.origins.0.iter().any(|o| authority(o) == h)
+    {
+        return None;
+    }
+    Some(format!(
+        "Host `{h}` is not this console (it listens on loopback); a name that resolves to \
+         127.0.0.1 is not enough (list a proxy's origin in [oversight] allowed_origins)"
+    ))
+}
+
 /// Why a state-changing request is refused as cross-site, if it is.
 pub fn cross_site(
     method: &Method,
@@ -140,24 +183,30 @@ pub fn cross_site(
     }
 }
 
-/// Middleware: refuses cross-site state-changing requests with 403.
-pub async fn csrf(State(allowed): State<Arc<Origins>>, req: Request, next: Next) -> Response {
+/// Middleware: refuses requests to a foreign `Host` on a loopback console, and cross-site
+/// state-changing requests, with 403.
+pub async fn csrf(State(policy): State<Arc<Policy>>, req: Request, next: Next) -> Response {
     let host = host(&req);
-    if let Some(why) = cross_site(req.method(), req.headers(), host.as_deref(), &allowed) {
+    let refused = foreign_host(host.as_deref(), &policy).or_else(|| {
+        cross_site(
+            req.method(),
+            req.headers(),
+            host.as_deref(),
+            &policy.origins,
+        )
+    });
+    if let Some(why) = refused {
         tracing::warn!(method = %req.method(), path = %req.uri().path(), %why, "oversight: refused");
         return ApiError(StatusCode::FORBIDDEN, why).into_response();
     }
     next.run(req).await
 }
 
-/// The security headers on every response of `router`, and the cross-site check.
-pub fn protect(router: Router, allowed: Origins) -> Router {
+/// The security headers on every response of `router`, and the host and cross-site checks.
+pub fn protect(router: Router, policy: Policy) -> Router {
     let h = |v: &'static str| HeaderValue::from_static(v);
     router
-        .layer(axum::middleware::from_fn_with_state(
-            Arc::new(allowed),
-            csrf,
-        ))
+        .layer(axum::middleware::from_fn_with_state(Arc::new(policy), csrf))
         .layer(SetResponseHeaderLayer::overriding(
             header::CONTENT_SECURITY_POLICY,
             h(CSP),
@@ -225,6 +274,36 @@ mod tests {
             referer_origin("http://127.0.0.1:8080/index.html?x").as_deref(),
             Some("http://127.0.0.1:8080")
         );
+    }
+
+    #[test]
+    fn a_loopback_console_answers_loopback_host_names_only() {
+        for h in [
+            "127.0.0.1:8080",
+            "localhost:8080",
+            "localhost",
+            "[::1]:8080",
+            "127.0.0.2",
+        ] {
+            assert!(loopback_host(h), "{h}");
+        }
+        for h in [
+            "evil.example:8080",
+            "10.0.0.5:8080",
+            "localhost.evil.example",
+            "[2001:db8::1]:80",
+        ] {
+            assert!(!loopback_host(h), "{h}");
+        }
+        let lo = Policy {
+            loopback_only: true,
+            origins: Origins::new(&["https://sar.example".into()]),
+        };
+        assert!(foreign_host(Some("evil.example:8080"), &lo).is_some());
+        assert!(foreign_host(Some("sar.example"), &lo).is_none());
+        assert!(foreign_host(None, &lo).is_none());
+        let remote = Policy::default();
+        assert!(foreign_host(Some("evil.example:8080"), &remote).is_none());
     }
 
     #[test]

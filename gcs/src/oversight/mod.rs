@@ -153,10 +153,11 @@ pub fn router_with(
             get(move || async move { Html(msg.clone()).into_response() }),
         )
     };
-    Ok(guard::protect(
-        router.with_state(state),
-        guard::Origins::new(&cfg.allowed_origins),
-    ))
+    let policy = guard::Policy {
+        origins: guard::Origins::new(&cfg.allowed_origins),
+        loopback_only: cfg.addr()?.ip().is_loopback(),
+    };
+    Ok(guard::protect(router.with_state(state), policy))
 }
 
 fn missing_console(dir: &std::path::Path) -> String {
