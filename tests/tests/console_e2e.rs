@@ -2,7 +2,8 @@
 //! mission --console` runs of the lost-girl scenario (the simulator's drones and real agents;
 //! policy: wait for a human) and the Playwright script gcs/ui/e2e/console.mjs, which signs in,
 //! approves (run 1) or rejects (run 2) the Region → Waterways switch the red hat asks for,
-//! checks the belief, and saves screenshots.
+//! checks the belief and that the page runs under its Content-Security-Policy (no violation;
+//! an injected inline script is blocked), and saves screenshots.
 //!
 //! Needs Chromium (/usr/bin/chromium or CAIRN_CHROMIUM), Node, gcs/ui/node_modules (npm ci)
 //! and gcs/ui/dist (npx vite build); see .ci/setup.d/ui.sh. Without them the test prints
@@ -174,5 +175,10 @@ fn console_in_headless_chromium() {
     };
     assert_eq!(verdict(&audit1).as_deref(), Some("approve"));
     assert_eq!(verdict(&audit2).as_deref(), Some("reject"));
+    // Each audit log is an unbroken hash chain (`cairn-gcs audit verify`).
+    for p in [&audit1, &audit2] {
+        let v = cairn_gcs::oversight::audit::verify_file(p).unwrap();
+        assert!(v.ok() && v.entries > 0, "{}: {:?}", p.display(), v.problems);
+    }
     println!("screenshots: {}", shots.display());
 }

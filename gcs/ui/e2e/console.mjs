@@ -39,10 +39,22 @@ const json = (page, p) => page.evaluate(async (u) => (await fetch(u)).json(), p)
 const waterways = async (page) => Number((await page.locator('[data-testid=belief-row][data-strategy=waterways] [data-testid=belief-value]').textContent()).replace('%', '').trim());
 const tab = (page, name) => page.click(`#tabs [data-tab=${name}]`);
 
+// Content-Security-Policy violations the page reports (the listener is installed before any
+// of the page's own code runs).
+await context.addInitScript(() => {
+  window.__cspViolations = [];
+  document.addEventListener('securitypolicyviolation', (e) => {
+    window.__cspViolations.push(`${e.violatedDirective}: ${e.blockedURI || 'inline'}`);
+  });
+});
+const cspViolations = (page) => page.evaluate(() => window.__cspViolations);
+
 async function open(url) {
   const page = await context.newPage();
   page.on('pageerror', (e) => { throw new Error(`page error: ${e.message}`); });
-  await page.goto(url);
+  const resp = await page.goto(url);
+  const csp = resp.headers()['content-security-policy'] || '';
+  check(/script-src 'self'(;|$)/.test(csp) && csp.includes("frame-ancestors 'none'"), `the console is served with its CSP (${csp.slice(0, 40)}…)`);
   // The map draws the scenario's own vector features (no tiles).
   await page.waitForFunction(() => document.querySelectorAll('.leaflet-overlay-pane path').length > 20);
   return page;
@@ -143,6 +155,19 @@ async function signIn(page) {
   await page.screenshot({ path: path.join(shots, 'console-log.png') });
   await tab(page, 'approvals');
   await page.screenshot({ path: path.join(shots, 'console-main.png') });
+
+  // The whole session ran under the CSP without a violation, and the browser enforces it:
+  // an injected inline script does not run.
+  const seen = await cspViolations(page);
+  check(seen.length === 0, `no CSP violations while using the console (${JSON.stringify(seen)})`);
+  const ran = await page.evaluate(() => {
+    const s = document.createElement('script');
+    s.textContent = 'window.__injected = true';
+    document.body.appendChild(s);
+    return window.__injected === true;
+  });
+  await page.waitForFunction(() => window.__cspViolations.length > 0);
+  check(!ran && (await cspViolations(page)).some((v) => v.startsWith('script-src')), 'an injected inline script is blocked by the CSP');
   await page.close();
 }
 
@@ -168,6 +193,8 @@ async function signIn(page) {
   await page.locator('[data-testid=active-strategy]').filter({ hasText: 'region' }).waitFor();
   const tl = await json(page, './api/timeline?category=approval');
   check(tl.some((e) => e.kind === 'approval_decided' && e.operator === user && e.verdict.verdict === 'reject' && e.approval === id), 'the rejection is recorded with the operator');
+  const seen = await cspViolations(page);
+  check(seen.length === 0, `no CSP violations in run 2 (${JSON.stringify(seen)})`);
   await page.close();
 }
 
