@@ -123,6 +123,8 @@ pub struct AutopilotStats {
     pub not_for_us: u64,
     /// Messages sent.
     pub sent: u64,
+    /// Arm commands refused (each answered with a COMMAND_ACK that is not ACCEPTED).
+    pub arm_refused: u64,
 }
 
 /// Ground truth for tests and harnesses.
@@ -146,6 +148,8 @@ pub struct VehicleTruth {
     pub battery_voltage: f64,
     pub energy_used_wh: f64,
     pub gps_fix: bool,
+    /// The estimator reports an absolute horizontal position (arming allowed).
+    pub position_estimate: bool,
     pub mission_count: u16,
     pub mission_current: u16,
     /// The last mission item has been completed.
@@ -239,6 +243,12 @@ pub struct Autopilot {
     apm_low_volt_since: Option<MissionTime>,
     fence_breached: bool,
     gps_lost_since: Option<MissionTime>,
+    /// Since when the GPS has had a fix without a break (the estimator aligns from then).
+    gps_fix_since: Option<MissionTime>,
+    /// How long the estimator needs with a fix before it has a position.
+    gps_align: std::time::Duration,
+    /// When ArduPilot last reported the missing estimate as a PreArm failure.
+    prearm_reported: Option<MissionTime>,
     landed_since: Option<MissionTime>,
     armed_idle_since: Option<MissionTime>,
     pub stats: AutopilotStats,
@@ -300,11 +310,19 @@ impl Autopilot {
             apm_low_volt_since: None,
             fence_breached: false,
             gps_lost_since: None,
+            gps_fix_since: None,
+            gps_align: std::time::Duration::from_secs_f64(
+                cfg.estimator.gps_align_s(flavour).max(0.0),
+            ),
+            prearm_reported: None,
             landed_since: None,
             armed_idle_since: None,
             stats: AutopilotStats::default(),
         };
         ap.set_rates(&cfg.telemetry);
+        if ap.has_fix() {
+            ap.gps_fix_since = Some(now);
+        }
         if flavour == Flavour::ArduPilot {
             ap.mission_current = 1;
         }
@@ -332,6 +350,7 @@ impl Autopilot {
             (2, r.system_time_hz),
             (42, r.mission_current_hz),
             (74, r.vfr_hud_hz),
+            (self.estimator_msg_id(), r.estimator_status_hz),
         ]
         .into_iter()
         .map(|(id, hz)| Stream {
@@ -451,6 +470,46 @@ impl Autopilot {
         self.model.gps.has_fix(self.t_s())
     }
 
+    /// Whether the estimator has an absolute horizontal position: a fix, held without a
+    /// break for the alignment time.
+    pub fn position_estimate(&self) -> bool {
+        self.has_fix()
+            && self
+                .gps_fix_since
+                .is_some_and(|t| self.now.since(t) >= self.gps_align)
+    }
+
+    /// EKF_STATUS_REPORT on ArduPilot, ESTIMATOR_STATUS on PX4.
+    fn estimator_msg_id(&self) -> u32 {
+        match self.flavour {
+            Flavour::Px4 => 230,
+            Flavour::ArduPilot => 193,
+        }
+    }
+
+    /// Whether arming in `mode` needs a position estimate: PX4 outside its manual modes,
+    /// ArduPilot in every GPS mode (its mandatory check, whatever ARMING_CHECK says).
+    fn mode_needs_position(&self, mode: FlightMode) -> bool {
+        match self.flavour {
+            Flavour::Px4 => !matches!(mode, FlightMode::Manual | FlightMode::AltHold),
+            Flavour::ArduPilot => !matches!(
+                mode,
+                FlightMode::Manual | FlightMode::AltHold | FlightMode::Land
+            ),
+        }
+    }
+
+    /// The estimator's status flags (EKF_STATUS_FLAGS and ESTIMATOR_STATUS_FLAGS share bits):
+    /// aligned, a full solution; before, attitude, velocities and height only, in constant
+    /// position mode (0xA7, what ArduPilot sends while it waits for GPS).
+    fn estimator_flags(&self) -> u16 {
+        if self.position_estimate() {
+            0x33f
+        } else {
+            0xa7
+        }
+    }
+
     fn flying(&self) -> bool {
         !self.model.on_ground
     }
@@ -559,6 +618,7 @@ impl Autopilot {
             battery_voltage: self.model.battery.voltage(),
             energy_used_wh: self.model.battery.used_wh,
             gps_fix: self.has_fix(),
+            position_estimate: self.position_estimate(),
             mission_count: self.mission.len() as u16,
             mission_current: self.mission_current,
             mission_finished: self.item_state == ItemState::Finished && !self.mission.is_empty(),
@@ -936,7 +996,7 @@ impl Autopilot {
             MavDataStream::MAV_DATA_STREAM_POSITION => &[33, 32],
             MavDataStream::MAV_DATA_STREAM_EXTRA1 => &[30],
             MavDataStream::MAV_DATA_STREAM_EXTRA2 => &[74],
-            MavDataStream::MAV_DATA_STREAM_EXTRA3 => &[147, 2],
+            MavDataStream::MAV_DATA_STREAM_EXTRA3 => &[147, 2, 193],
             _ => &[],
         };
         let interval = if start == 0 || rate_hz == 0 {
@@ -1098,6 +1158,14 @@ impl Autopilot {
             self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, t);
             return Err(reject);
         }
+        if self.mode_needs_position(self.mode) && !self.position_estimate() {
+            let t = match self.flavour {
+                Flavour::Px4 => "Arming denied: no global position estimate",
+                Flavour::ArduPilot => "Arm: Need Position Estimate",
+            };
+            self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, t);
+            return Err(reject);
+        }
         if checks && self.bat_level >= 2 {
             self.statustext(
                 MavSeverity::MAV_SEVERITY_CRITICAL,
@@ -1235,7 +1303,10 @@ impl Autopilot {
                                 self.arm();
                                 MAV_RESULT_ACCEPTED
                             }
-                            Err(r) => r,
+                            Err(r) => {
+                                self.stats.arm_refused += 1;
+                                r
+                            }
                         }
                     }
                 } else if !self.armed {
@@ -1477,7 +1548,7 @@ impl Autopilot {
     fn send_by_id(&mut self, id: u32) -> bool {
         let m = match id {
             148 => self.autopilot_version(),
-            0 | 1 | 2 | 24 | 30 | 32 | 33 | 42 | 74 | 147 | 242 | 245 => {
+            0 | 1 | 2 | 24 | 30 | 32 | 33 | 42 | 74 | 147 | 193 | 230 | 242 | 245 => {
                 match self.telemetry_message(id) {
                     Some(m) => m,
                     None => return false,
@@ -1944,12 +2015,41 @@ impl Autopilot {
 
     fn step_once(&mut self) {
         let dt = self.step_ms as f64 / 1000.0;
+        self.estimator();
         self.logic();
         let g = self.guidance();
         self.model.step(dt, &g);
         self.after_physics();
         self.telemetry();
         self.poll_upload();
+    }
+
+    /// The estimator follows the GPS: it aligns again from the start after every outage.
+    /// ArduPilot reports the missing estimate every 30 s as a PreArm failure while disarmed
+    /// in a mode that needs it (as its pre-arm checks do).
+    fn estimator(&mut self) {
+        if !self.has_fix() {
+            self.gps_fix_since = None;
+        } else if self.gps_fix_since.is_none() {
+            self.gps_fix_since = Some(self.now);
+        }
+        if self.flavour == Flavour::ArduPilot
+            && !self.armed
+            && self.mode_needs_position(self.mode)
+            && self.has_fix()
+            && !self.position_estimate()
+        {
+            let due = self
+                .prearm_reported
+                .is_none_or(|t| self.now.since(t).as_secs() >= 30);
+            if due {
+                self.prearm_reported = Some(self.now);
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "PreArm: Need Position Estimate",
+                );
+            }
+        }
     }
 
     fn poll_upload(&mut self) {
@@ -2473,6 +2573,11 @@ impl Autopilot {
                 if !fix {
                     health.remove(S::MAV_SYS_STATUS_SENSOR_GPS | S::MAV_SYS_STATUS_PREARM_CHECK);
                 }
+                // The pre-arm checks of the current mode: ArduPilot in STABILIZE passes
+                // them before its EKF has a position (EKF_STATUS_REPORT tells).
+                if self.mode_needs_position(self.mode) && !self.position_estimate() {
+                    health.remove(S::MAV_SYS_STATUS_PREARM_CHECK);
+                }
                 if self.bat_level >= 2 {
                     health
                         .remove(S::MAV_SYS_STATUS_SENSOR_BATTERY | S::MAV_SYS_STATUS_PREARM_CHECK);
@@ -2613,6 +2718,37 @@ impl Autopilot {
             42 => MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
                 seq: self.mission_current,
             }),
+            193 if self.flavour == Flavour::ArduPilot => {
+                let ok = self.position_estimate();
+                let var = |good: f32| if ok { good } else { 1.0 };
+                MavMessage::EKF_STATUS_REPORT(EKF_STATUS_REPORT_DATA {
+                    velocity_variance: var(0.05),
+                    pos_horiz_variance: var(0.02),
+                    pos_vert_variance: 0.03,
+                    compass_variance: 0.02,
+                    terrain_alt_variance: 0.0,
+                    flags: EkfStatusFlags::from_bits_truncate(self.estimator_flags()),
+                })
+            }
+            230 if self.flavour == Flavour::Px4 => {
+                let ok = self.position_estimate();
+                MavMessage::ESTIMATOR_STATUS(ESTIMATOR_STATUS_DATA {
+                    time_usec: self.now.since(self.boot).as_micros() as u64,
+                    vel_ratio: 0.1,
+                    pos_horiz_ratio: if ok { 0.1 } else { 0.0 },
+                    pos_vert_ratio: 0.1,
+                    mag_ratio: 0.1,
+                    hagl_ratio: 0.0,
+                    tas_ratio: 0.0,
+                    pos_horiz_accuracy: if ok {
+                        self.model.gps.eph_m() as f32
+                    } else {
+                        f32::MAX
+                    },
+                    pos_vert_accuracy: (self.model.gps.eph_m() * 1.5) as f32,
+                    flags: EstimatorStatusFlags::from_bits_truncate(self.estimator_flags()),
+                })
+            }
             74 => MavMessage::VFR_HUD(VFR_HUD_DATA {
                 airspeed: self.model.airspeed() as f32,
                 groundspeed: self.model.groundspeed() as f32,

@@ -17,12 +17,29 @@ const GCS: MavHeader = MavHeader {
     sequence: 0,
 };
 
+/// A vehicle of `flavour` whose estimator has aligned (its position estimate, the pre-arm
+/// condition, takes `estimator.*_gps_align_s` after boot).
 fn swarm(flavour: Flavour) -> Swarm {
     let cfg = SimConfig {
         flavour,
         ..SimConfig::default()
     };
-    Swarm::new(cfg).unwrap()
+    aligned(Swarm::new(cfg).unwrap())
+}
+
+/// Runs `sw` until every vehicle has a position estimate.
+fn aligned(mut sw: Swarm) -> Swarm {
+    for _ in 0..600 {
+        if sw.truths().iter().all(|t| t.position_estimate) {
+            break;
+        }
+        sw.step(Duration::from_millis(100));
+    }
+    assert!(sw.truths().iter().all(|t| t.position_estimate));
+    for i in 0..sw.len() {
+        sw.vehicle_mut(i).unwrap().drain_outgoing().for_each(drop);
+    }
+    sw
 }
 
 fn send(sw: &mut Swarm, m: MavMessage) -> Vec<MavMessage> {
@@ -425,7 +442,7 @@ fn px4_battery_failsafe_returns_then_lands() {
     let mut cfg = SimConfig::default();
     // A small pack: about 6 minutes of hover.
     cfg.battery.capacity_wh = 80.0;
-    let mut sw = Swarm::new(cfg).unwrap();
+    let mut sw = aligned(Swarm::new(cfg).unwrap());
     sw.step(Duration::from_secs(1));
     px4_takeoff(&mut sw, 20.0);
     let v = sw.vehicle_mut(0).unwrap();
@@ -913,5 +930,189 @@ fn mission_takeoff_loiter_speed_change_and_land_items_execute() {
         (tr.enu.e - 100.0).abs() < 1.5 && (tr.enu.n - 60.0).abs() < 1.5,
         "landed at {:?}",
         tr.enu
+    );
+}
+
+fn sys_status(msgs: &[MavMessage]) -> Option<SYS_STATUS_DATA> {
+    msgs.iter().rev().find_map(|m| match m {
+        MavMessage::SYS_STATUS(s) => Some(s.clone()),
+        _ => None,
+    })
+}
+
+fn statustexts(msgs: &[MavMessage]) -> Vec<(MavSeverity, String)> {
+    msgs.iter()
+        .filter_map(|m| match m {
+            MavMessage::STATUSTEXT(s) => Some((s.severity, s.text.to_str().unwrap_or("").into())),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Both flavours report a home position at once but have no position estimate for the
+/// alignment time: SYS_STATUS says not ready, the estimator's report says why, and an arm
+/// command is refused with the firmware's CRITICAL text and a refused COMMAND_ACK.
+#[test]
+fn arming_before_the_position_estimate_is_refused() {
+    for (flavour, align_s, text, refused) in [
+        (
+            Flavour::ArduPilot,
+            20.0,
+            "Arm: Need Position Estimate",
+            MavResult::MAV_RESULT_FAILED,
+        ),
+        (
+            Flavour::Px4,
+            10.0,
+            "Arming denied: no global position estimate",
+            MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+        ),
+    ] {
+        let mut sw = Swarm::new(SimConfig {
+            flavour,
+            ..SimConfig::default()
+        })
+        .unwrap();
+        let out = run(&mut sw, 2.0);
+        assert!(
+            out.iter()
+                .any(|m| matches!(m, MavMessage::HOME_POSITION(_))),
+            "{flavour:?}: home is reported before the estimate"
+        );
+        let prearm = MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+        let s = sys_status(&out).unwrap();
+        assert!(s.onboard_control_sensors_present.contains(prearm));
+        assert!(
+            s.onboard_control_sensors_health
+                .contains(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS)
+        );
+        let flags = |out: &[MavMessage]| {
+            out.iter().rev().find_map(|m| match m {
+                MavMessage::EKF_STATUS_REPORT(e) => Some(e.flags.bits()),
+                MavMessage::ESTIMATOR_STATUS(e) => Some(e.flags.bits()),
+                _ => None,
+            })
+        };
+        let f = flags(&out).expect("estimator status streamed");
+        assert_eq!(f & 0x10, 0, "{flavour:?}: no POS_HORIZ_ABS yet ({f:#x})");
+        assert_ne!(f & 0x80, 0, "{flavour:?}: constant position mode ({f:#x})");
+        if flavour == Flavour::ArduPilot {
+            // STABILIZE needs no position: its pre-arm checks pass, only the EKF tells.
+            assert!(s.onboard_control_sensors_health.contains(prearm));
+            assert_eq!(
+                cmd(
+                    &mut sw,
+                    MavCmd::MAV_CMD_DO_SET_MODE,
+                    [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                MavResult::MAV_RESULT_ACCEPTED
+            );
+            let out = run(&mut sw, 1.0);
+            assert!(
+                !sys_status(&out)
+                    .unwrap()
+                    .onboard_control_sensors_health
+                    .contains(prearm),
+                "GUIDED needs the position"
+            );
+            assert!(
+                statustexts(&out).contains(&(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "PreArm: Need Position Estimate".into()
+                )),
+                "{:?}",
+                statustexts(&out)
+            );
+        } else {
+            assert!(!s.onboard_control_sensors_health.contains(prearm));
+        }
+        let out = send(
+            &mut sw,
+            MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: 1.0,
+                command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                target_system: 1,
+                target_component: 1,
+                ..Default::default()
+            }),
+        );
+        assert!(
+            out.iter()
+                .any(|m| matches!(m, MavMessage::COMMAND_ACK(a) if a.result == refused)),
+            "{flavour:?}: {out:?}"
+        );
+        assert!(
+            statustexts(&out).contains(&(MavSeverity::MAV_SEVERITY_CRITICAL, text.into())),
+            "{flavour:?}: {out:?}"
+        );
+        assert!(!sw.truth(0).unwrap().armed);
+        assert_eq!(sw.vehicle(0).unwrap().stats.arm_refused, 1);
+        // Ready after the alignment time, counted from boot: arming succeeds.
+        let (_, out) = run_until(&mut sw, 30.0, |t| t.position_estimate);
+        let t = sw.truth(0).unwrap().time.as_secs_f64();
+        assert!((t - align_s).abs() < 0.2, "{flavour:?}: estimate at {t} s");
+        let out = [out, run(&mut sw, 1.0)].concat();
+        assert_eq!(flags(&out).unwrap() & 0x90, 0x10, "{flavour:?}");
+        assert!(
+            sys_status(&out)
+                .unwrap()
+                .onboard_control_sensors_health
+                .contains(prearm)
+        );
+        assert_eq!(
+            cmd(
+                &mut sw,
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            ),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert_eq!(sw.vehicle(0).unwrap().stats.arm_refused, 1);
+    }
+}
+
+/// A GPS outage takes the estimate away; it comes back the alignment time after the fix.
+#[test]
+fn gps_loss_makes_the_estimate_not_ready_again() {
+    let mut sw = swarm(Flavour::ArduPilot);
+    sw.vehicle_mut(0).unwrap().model.gps.forced_outage = true;
+    let out = run(&mut sw, 2.0);
+    assert!(!sw.truth(0).unwrap().position_estimate);
+    assert!(out.iter().any(
+        |m| matches!(m, MavMessage::EKF_STATUS_REPORT(e) if !e.flags.contains(EkfStatusFlags::EKF_POS_HORIZ_ABS))
+    ));
+    assert!(
+        !sys_status(&out)
+            .unwrap()
+            .onboard_control_sensors_health
+            .contains(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS)
+    );
+    sw.vehicle_mut(0).unwrap().model.gps.forced_outage = false;
+    let (secs, _) = run_until(&mut sw, 40.0, |t| t.position_estimate);
+    assert!((19.8..=20.3).contains(&secs), "{secs}");
+}
+
+/// `estimator.*_gps_align_s = 0`: a position estimate from boot.
+#[test]
+fn zero_alignment_time_is_ready_at_boot() {
+    let mut cfg = SimConfig {
+        flavour: Flavour::ArduPilot,
+        ..SimConfig::default()
+    };
+    cfg.estimator.ardupilot_gps_align_s = 0.0;
+    let mut sw = Swarm::new(cfg).unwrap();
+    assert!(sw.truth(0).unwrap().position_estimate);
+    cmd(
+        &mut sw,
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(
+        cmd(
+            &mut sw,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
     );
 }

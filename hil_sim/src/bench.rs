@@ -237,7 +237,16 @@ pub fn lockstep_mission(mut cfg: SimConfig, minutes: f64) -> Result<LockstepRepo
     let cpu0 = thread_cpu_time();
     let mut sw = Swarm::new(cfg.clone())?;
     let mut sink = Sink::default();
+    // Arm once every estimator has aligned (its position estimate; they refuse before).
     sw.step(Duration::from_secs(1));
+    while !sw.truths().iter().all(|t| t.position_estimate) {
+        if sw.now().as_millis() > 120_000 {
+            return Err(SimError::Config(
+                "no position estimate 2 minutes after boot".into(),
+            ));
+        }
+        sw.step(Duration::from_millis(100));
+    }
     for i in 0..sw.len() {
         sink.drain(&mut sw, i);
         let items = survey(&sw, i, 10, 400.0, 40.0);

@@ -189,6 +189,41 @@ impl Default for GpsConfig {
     }
 }
 
+/// The flight controller's position estimator (PX4 EKF2, ArduPilot EKF3). After boot, and
+/// again after every GPS outage, it needs this long with a 3-D fix before it reports an
+/// absolute horizontal position (EKF_STATUS_REPORT / ESTIMATOR_STATUS `POS_HORIZ_ABS`,
+/// SYS_STATUS `PREARM_CHECK` healthy) and allows arming in a mode that needs a position;
+/// until then an arm command is refused with the firmware's text ("Arm: Need Position
+/// Estimate" on ArduPilot). HOME_POSITION is reported from boot all the same, as ArduPilot
+/// does. 0 = at once.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimatorConfig {
+    /// PX4 (EKF2 wants about 10 s of good GPS data before it uses it), seconds.
+    pub px4_gps_align_s: f64,
+    /// ArduPilot Copter (EKF3, about 20 s in SITL), seconds.
+    pub ardupilot_gps_align_s: f64,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self {
+            px4_gps_align_s: 10.0,
+            ardupilot_gps_align_s: 20.0,
+        }
+    }
+}
+
+impl EstimatorConfig {
+    /// The alignment time of `flavour`.
+    pub fn gps_align_s(&self, flavour: Flavour) -> f64 {
+        match flavour {
+            Flavour::Px4 => self.px4_gps_align_s,
+            Flavour::ArduPilot => self.ardupilot_gps_align_s,
+        }
+    }
+}
+
 /// Telemetry stream rates, Hz (0 = off). Clients may change them with
 /// `MAV_CMD_SET_MESSAGE_INTERVAL`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -206,6 +241,8 @@ pub struct TelemetryRates {
     pub system_time_hz: f64,
     pub mission_current_hz: f64,
     pub vfr_hud_hz: f64,
+    /// EKF_STATUS_REPORT (ArduPilot) or ESTIMATOR_STATUS (PX4).
+    pub estimator_status_hz: f64,
 }
 
 impl Default for TelemetryRates {
@@ -223,6 +260,7 @@ impl Default for TelemetryRates {
             system_time_hz: 1.0,
             mission_current_hz: 1.0,
             vfr_hud_hz: 4.0,
+            estimator_status_hz: 1.0,
         }
     }
 }
@@ -304,6 +342,7 @@ pub struct SimConfig {
     pub wind: WindConfig,
     pub battery: BatteryConfig,
     pub gps: GpsConfig,
+    pub estimator: EstimatorConfig,
     pub telemetry: TelemetryRates,
     pub ports: PortsConfig,
     /// Per-vehicle overrides.
@@ -324,6 +363,7 @@ impl Default for SimConfig {
             wind: WindConfig::default(),
             battery: BatteryConfig::default(),
             gps: GpsConfig::default(),
+            estimator: EstimatorConfig::default(),
             telemetry: TelemetryRates::default(),
             ports: PortsConfig::default(),
             overrides: Vec::new(),
@@ -419,6 +459,11 @@ impl SimConfig {
             non_negative(&format!("gps.dropouts[{i}].start_s"), d.start_s)?;
             positive(&format!("gps.dropouts[{i}].duration_s"), d.duration_s)?;
         }
+        non_negative("estimator.px4_gps_align_s", self.estimator.px4_gps_align_s)?;
+        non_negative(
+            "estimator.ardupilot_gps_align_s",
+            self.estimator.ardupilot_gps_align_s,
+        )?;
         let t = &self.telemetry;
         for (name, v) in [
             ("heartbeat_hz", t.heartbeat_hz),
@@ -433,6 +478,7 @@ impl SimConfig {
             ("system_time_hz", t.system_time_hz),
             ("mission_current_hz", t.mission_current_hz),
             ("vfr_hud_hz", t.vfr_hud_hz),
+            ("estimator_status_hz", t.estimator_status_hz),
         ] {
             non_negative(&format!("telemetry.{name}"), v)?;
             if v > 1000.0 {

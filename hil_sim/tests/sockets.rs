@@ -303,6 +303,16 @@ fn ardupilot_tcp_server_arms_and_takes_off_in_guided() {
         ),
         MavResult::MAV_RESULT_ACCEPTED
     );
+    // As a careful client does: arm once the EKF has an absolute position (about 20 s of
+    // simulated time, 4 s here); before that ArduPilot refuses ("Arm: Need Position Estimate").
+    link.wait(15.0, |h, m| match m {
+        MavMessage::EKF_STATUS_REPORT(e)
+            if h.system_id == 2 && e.flags.contains(EkfStatusFlags::EKF_POS_HORIZ_ABS) =>
+        {
+            Some(())
+        }
+        _ => None,
+    });
     assert_eq!(
         link.command(
             2,

@@ -137,6 +137,15 @@ def main():
     if not px4:
         v.command(mavlink.MAV_CMD_DO_SET_MODE, [mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 0, 0, 0, 0, 0])
         v.wait(lambda m: m.get_type() == "HEARTBEAT" and m.type != mavlink.MAV_TYPE_GCS and m.custom_mode == 4, 10, "GUIDED")
+    # Arm only once the flight controller is ready (it refuses before: "Arm: Need Position
+    # Estimate"): PX4's pre-arm bit in SYS_STATUS; ArduPilot's EKF, as STABILIZE's pre-arm
+    # checks pass without a position.
+    if px4:
+        v.wait(lambda m: m.get_type() == "SYS_STATUS"
+               and m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 60, "pre-arm checks")
+    else:
+        v.wait(lambda m: m.get_type() == "EKF_STATUS_REPORT" and m.flags & mavlink.EKF_POS_HORIZ_ABS
+               and not m.flags & mavlink.EKF_CONST_POS_MODE, 60, "EKF position estimate")
     v.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1, 0, 0, 0, 0, 0, 0])
     v.wait(lambda m: m.get_type() == "HEARTBEAT" and v.armed, 10, "armed heartbeat")
     takeoff_alt = home_alt + 30.0 if px4 else 30.0  # PX4: AMSL; ArduPilot: relative
