@@ -12,7 +12,7 @@
 use crate::autopilot::{AutopilotEvent, AutopilotLink, message_name};
 use crate::config::OnboardConfig;
 use crate::gcs_link::{Dedup, JournalOp, LinkLossMonitor, LinkLossStage, Outbox, OutboxRecord};
-use crate::mission::{FlightRequest, Mission, MissionOutput, MissionState};
+use crate::mission::{FlightRequest, Mission, MissionOutput, MissionState, PreflightEvent};
 use crate::planner::{DroneSituation, LocalAction, LocalDecision, LocalPlanner};
 use crate::safety::{ApprovedCommand, FailsafeAction, Refusal, SafetyEnvelope};
 use crate::vehicle_state::{TelemetryUpdate, VehicleState};
@@ -656,6 +656,7 @@ impl Agent {
                     self.send_reliable(Channel::TaskStatus, Message::TaskStatus(s), now);
                 }
                 MissionOutput::Request(req) => self.approve_and_send(req, now),
+                MissionOutput::Preflight(e) => self.preflight_event(e, now),
             }
         }
         if inspection_over {
@@ -663,6 +664,29 @@ impl Agent {
                 self.carry_out(&d, now);
             }
         }
+    }
+
+    /// Preflight progress: each new reason to wait at INFO, the timeout as a critical alert.
+    fn preflight_event(&mut self, e: PreflightEvent, now: MissionTime) {
+        match &e {
+            PreflightEvent::Waiting { reason, waited_s } => {
+                tracing::info!(reason, waited_s, "waiting to arm");
+            }
+            PreflightEvent::Ready { waited_s } => {
+                tracing::info!(waited_s, "ready to arm");
+            }
+            PreflightEvent::TimedOut { reason, waited_s } => {
+                let text = format!("not ready to arm after {waited_s:.0} s: {reason}");
+                tracing::error!(reason, waited_s, "preflight timed out: not ready to arm");
+                self.alert(Severity::Critical, "preflight", text, now);
+            }
+        }
+        self.log(now, "/mission/preflight", json!(e));
+    }
+
+    /// Why preflight is waiting to arm, while it is.
+    pub fn preflight_blocker(&self) -> Option<&str> {
+        self.mission.preflight_blocker()
     }
 
     fn approve_and_send(&mut self, req: FlightRequest, now: MissionTime) {

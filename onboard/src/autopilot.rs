@@ -23,7 +23,10 @@
 
 use crate::config::AutopilotConfig;
 use crate::safety::{Approved, ApprovedCommand, ApprovedMission};
-use crate::vehicle_state::{Attitude, Flavour, FlightMode, LandedState, TelemetryUpdate};
+use crate::vehicle_state::{
+    Attitude, EstimatorFlags, EstimatorSource, Flavour, FlightMode, LandedState, SensorBits,
+    TelemetryUpdate,
+};
 use cairn_proto::{GeoPoint, GpsFix, MissionTime};
 use mavlink::dialects::ardupilotmega::{
     COMMAND_LONG_DATA, GpsFixType, HEARTBEAT_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
@@ -169,15 +172,37 @@ struct Upload {
 }
 
 /// Telemetry the agent asks for with SET_MESSAGE_INTERVAL: GLOBAL_POSITION_INT, ATTITUDE,
-/// SYS_STATUS, GPS_RAW_INT, EXTENDED_SYS_STATE, HOME_POSITION (slow).
-const STREAMED: [(u32, bool); 6] = [
+/// SYS_STATUS, GPS_RAW_INT, EXTENDED_SYS_STATE, HOME_POSITION, SYSTEM_TIME (the flight
+/// controller's clock) at the slow rate, and the estimator's report (EKF_STATUS_REPORT on
+/// ArduPilot, ESTIMATOR_STATUS on PX4), also slow.
+const STREAMED: [(u32, bool); 7] = [
     (33, true),
     (30, true),
     (1, false),
     (24, false),
     (245, false),
     (242, false),
+    (2, false),
 ];
+
+/// The message id of the flavour's estimator report.
+fn estimator_msg_id(flavour: Flavour) -> u32 {
+    match flavour {
+        Flavour::ArduPilot => 193,
+        Flavour::Px4 => 230,
+    }
+}
+
+/// The flight controller's boot clock in a message that carries it: SYSTEM_TIME, and the
+/// `time_boot_ms` of ATTITUDE and GLOBAL_POSITION_INT.
+pub fn fc_boot_ms(msg: &MavMessage) -> Option<u32> {
+    match msg {
+        MavMessage::SYSTEM_TIME(t) => Some(t.time_boot_ms),
+        MavMessage::ATTITUDE(a) => Some(a.time_boot_ms),
+        MavMessage::GLOBAL_POSITION_INT(p) => Some(p.time_boot_ms),
+        _ => None,
+    }
+}
 
 /// The sans-IO MAVLink protocol core.
 #[derive(Debug)]
@@ -364,6 +389,32 @@ impl AutopilotLink {
                         remaining_pct: pct,
                         voltage_v: volt,
                     }));
+                self.events
+                    .push_back(AutopilotEvent::Telemetry(TelemetryUpdate::Sensors(
+                        SensorBits {
+                            present: s.onboard_control_sensors_present.bits(),
+                            enabled: s.onboard_control_sensors_enabled.bits(),
+                            health: s.onboard_control_sensors_health.bits(),
+                        },
+                    )));
+            }
+            MavMessage::EKF_STATUS_REPORT(e) => {
+                self.events
+                    .push_back(AutopilotEvent::Telemetry(TelemetryUpdate::Estimator(
+                        EstimatorFlags::decode(EstimatorSource::EkfStatusReport, e.flags.bits()),
+                    )));
+            }
+            MavMessage::ESTIMATOR_STATUS(e) => {
+                self.events
+                    .push_back(AutopilotEvent::Telemetry(TelemetryUpdate::Estimator(
+                        EstimatorFlags::decode(EstimatorSource::EstimatorStatus, e.flags.bits()),
+                    )));
+            }
+            MavMessage::SYSTEM_TIME(t) => {
+                self.events
+                    .push_back(AutopilotEvent::Telemetry(TelemetryUpdate::FcTime {
+                        boot_ms: t.time_boot_ms,
+                    }));
             }
             MavMessage::BATTERY_STATUS(b) => {
                 let pct = (b.battery_remaining >= 0).then(|| f64::from(b.battery_remaining));
@@ -523,7 +574,8 @@ impl AutopilotLink {
 
     fn request_telemetry(&mut self) {
         let fast = 1e6 / self.cfg.telemetry_rate_hz;
-        for (id, is_fast) in STREAMED {
+        let estimator = self.flavour.map(|f| (estimator_msg_id(f), false));
+        for (id, is_fast) in STREAMED.into_iter().chain(estimator) {
             let interval = if is_fast {
                 fast
             } else {
@@ -1081,7 +1133,10 @@ mod tests {
             }
         }
         assert!(requested.contains(&(33, 100_000.0)), "{requested:?}");
-        assert_eq!(requested.len(), 6);
+        // SYSTEM_TIME (the clock) and PX4's ESTIMATOR_STATUS (readiness) at the slow rate.
+        assert!(requested.contains(&(2, 500_000.0)), "{requested:?}");
+        assert!(requested.contains(&(230, 500_000.0)), "{requested:?}");
+        assert_eq!(requested.len(), 8);
     }
 
     #[test]

@@ -61,8 +61,10 @@ pub struct OnboardConfig {
     /// `[perception]`: the onboard detector, geolocation and clue tracking; off by default.
     #[serde(default)]
     pub perception: crate::perception::PerceptionConfig,
-    /// Mission-clock speed relative to the monotonic clock (1.0 in flight). Only for a
-    /// sped-up simulator, which must run at the same factor.
+    /// Mission-clock speed relative to the monotonic clock (1.0 in flight) until the flight
+    /// controller's clock is known: from its first SYSTEM_TIME on, the mission clock runs at
+    /// the rate of the flight controller's `time_boot_ms` (`shell::FcClock`), so a sped-up
+    /// simulator need not be matched here.
     #[serde(default = "one")]
     pub clock_speedup: f64,
 }
@@ -200,6 +202,10 @@ pub struct FlightConfig {
     pub auto_start: bool,
     /// How long an `Inspect` request hovers over its point, s.
     pub inspect_hold_s: f64,
+    /// Preflight waits for the flight controller to report ready (pre-arm checks, EKF
+    /// position); still waiting after this long, the agent raises a critical alert with the
+    /// missing check and keeps waiting, s.
+    pub preflight_timeout_s: f64,
     /// Altitude for the flight home, m above home (clamped by the envelope).
     pub return_alt_m: f64,
 }
@@ -213,6 +219,7 @@ impl Default for FlightConfig {
             camera_swath_m: 30.0,
             auto_start: true,
             inspect_hold_s: 10.0,
+            preflight_timeout_s: 180.0,
             return_alt_m: 30.0,
         }
     }
@@ -329,6 +336,7 @@ impl OnboardConfig {
         positive("flight.acceptance_radius_m", f.acceptance_radius_m)?;
         positive("flight.camera_swath_m", f.camera_swath_m)?;
         positive("flight.inspect_hold_s", f.inspect_hold_s)?;
+        positive("flight.preflight_timeout_s", f.preflight_timeout_s)?;
         positive("flight.return_alt_m", f.return_alt_m)?;
         self.detections
             .validate()

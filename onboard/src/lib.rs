@@ -12,6 +12,7 @@
 //! - [`planner`]: the [`planner::LocalPlanner`] (paper stage 1 and the onboard cost-benefit
 //!   guardrail): ignore, report, inspect, ask the swarm, or defer to the human.
 //! - [`agent`]: wires the cores together.
+//! - [`fc_clock`]: the mission clock, following the flight controller's clock (SYSTEM_TIME).
 //! - [`detections`]: simulated detections over UDP (the SITL camera shortcut), validated.
 //! - [`perception`]: camera frames → detector → geolocated, merged clue reports (stage 1).
 //!
@@ -22,6 +23,7 @@ pub mod agent;
 pub mod autopilot;
 pub mod config;
 pub mod detections;
+pub mod fc_clock;
 pub mod flight_log;
 pub mod gcs_link;
 pub mod mission;

@@ -106,6 +106,22 @@ pub enum MissionOutput {
     },
     Request(FlightRequest),
     TaskStatus(TaskStatus),
+    /// Where preflight stands: waiting to arm (and why), ready, or waited too long.
+    Preflight(PreflightEvent),
+}
+
+/// Preflight progress: the mission arms only once nothing blocks it, the flight
+/// controller's own readiness included ([`VehicleState::arm_blocker`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum PreflightEvent {
+    /// Not ready to arm: each new reason once.
+    Waiting { reason: String, waited_s: f64 },
+    /// Ready: arming now.
+    Ready { waited_s: f64 },
+    /// Still not ready `[flight] preflight_timeout_s` after preflight began (once per
+    /// preflight; the mission keeps waiting and arms if the reason clears).
+    TimedOut { reason: String, waited_s: f64 },
 }
 
 /// A task being flown: its route and progress.
@@ -147,6 +163,9 @@ pub struct Mission {
     last_goto: Option<(GeoPoint, MissionTime)>,
     arm_requested_at: Option<MissionTime>,
     preflight_blocker: Option<String>,
+    /// When the current preflight began, and whether its timeout was reported.
+    preflight_since: Option<MissionTime>,
+    preflight_timed_out: bool,
     out: VecDeque<MissionOutput>,
 }
 
@@ -169,6 +188,8 @@ impl Mission {
             last_goto: None,
             arm_requested_at: None,
             preflight_blocker: None,
+            preflight_since: None,
+            preflight_timed_out: false,
             out: VecDeque::new(),
         }
     }
@@ -185,11 +206,23 @@ impl Mission {
     pub fn poll_output(&mut self) -> Option<MissionOutput> {
         self.out.pop_front()
     }
+    /// Why preflight is waiting, while it is.
+    pub fn preflight_blocker(&self) -> Option<&str> {
+        match self.state {
+            MissionState::Preflight => self.preflight_blocker.as_deref(),
+            _ => None,
+        }
+    }
 
     fn transition(&mut self, to: MissionState, cause: impl Into<String>) {
         if self.state != to {
             let from = self.state;
             self.state = to;
+            if to == MissionState::Preflight {
+                self.preflight_since = None;
+                self.preflight_blocker = None;
+                self.preflight_timed_out = false;
+            }
             self.last_goto = None;
             self.out.push_back(MissionOutput::Transition {
                 from,
@@ -549,22 +582,53 @@ impl Mission {
                     self.start("queued task with auto_start");
                 }
             }
-            MissionState::Preflight => match preflight_blocker(state, envelope) {
-                Some(why) => {
-                    if self.preflight_blocker.as_deref() != Some(&why) {
-                        self.preflight_blocker = Some(why);
+            MissionState::Preflight => {
+                let since = *self.preflight_since.get_or_insert(now);
+                let waited_s = now.since(since).as_secs_f64();
+                match preflight_blocker(state, envelope, now) {
+                    Some(why) => {
+                        if self.preflight_blocker.as_deref() != Some(&why) {
+                            self.preflight_blocker = Some(why.clone());
+                            self.out
+                                .push_back(MissionOutput::Preflight(PreflightEvent::Waiting {
+                                    reason: why.clone(),
+                                    waited_s,
+                                }));
+                        }
+                        if !self.preflight_timed_out && waited_s >= self.cfg.preflight_timeout_s {
+                            self.preflight_timed_out = true;
+                            self.out.push_back(MissionOutput::Preflight(
+                                PreflightEvent::TimedOut {
+                                    reason: why,
+                                    waited_s,
+                                },
+                            ));
+                        }
+                    }
+                    None => {
+                        self.preflight_blocker = None;
+                        self.out
+                            .push_back(MissionOutput::Preflight(PreflightEvent::Ready {
+                                waited_s,
+                            }));
+                        self.transition(MissionState::Arming, "preflight checks passed");
+                        self.arm_requested_at = Some(now);
+                        self.out
+                            .push_back(MissionOutput::Request(FlightRequest::Arm));
                     }
                 }
-                None => {
-                    self.preflight_blocker = None;
-                    self.transition(MissionState::Arming, "preflight checks passed");
-                    self.arm_requested_at = Some(now);
-                    self.out
-                        .push_back(MissionOutput::Request(FlightRequest::Arm));
-                }
-            },
+            }
             MissionState::Arming => {
-                if state.armed {
+                let blocker = if state.armed {
+                    None
+                } else {
+                    preflight_blocker(state, envelope, now)
+                };
+                if let Some(why) = blocker {
+                    // The flight controller is no longer ready (a GPS outage): wait again
+                    // instead of sending an arm command it would refuse.
+                    self.transition(MissionState::Preflight, format!("not ready to arm: {why}"));
+                } else if state.armed {
                     self.transition(MissionState::Takeoff, "armed");
                     self.out
                         .push_back(MissionOutput::Request(FlightRequest::Takeoff {
@@ -747,8 +811,13 @@ impl Mission {
     }
 }
 
-/// Why the vehicle may not arm yet, if anything.
-fn preflight_blocker(state: &VehicleState, envelope: Option<&SafetyEnvelope>) -> Option<String> {
+/// Why the vehicle may not arm yet, if anything: the agent's own checks, then the flight
+/// controller's readiness as it reports it ([`VehicleState::arm_blocker`]).
+fn preflight_blocker(
+    state: &VehicleState,
+    envelope: Option<&SafetyEnvelope>,
+    now: MissionTime,
+) -> Option<String> {
     if state.heartbeat_at.is_none() {
         return Some("no flight-controller heartbeat".into());
     }
@@ -764,7 +833,9 @@ fn preflight_blocker(state: &VehicleState, envelope: Option<&SafetyEnvelope>) ->
     if state.battery_pct.is_none() {
         return Some("no battery telemetry".into());
     }
-    None
+    state
+        .arm_blocker(now)
+        .map(|why| format!("flight controller not ready: {why}"))
 }
 
 fn task_speed(kind: &TaskKind) -> Option<f64> {
@@ -931,7 +1002,9 @@ fn offset_polyline(pts: &[(f64, f64)], off: f64) -> Vec<(f64, f64)> {
 mod tests {
     use super::*;
     use crate::safety::SafetyConfig;
-    use crate::vehicle_state::{Flavour, FlightMode, TelemetryUpdate};
+    use crate::vehicle_state::{
+        EstimatorFlags, EstimatorSource, Flavour, FlightMode, SensorBits, TelemetryUpdate, sensor,
+    };
     use cairn_proto::{GeoPolygon, Strategy, SweepPattern};
 
     const HOME: GeoPoint = GeoPoint::new(47.3977, 8.5456, 488.0, 0.0);
@@ -980,6 +1053,8 @@ mod tests {
     struct Toy {
         s: VehicleState,
         target: Option<GeoPoint>,
+        /// The readiness the flight controller reports each step (None: nothing new).
+        ready: Option<bool>,
     }
     impl Toy {
         fn new() -> Self {
@@ -1009,6 +1084,7 @@ mod tests {
             );
             s.apply(&TelemetryUpdate::Home(HOME), t);
             s.apply(&TelemetryUpdate::Landed(LandedState::OnGround), t);
+            Self::health(&mut s, true, t);
             s.apply(
                 &TelemetryUpdate::Position {
                     position: HOME,
@@ -1017,7 +1093,32 @@ mod tests {
                 },
                 t,
             );
-            Self { s, target: None }
+            Self {
+                s,
+                target: None,
+                ready: Some(true),
+            }
+        }
+        /// The flight controller's readiness reports: pre-arm checks and EKF with or without
+        /// an absolute position.
+        fn health(s: &mut VehicleState, ready: bool, t: MissionTime) {
+            let all = sensor::GPS | sensor::AHRS | sensor::PREARM_CHECK;
+            s.apply(
+                &TelemetryUpdate::Sensors(SensorBits {
+                    present: all,
+                    enabled: all,
+                    health: all,
+                }),
+                t,
+            );
+            let flags = if ready { 0x33f } else { 0xa7 };
+            s.apply(
+                &TelemetryUpdate::Estimator(EstimatorFlags::decode(
+                    EstimatorSource::EkfStatusReport,
+                    flags,
+                )),
+                t,
+            );
         }
         fn obey(&mut self, out: &MissionOutput, log: &mut Vec<MissionOutput>) {
             log.push(out.clone());
@@ -1072,6 +1173,9 @@ mod tests {
             *t0 += 100;
             let now = MissionTime::from_millis(*t0);
             toy.step(0.1);
+            if let Some(ready) = toy.ready {
+                Toy::health(&mut toy.s, ready, now);
+            }
             m.tick(&toy.s, Some(env), now);
             while let Some(o) = m.poll_output() {
                 toy.obey(&o, log);
@@ -1397,5 +1501,107 @@ mod tests {
             (e0.e + 20.0).abs() < 0.01 && (e2.e - 20.0).abs() < 0.01 && e2.n > 199.0,
             "{e0:?} {e2:?}"
         );
+    }
+
+    fn preflight_events(log: &[MissionOutput]) -> Vec<PreflightEvent> {
+        log.iter()
+            .filter_map(|o| match o {
+                MissionOutput::Preflight(e) => Some(e.clone()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn arm_requests(log: &[MissionOutput]) -> usize {
+        log.iter()
+            .filter(|o| matches!(o, MissionOutput::Request(FlightRequest::Arm)))
+            .count()
+    }
+
+    #[test]
+    fn preflight_waits_for_the_flight_controller_and_says_why_once() {
+        let env = env();
+        let cfg = FlightConfig {
+            preflight_timeout_s: 30.0,
+            ..FlightConfig::default()
+        };
+        let mut m = Mission::new(cfg, drone());
+        let mut toy = Toy::new();
+        toy.ready = Some(false);
+        let mut log = Vec::new();
+        let mut t = 0;
+        m.assign(
+            task(
+                "t1",
+                TaskKind::Hold {
+                    duration_s: Some(5.0),
+                },
+            ),
+            Some(&env),
+            &toy.s,
+            MissionTime::ZERO,
+        );
+        fly(&mut m, &mut toy, &env, 40.0, &mut t, &mut log);
+        assert_eq!(m.state(), MissionState::Preflight);
+        assert_eq!(
+            arm_requests(&log),
+            0,
+            "no ARM before the EKF has a position"
+        );
+        let why = m.preflight_blocker().expect("a reason").to_string();
+        assert!(
+            why.contains("flight controller not ready")
+                && why.contains("no absolute horizontal position"),
+            "{why}"
+        );
+        let events = preflight_events(&log);
+        assert!(
+            matches!(events.as_slice(), [
+                PreflightEvent::Waiting { reason, .. },
+                PreflightEvent::TimedOut { waited_s, .. },
+            ] if *reason == why && (29.9..31.0).contains(waited_s)),
+            "{events:?}"
+        );
+        // The EKF aligns: arm at once, once.
+        toy.ready = Some(true);
+        fly(&mut m, &mut toy, &env, 1.0, &mut t, &mut log);
+        assert_eq!(arm_requests(&log), 1);
+        assert!(matches!(
+            preflight_events(&log).last(),
+            Some(PreflightEvent::Ready { waited_s }) if *waited_s >= 39.9
+        ));
+        assert!(m.preflight_blocker().is_none());
+    }
+
+    #[test]
+    fn arming_goes_back_to_preflight_when_the_estimate_is_lost() {
+        let env = env();
+        let mut m = Mission::new(FlightConfig::default(), drone());
+        let mut toy = Toy::new();
+        m.assign(
+            task(
+                "t1",
+                TaskKind::Hold {
+                    duration_s: Some(5.0),
+                },
+            ),
+            Some(&env),
+            &toy.s,
+            MissionTime::ZERO,
+        );
+        let now = MissionTime::from_millis(100);
+        m.tick(&toy.s, Some(&env), now);
+        let out: Vec<_> = std::iter::from_fn(|| m.poll_output()).collect();
+        assert_eq!(m.state(), MissionState::Arming);
+        assert_eq!(arm_requests(&out), 1);
+        // The vehicle did not arm yet and its GPS drops out: no retry, wait again.
+        Toy::health(&mut toy.s, false, MissionTime::from_millis(6_000));
+        m.tick(&toy.s, Some(&env), MissionTime::from_millis(6_000));
+        let out: Vec<_> = std::iter::from_fn(|| m.poll_output()).collect();
+        assert_eq!(arm_requests(&out), 0, "{out:?}");
+        assert_eq!(m.state(), MissionState::Preflight);
+        assert!(out.iter().any(|o| matches!(o,
+            MissionOutput::Transition { to: MissionState::Preflight, cause, .. }
+                if cause.contains("not ready to arm"))));
     }
 }

@@ -889,7 +889,8 @@ impl SafetyEnvelope {
         })
     }
 
-    /// Preflight: arming needs a 3-D fix, a position inside the envelope and battery above the reserve.
+    /// Preflight: arming needs a 3-D fix, a position inside the envelope, battery above the
+    /// reserve, and the flight controller's own readiness ([`VehicleState::arm_blocker`]).
     pub fn approve_arm(
         &self,
         state: &VehicleState,
@@ -916,6 +917,12 @@ impl SafetyEnvelope {
         }
         if let Some(r) = self.point_refusal(self.xy(&p.latlon()), 0.0) {
             return Err(r);
+        }
+        // Never an arm command the flight controller has not said it would take.
+        if let Some(why) = state.arm_blocker(now) {
+            return Err(Refusal::NotReady {
+                what: format!("flight controller not ready: {why}"),
+            });
         }
         Ok(ApprovedCommand::new(
             Approved::Arm,
@@ -977,6 +984,11 @@ impl SafetyEnvelope {
     /// Stopping distance at horizontal speed `v`: `v·t_react + v²/(2a)`.
     pub fn stopping_distance(&self, v: f64) -> f64 {
         v * self.config.reaction_time_s + v * v / (2.0 * self.config.max_decel_m_s2)
+    }
+
+    /// The battery drain observed over 30 s windows of mission time, % per minute.
+    pub fn observed_drain_pct_per_min(&self) -> Option<f64> {
+        self.observed_drain_pct_per_min
     }
 
     /// Battery percentage needed to fly home from `p` and land, plus margin and reserve.
@@ -1575,9 +1587,61 @@ mod tests {
 
     #[test]
     fn arming_needs_fix_battery_and_position() {
+        use crate::vehicle_state::{
+            EstimatorFlags, EstimatorSource, Flavour, FlightMode, SensorBits, TelemetryUpdate,
+            sensor,
+        };
         let env = envelope();
         let mut s = flying(at(0.0, 0.0, 0.0), (0.0, 0.0), 95.0);
+        // The flight controller has not said it is ready: no arm command.
+        assert!(
+            env.approve_arm(&s, MissionTime::ZERO)
+                .unwrap_err()
+                .to_string()
+                .contains("flight controller not ready")
+        );
+        let t = MissionTime::ZERO;
+        s.apply(
+            &TelemetryUpdate::Heartbeat {
+                flavour: Flavour::ArduPilot,
+                mode: FlightMode::Manual,
+                armed: false,
+            },
+            t,
+        );
+        let all = sensor::GPS | sensor::AHRS | sensor::PREARM_CHECK;
+        s.apply(
+            &TelemetryUpdate::Sensors(SensorBits {
+                present: all,
+                enabled: all,
+                health: all,
+            }),
+            t,
+        );
+        // ArduPilot's pre-arm bit passes in STABILIZE before its EKF has a position.
+        s.apply(
+            &TelemetryUpdate::Estimator(EstimatorFlags::decode(
+                EstimatorSource::EkfStatusReport,
+                0xa7,
+            )),
+            t,
+        );
+        let e = env.approve_arm(&s, t).unwrap_err().to_string();
+        assert!(e.contains("no absolute horizontal position"), "{e}");
+        s.apply(
+            &TelemetryUpdate::Estimator(EstimatorFlags::decode(
+                EstimatorSource::EkfStatusReport,
+                0x33f,
+            )),
+            t,
+        );
         assert!(env.approve_arm(&s, MissionTime::ZERO).is_ok());
+        // Old health reports do not count.
+        let e = env
+            .approve_arm(&s, MissionTime::from_millis(6_000))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("SYS_STATUS is 6 s old"), "{e}");
         s.gps_fix = GpsFix::Fix2d;
         assert!(
             env.approve_arm(&s, MissionTime::ZERO)

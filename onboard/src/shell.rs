@@ -1,12 +1,14 @@
 //! Thin IO shells (tokio) around the sans-IO [`Agent`]: the MAVLink transport (UDP, TCP,
 //! serial through the `mavlink` crate, on a reader thread), the MQTT client (rumqttc, last
 //! will = Presence offline), the store-and-forward journal file (append + fsync before
-//! publishing, replay on restart) and the MCAP flight log. The mission clock is monotonic
-//! time since start, times `clock_speedup`.
+//! publishing, replay on restart) and the MCAP flight log. The mission clock
+//! ([`AgentClock`]) follows the flight controller's clock (SYSTEM_TIME `time_boot_ms`) once
+//! it is seen, and runs at `clock_speedup` times monotonic time until then.
 
 use crate::agent::{Agent, AgentStats, MqttPublish};
 use crate::config::OnboardConfig;
 use crate::detections::{self, DetectionStats};
+use crate::fc_clock::FcClock;
 use crate::flight_log::FlightLog;
 use crate::gcs_link::{JournalOp, OutboxRecord, replay_journal};
 use crate::mission::MissionState;
@@ -70,8 +72,50 @@ pub enum ShellError {
     Perception(String),
 }
 
-/// The mission clock: monotonic, scaled for a sped-up simulator (the one in proto).
+/// The mission clock of proto: monotonic, scaled by a fixed factor.
 pub use cairn_proto::MissionClock;
+
+/// The agent's mission clock: an [`FcClock`] on the monotonic clock, following the flight
+/// controller's `time_boot_ms`, so every timer runs at the flight controller's speed whatever
+/// `clock_speedup` says. Cloned into the detector thread, whose frames are stamped on the same
+/// clock as the poses they are matched with.
+#[derive(Clone)]
+pub struct AgentClock {
+    start: std::time::Instant,
+    inner: Arc<Mutex<FcClock>>,
+}
+
+impl AgentClock {
+    /// A clock at `clock_speedup` times real time until the flight controller's is seen.
+    pub fn new(clock_speedup: f64) -> Self {
+        Self {
+            start: std::time::Instant::now(),
+            inner: Arc::new(Mutex::new(FcClock::new(clock_speedup))),
+        }
+    }
+    fn with<R>(&self, f: impl FnOnce(&mut FcClock, Duration) -> R) -> R {
+        let local = self.start.elapsed();
+        match self.inner.lock() {
+            Ok(mut c) => f(&mut c, local),
+            Err(poisoned) => f(&mut poisoned.into_inner(), local),
+        }
+    }
+    pub fn now(&self) -> MissionTime {
+        self.with(|c, l| c.now(l))
+    }
+    /// Wall time until mission time `t` at the current rate (zero once it has passed).
+    pub fn until(&self, t: MissionTime) -> Duration {
+        self.with(|c, l| c.until(l, t))
+    }
+    /// The flight controller's clock read `fc_boot_ms` now.
+    pub fn observe(&self, fc_boot_ms: u32) {
+        self.with(|c, l| c.observe(l, fc_boot_ms));
+    }
+    /// Mission seconds per wall second, and whether measured from the flight controller.
+    pub fn rate(&self) -> (f64, bool) {
+        self.with(|c, _| (c.rate(), c.rate_measured()))
+    }
+}
 
 /// Counts process starts in `dir/boot_count` (write, fsync, rename) and returns this start's
 /// number, 1 for the first. The agent's envelope `seq` starts at `boot << 32`, so it never
@@ -216,6 +260,14 @@ pub struct AgentStatus {
     pub detections: DetectionStats,
     /// The onboard detector thread's counters (`[perception] enabled`), else `None`.
     pub perception: Option<WorkerStats>,
+    /// Why preflight waits to arm, while it does (the flight controller's missing check).
+    pub preflight_blocker: Option<String>,
+    /// Mission seconds per wall second: the flight controller's clock once measured.
+    pub clock_rate: f64,
+    /// Whether `clock_rate` was measured from the flight controller's clock.
+    pub clock_from_fc: bool,
+    /// The envelope's observed battery drain, % per minute of mission time.
+    pub battery_drain_pct_per_min: Option<f64>,
 }
 
 enum Control {
@@ -381,7 +433,7 @@ impl PerceptionLink {
 /// Starts the detector thread when `[perception]` is enabled; errors say what is missing.
 fn start_perception(
     cfg: &OnboardConfig,
-    clock: MissionClock,
+    clock: AgentClock,
     boot: u64,
 ) -> Result<Option<PerceptionLink>, ShellError> {
     if !cfg.perception.enabled {
@@ -432,7 +484,7 @@ pub fn spawn(
 ) -> Result<(AgentHandle, tokio::task::JoinHandle<Result<(), ShellError>>), ShellError> {
     cfg.validate()?;
     let address = mavlink_address(&cfg.autopilot.url).map_err(ShellError::Mavlink)?;
-    let clock = MissionClock::new(cfg.clock_speedup, MissionTime::ZERO);
+    let clock = AgentClock::new(cfg.clock_speedup);
     let detections = match &cfg.detections.sim_feed {
         Some(feed) => Some(bind_detections(feed)?),
         None => None,
@@ -448,7 +500,7 @@ pub fn spawn(
     );
     let flight_log = FlightLog::create(&cfg.log.dir, cfg.drone.as_str(), &stamp)?;
     let boot = next_boot(&cfg.gcs.outbox_dir)?;
-    let perception = start_perception(&cfg, clock, boot)?;
+    let perception = start_perception(&cfg, clock.clone(), boot)?;
     let mut agent = Agent::new(cfg.clone(), random_nonce());
     agent.start_seq_epoch(boot);
     agent.restore_outbox(pending, clock.now());
@@ -470,7 +522,7 @@ async fn run_loop(
     mut agent: Agent,
     cfg: OnboardConfig,
     address: String,
-    clock: MissionClock,
+    clock: AgentClock,
     mut journal: Journal,
     flight_log: FlightLog,
     mut ctl_rx: mpsc::UnboundedReceiver<Control>,
@@ -556,6 +608,7 @@ async fn run_loop(
     let watchdog_every = sd_notify::watchdog_enabled().map(|d| d / 2);
     let mut last_watchdog = std::time::Instant::now();
     let mut last_pose_at = None;
+    let mut clock_reported = false;
     let result: Result<(), ShellError> = loop {
         if let Some(every) = watchdog_every
             && last_watchdog.elapsed() >= every
@@ -567,6 +620,30 @@ async fn run_loop(
         tokio::select! {
             m = mav_rx.recv() => match m {
                 Some(MavIn::Msg(h, msg)) => {
+                    // The vehicle's own clock (its autopilot component) drives ours.
+                    let ours = agent
+                        .autopilot()
+                        .target_system()
+                        .is_some_and(|t| u32::from(t) == h.system_id)
+                        && h.component_id == 1;
+                    if ours && let Some(ms) = crate::autopilot::fc_boot_ms(&msg) {
+                        clock.observe(ms);
+                        if !clock_reported && let (rate, true) = clock.rate() {
+                            clock_reported = true;
+                            let configured = cfg.clock_speedup;
+                            if (rate / configured - 1.0).abs() > 0.25 {
+                                tracing::warn!(
+                                    rate,
+                                    configured,
+                                    "the flight controller's clock runs at {rate:.2}x real \
+                                     time, not clock_speedup {configured}: the mission clock \
+                                     follows the flight controller"
+                                );
+                            } else {
+                                tracing::info!(rate, "mission clock follows the flight controller's clock");
+                            }
+                        }
+                    }
                     agent.handle_mavlink(h.system_id, h.component_id, &msg, clock.now());
                     // Every new position goes into the detector's pose history.
                     let v = agent.vehicle();
@@ -715,6 +792,12 @@ async fn run_loop(
                 outbox_sent_total: agent.outbox_sent_total(),
                 detections: det_stats.clone(),
                 perception: perception.as_ref().map(PerceptionLink::stats),
+                preflight_blocker: agent.preflight_blocker().map(str::to_owned),
+                clock_rate: clock.rate().0,
+                clock_from_fc: clock.rate().1,
+                battery_drain_pct_per_min: agent
+                    .envelope()
+                    .and_then(|e| e.observed_drain_pct_per_min()),
             });
         }
     };

@@ -82,6 +82,114 @@ pub struct Attitude {
     pub yaw: f64,
 }
 
+/// SYS_STATUS `onboard_control_sensors_*` bits the agent reads (MAV_SYS_STATUS_SENSOR).
+pub mod sensor {
+    pub const GPS: u32 = 0x20;
+    /// MAV_SYS_STATUS_AHRS: the attitude and heading estimator (the EKF on both flavours).
+    pub const AHRS: u32 = 0x20_0000;
+    /// MAV_SYS_STATUS_PREARM_CHECK: healthy when the flight controller's pre-arm checks for
+    /// the current mode pass (MAVSDK's `is_armable`).
+    pub const PREARM_CHECK: u32 = 0x1000_0000;
+}
+
+/// SYS_STATUS sensor bitmasks, raw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct SensorBits {
+    pub present: u32,
+    pub enabled: u32,
+    pub health: u32,
+}
+
+impl SensorBits {
+    /// Whether `bit` is reported and failing: present and enabled, not healthy.
+    pub fn failing(&self, bit: u32) -> bool {
+        self.present & bit != 0 && self.enabled & bit != 0 && self.health & bit == 0
+    }
+    /// Whether `bit` is reported (present) and not healthy; for the pre-arm bit, which
+    /// PX4 and ArduPilot both mark present and enabled.
+    pub fn present_unhealthy(&self, bit: u32) -> bool {
+        self.present & bit != 0 && self.health & bit == 0
+    }
+}
+
+/// Which estimator report the flags came from; they share the low bits but differ above.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimatorSource {
+    /// ArduPilot's EKF_STATUS_REPORT (EKF_STATUS_FLAGS).
+    EkfStatusReport,
+    /// PX4's ESTIMATOR_STATUS (ESTIMATOR_STATUS_FLAGS).
+    EstimatorStatus,
+}
+
+/// The estimator's solution as the flight controller reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct EstimatorFlags {
+    pub source: EstimatorSource,
+    /// The raw flags.
+    pub bits: u16,
+    /// An absolute horizontal position (GPS in use).
+    pub pos_horiz_abs: bool,
+    /// An absolute horizontal position would be available once flying (ArduPilot accepts
+    /// this alone while disarmed).
+    pub pred_pos_horiz_abs: bool,
+    /// Constant-position mode: no position aiding (before GPS, or after losing it).
+    pub const_pos_mode: bool,
+    pub gps_glitch: bool,
+    /// ArduPilot: the EKF has not initialised.
+    pub uninitialized: bool,
+}
+
+impl EstimatorFlags {
+    /// Decodes EKF_STATUS_REPORT (`EkfStatusReport`) or ESTIMATOR_STATUS flags.
+    pub fn decode(source: EstimatorSource, bits: u16) -> Self {
+        let has = |b: u16| bits & b != 0;
+        let (gps_glitch, uninitialized) = match source {
+            // EKF_GPS_GLITCHING = 32768, EKF_UNINITIALIZED = 1024.
+            EstimatorSource::EkfStatusReport => (has(0x8000), has(0x400)),
+            // ESTIMATOR_GPS_GLITCH = 1024.
+            EstimatorSource::EstimatorStatus => (has(0x400), false),
+        };
+        Self {
+            source,
+            bits,
+            pos_horiz_abs: has(0x10),
+            pred_pos_horiz_abs: has(0x200),
+            const_pos_mode: has(0x80),
+            gps_glitch,
+            uninitialized,
+        }
+    }
+
+    fn name(&self) -> &'static str {
+        match self.source {
+            EstimatorSource::EkfStatusReport => "EKF_STATUS_REPORT",
+            EstimatorSource::EstimatorStatus => "ESTIMATOR_STATUS",
+        }
+    }
+
+    /// Why this solution is not good enough to arm on, if it is not.
+    pub fn blocker(&self) -> Option<String> {
+        let why = if self.uninitialized {
+            "EKF not initialised"
+        } else if !self.pos_horiz_abs {
+            "no absolute horizontal position estimate"
+        } else if self.source == EstimatorSource::EkfStatusReport && !self.pred_pos_horiz_abs {
+            "no predicted absolute horizontal position"
+        } else if self.const_pos_mode {
+            "estimator in constant-position mode"
+        } else if self.gps_glitch {
+            "estimator reports a GPS glitch"
+        } else {
+            return None;
+        };
+        Some(format!("{why} ({} flags {:#06x})", self.name(), self.bits))
+    }
+}
+
+/// Telemetry older than this does not count as the flight controller's readiness.
+pub const HEALTH_MAX_AGE: Duration = Duration::from_secs(5);
+
 /// One decoded piece of telemetry.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -107,6 +215,14 @@ pub enum TelemetryUpdate {
     },
     Home(GeoPoint),
     Landed(LandedState),
+    /// SYS_STATUS sensor bits (present, enabled, health).
+    Sensors(SensorBits),
+    /// EKF_STATUS_REPORT (ArduPilot) or ESTIMATOR_STATUS (PX4).
+    Estimator(EstimatorFlags),
+    /// The flight controller's clock: `time_boot_ms` of SYSTEM_TIME.
+    FcTime {
+        boot_ms: u32,
+    },
 }
 
 /// Everything the agent knows about its vehicle, each part stamped with when it arrived.
@@ -128,6 +244,14 @@ pub struct VehicleState {
     pub heartbeat_at: Option<MissionTime>,
     pub position_at: Option<MissionTime>,
     pub battery_at: Option<MissionTime>,
+    /// SYS_STATUS sensor bits and when they arrived.
+    pub sensors: Option<SensorBits>,
+    pub sensors_at: Option<MissionTime>,
+    /// The estimator's last report and when it arrived.
+    pub estimator: Option<EstimatorFlags>,
+    pub estimator_at: Option<MissionTime>,
+    /// The flight controller's `time_boot_ms` at its last SYSTEM_TIME.
+    pub fc_boot_ms: Option<u32>,
 }
 
 impl Default for VehicleState {
@@ -149,6 +273,11 @@ impl Default for VehicleState {
             heartbeat_at: None,
             position_at: None,
             battery_at: None,
+            sensors: None,
+            sensors_at: None,
+            estimator: None,
+            estimator_at: None,
+            fc_boot_ms: None,
         }
     }
 }
@@ -195,6 +324,62 @@ impl VehicleState {
             }
             TelemetryUpdate::Home(h) => self.home = Some(*h),
             TelemetryUpdate::Landed(l) => self.landed = *l,
+            TelemetryUpdate::Sensors(b) => {
+                self.sensors = Some(*b);
+                self.sensors_at = Some(now);
+            }
+            TelemetryUpdate::Estimator(f) => {
+                self.estimator = Some(*f);
+                self.estimator_at = Some(now);
+            }
+            TelemetryUpdate::FcTime { boot_ms } => self.fc_boot_ms = Some(*boot_ms),
+        }
+    }
+
+    /// Why the flight controller is not ready to arm, by its own reports, or `None` when it
+    /// is (MAVSDK's health checks, plus the estimator):
+    /// - SYS_STATUS (both flavours, no older than [`HEALTH_MAX_AGE`]): the pre-arm bit
+    ///   (`MAV_SYS_STATUS_PREARM_CHECK`) healthy when present, GPS and AHRS not failing;
+    /// - ArduPilot: EKF_STATUS_REPORT, required: an absolute horizontal position, actual and
+    ///   predicted, not in constant-position mode, no GPS glitch. Its pre-arm bit alone is not
+    ///   enough: in STABILIZE (the boot mode) the checks pass before the EKF uses the GPS,
+    ///   and ArduPilot reports a home position before that too;
+    /// - PX4: the pre-arm bit is the readiness for its current mode (HOLD needs a global
+    ///   position); ESTIMATOR_STATUS, when the link carries it, must show an absolute
+    ///   horizontal position too.
+    pub fn arm_blocker(&self, now: MissionTime) -> Option<String> {
+        let fresh = |at: Option<MissionTime>| at.is_some_and(|t| now.since(t) <= HEALTH_MAX_AGE);
+        let Some(flavour) = self.flavour else {
+            return Some("no flight-controller heartbeat".into());
+        };
+        let Some(s) = self.sensors.filter(|_| fresh(self.sensors_at)) else {
+            return Some(match self.sensors_at {
+                None => "no SYS_STATUS from the flight controller yet".into(),
+                Some(t) => format!("SYS_STATUS is {:.0} s old", now.since(t).as_secs_f64()),
+            });
+        };
+        if s.present_unhealthy(sensor::PREARM_CHECK) {
+            return Some(
+                "flight-controller pre-arm checks failing (SYS_STATUS PREARM_CHECK)".into(),
+            );
+        }
+        if s.failing(sensor::GPS) {
+            return Some("GPS unhealthy (SYS_STATUS)".into());
+        }
+        if s.failing(sensor::AHRS) {
+            return Some("AHRS/EKF unhealthy (SYS_STATUS)".into());
+        }
+        let estimator = self.estimator.filter(|_| fresh(self.estimator_at));
+        match (flavour, estimator) {
+            (_, Some(e)) => e.blocker(),
+            (Flavour::ArduPilot, None) => Some(match self.estimator_at {
+                None => "no EKF_STATUS_REPORT from the flight controller yet".into(),
+                Some(t) => format!(
+                    "EKF_STATUS_REPORT is {:.0} s old",
+                    now.since(t).as_secs_f64()
+                ),
+            }),
+            (Flavour::Px4, None) => None,
         }
     }
 
