@@ -125,7 +125,16 @@ pub struct Summary {
     pub transitions: Vec<String>,
     pub failsafes: Vec<String>,
     pub refusals: Vec<String>,
+    /// Arm commands the flight controller refused: its arm-time STATUSTEXTs ("Arm: ...",
+    /// "Arming denied: ...") and arm COMMAND_ACKs that were not ACCEPTED.
+    pub arm_refusals: Vec<String>,
     pub rejected: u64,
+}
+
+/// Whether a flight-controller STATUSTEXT refuses an arm command (ArduPilot "Arm: ...", PX4
+/// "Arming denied..."); "PreArm: ..." reports the checks while disarmed and refuses nothing.
+pub fn is_arm_refusal_text(text: &str) -> bool {
+    text.starts_with("Arm: ") || text.starts_with("Arming denied")
 }
 
 /// Reads a flight log and summarises it.
@@ -163,6 +172,13 @@ pub fn summarize(path: &Path) -> Result<Summary, FlightLogError> {
                 .refusals
                 .push(format!("{t} {}", v["reason"].as_str().unwrap_or(""))),
             "/rejected" => s.rejected += 1,
+            "/mavlink/statustext" if v["text"].as_str().is_some_and(is_arm_refusal_text) => {
+                s.arm_refusals
+                    .push(format!("{t} {}", v["text"].as_str().unwrap_or("")));
+            }
+            "/mavlink/command" if v["command"] == "arm" && v["ok"] == false => s
+                .arm_refusals
+                .push(format!("{t} arm: {}", v["detail"].as_str().unwrap_or(""))),
             _ => {}
         }
     }
@@ -193,6 +209,14 @@ impl std::fmt::Display for Summary {
         }
         writeln!(f, "envelope refusals ({}):", self.refusals.len())?;
         for t in &self.refusals {
+            writeln!(f, "  {t}")?;
+        }
+        writeln!(
+            f,
+            "arm refusals by the flight controller ({}):",
+            self.arm_refusals.len()
+        )?;
+        for t in &self.arm_refusals {
             writeln!(f, "  {t}")?;
         }
         write!(f, "rejected inbound messages: {}", self.rejected)
@@ -235,14 +259,29 @@ mod tests {
                 topic: "/mission/transition",
                 data: json!({"from": "transit", "to": "failsafe", "cause": "failsafe rtl"}),
             },
+            LogRecord {
+                time: MissionTime(4000),
+                topic: "/mavlink/statustext",
+                data: json!({"severity": "MAV_SEVERITY_CRITICAL", "text": "Arm: Need Position Estimate"}),
+            },
+            LogRecord {
+                time: MissionTime(4000),
+                topic: "/mavlink/statustext",
+                data: json!({"severity": "MAV_SEVERITY_CRITICAL", "text": "PreArm: Need Position Estimate"}),
+            },
+            LogRecord {
+                time: MissionTime(4100),
+                topic: "/mavlink/command",
+                data: json!({"command": "arm", "ok": false, "detail": "MAV_RESULT_FAILED"}),
+            },
         ];
         for r in &recs {
             log.write(r).unwrap();
         }
         let path = log.finish().unwrap();
         let s = summarize(&path).unwrap();
-        assert_eq!(s.messages, 5);
-        assert_eq!((s.first_ms, s.last_ms), (Some(1000), Some(3500)));
+        assert_eq!(s.messages, 8);
+        assert_eq!((s.first_ms, s.last_ms), (Some(1000), Some(4100)));
         assert_eq!(s.per_topic["/mission/transition"], 2);
         assert_eq!(s.transitions.len(), 2);
         assert!(
@@ -253,6 +292,12 @@ mod tests {
         assert_eq!(s.failsafes.len(), 1);
         assert!(s.refusals[0].contains("exclusion zone 0"));
         assert_eq!(s.rejected, 1);
-        assert!(s.to_string().contains("5 records"));
+        assert_eq!(s.arm_refusals.len(), 2, "{:?}", s.arm_refusals);
+        assert!(s.arm_refusals[1].contains("MAV_RESULT_FAILED"));
+        assert!(s.to_string().contains("8 records"));
+        assert!(
+            s.to_string()
+                .contains("arm refusals by the flight controller (2)")
+        );
     }
 }

@@ -6,8 +6,6 @@
 #![cfg(not(target_arch = "aarch64"))]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-
 use cairn_onboard::config::OnboardConfig;
 use cairn_onboard::shell::{self, AgentHandle, AgentStatus};
 use cairn_proto::{DroneId, MissionId};
@@ -16,6 +14,13 @@ use cairn_sim::{SimConfig, runner};
 use std::time::{Duration, Instant};
 
 const SIM_SPEEDUP: f64 = 20.0;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("free port")
+}
 
 async fn wait_for(
     handle: &AgentHandle,
@@ -39,7 +44,7 @@ async fn a_wrong_clock_speedup_still_times_link_loss_and_battery_drain_by_the_fc
     let _ = tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .try_init();
-    let off = (common::free_port() % 2000) + 5000;
+    let off = (free_port() % 2000) + 5000;
     let mut sc = SimConfig {
         vehicles: 1,
         flavour: Flavour::Px4,
@@ -60,7 +65,7 @@ async fn a_wrong_clock_speedup_still_times_link_loss_and_battery_drain_by_the_fc
     cfg.gcs.outbox_dir = dir.path().join("outbox");
     cfg.log.dir = dir.path().join("logs");
     // No broker: the MQTT side stays down, which this test does not need.
-    cfg.gcs.port = common::free_port();
+    cfg.gcs.port = free_port();
     cfg.autopilot.url = format!("udpin:127.0.0.1:{}", 14540 + off);
     // Wrong on purpose: the simulator runs 20x real time.
     cfg.clock_speedup = 1.0;
