@@ -45,6 +45,11 @@ pub struct ServeArgs {
     /// Override `[mission] drone_timeout_s`.
     #[arg(long)]
     drone_timeout_s: Option<f64>,
+    /// The clue reasoner, over the mission file's `[gcs] reasoner`: deterministic,
+    /// openai:URL, local or local:PATH (model calls run off the mission core, each under
+    /// `[reasoning] stage_deadline_s`).
+    #[arg(long)]
+    reasoner: Option<String>,
 }
 
 pub fn serve(
@@ -54,6 +59,7 @@ pub fn serve(
     mut mission: MissionConfig,
     planner: PlannerConfig,
     mut oversight: OversightConfig,
+    reasoning: serve::ReasonerOptions,
 ) -> Result<()> {
     if !(args.speedup.is_finite() && (0.1..=200.0).contains(&args.speedup)) {
         bail!("--speedup {}: must be in [0.1, 200]", args.speedup);
@@ -82,7 +88,10 @@ pub fn serve(
         .audit_log
         .unwrap_or_else(|| args.state_dir.join("audit.jsonl"));
     mission.validate()?;
-    let setup = ServeSetup::read(&args.mission, args.drones, planner, mission, kb)?;
+    let mut setup = ServeSetup::read(&args.mission, args.drones, planner, mission, kb)?;
+    if let Some(r) = &args.reasoner {
+        setup = setup.with_reasoner(r)?;
+    }
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         if let Some(addr) = args.embedded_broker {
@@ -99,6 +108,7 @@ pub fn serve(
             console: Some(oversight),
             speedup: args.speedup,
             start: MissionTime::ZERO,
+            reasoning,
         };
         let serving = serve::start(setup, opts, kb).await?;
         let (mission, drones) = serving.service.read(|mc| {
@@ -107,8 +117,9 @@ pub fn serve(
                 mc.context().briefing.drones.len(),
             )
         });
+        let reasoner = serving.service.read(|mc| mc.reasoner().name());
         println!(
-            "mission {mission}: {drones} drones, map {}, broker mqtt://{host}:{port}",
+            "mission {mission}: {drones} drones, map {}, broker mqtt://{host}:{port}, reasoner {reasoner}",
             serving.setup.map_path.display()
         );
         if let Some(r) = &serving.resumed {

@@ -24,8 +24,7 @@ use cairn_gcs::pipeline::{
     AssessInput, Assessment, DroneState, OutputSource, Pipeline, PipelineConfig,
 };
 use cairn_gcs::reasoner::Reasoner;
-use cairn_gcs::reasoner::local::LocalReasoner;
-use cairn_gcs::reasoner::openai::{OpenAiConfig, OpenAiReasoner};
+use cairn_gcs::reasoner::openai::OpenAiConfig;
 use cairn_kb::{KnowledgeBase, LocationType};
 use cairn_proto::{ClueReport, MissionTime, Strategy};
 use clap::{Parser, Subcommand};
@@ -161,6 +160,8 @@ struct GcsConfig {
     mission: cairn_gcs::mission::MissionConfig,
     /// `serve`: the Global Planner.
     planner: cairn_gcs::planner::PlannerConfig,
+    /// `serve`: how the live mission calls its model (deadline, concurrency).
+    reasoning: cairn_gcs::reasoner::runner::ReasoningConfig,
 }
 
 fn load_config(path: Option<&Path>) -> Result<GcsConfig> {
@@ -185,6 +186,7 @@ fn load_config(path: Option<&Path>) -> Result<GcsConfig> {
     cfg.mqtt.validate()?;
     cfg.mission.validate()?;
     cfg.planner.validate()?;
+    cfg.reasoning.validate().map_err(anyhow::Error::msg)?;
     Ok(cfg)
 }
 
@@ -209,30 +211,9 @@ fn load_kb(dir: Option<&Path>) -> Result<KnowledgeBase> {
     })
 }
 
-fn backend(spec: &str, cfg: &GcsConfig) -> Result<Box<dyn Reasoner>> {
-    if spec == "deterministic" {
-        return Ok(Box::new(cairn_gcs::pipeline::deterministic::Deterministic));
-    }
-    if let Some(url) = spec.strip_prefix("openai:") {
-        let oc = OpenAiConfig {
-            base_url: url.to_owned(),
-            ..cfg.openai.clone()
-        };
-        return Ok(Box::new(
-            OpenAiReasoner::new(oc).map_err(anyhow::Error::msg)?,
-        ));
-    }
-    // `local` alone: `[local] model_path`, else $CAIRN_SMOLLM2_GGUF.
-    if spec == "local" {
-        return Ok(Box::new(LocalReasoner::new(cfg.local.clone())?));
-    }
-    if let Some(path) = spec.strip_prefix("local:") {
-        return Ok(Box::new(LocalReasoner::load(
-            Path::new(path),
-            cfg.local.clone(),
-        )?));
-    }
-    bail!("--reasoner `{spec}`: expected deterministic, openai:URL, local or local:PATH")
+fn backend(spec: &str, cfg: &GcsConfig) -> Result<std::sync::Arc<dyn Reasoner>> {
+    cairn_gcs::reasoner::from_spec(spec, &cfg.openai, &cfg.local)
+        .map_err(|e| anyhow::anyhow!("--reasoner: {e}"))
 }
 
 fn main() -> Result<()> {
@@ -287,7 +268,8 @@ fn main() -> Result<()> {
             let cases = cairn_gcs::eval::load_cases(&dir)?;
             let model = BeliefModel::embedded(cfg.belief.clone())?;
             let kb = load_kb(cli.kb.as_deref())?;
-            let pipeline = Pipeline::new(kb, backend(&reasoner, &cfg)?, cfg.pipeline.clone())?;
+            let pipeline =
+                Pipeline::with_shared(kb, backend(&reasoner, &cfg)?, cfg.pipeline.clone())?;
             let t0 = std::time::Instant::now();
             let results =
                 cairn_gcs::eval::run(&pipeline, &model, &cases).map_err(anyhow::Error::msg)?;
@@ -326,7 +308,8 @@ fn main() -> Result<()> {
                 None => Belief::initial(&model, model.evidence(&ctx)?, MissionTime::ZERO)?,
             };
             let kb = load_kb(cli.kb.as_deref())?;
-            let pipeline = Pipeline::new(kb, backend(&reasoner, &cfg)?, cfg.pipeline.clone())?;
+            let pipeline =
+                Pipeline::with_shared(kb, backend(&reasoner, &cfg)?, cfg.pipeline.clone())?;
             let drone = DroneState {
                 battery_pct: battery,
                 ..DroneState::default()
@@ -357,7 +340,20 @@ fn main() -> Result<()> {
         Cmd::DefaultConfig => print!("{}", toml::to_string_pretty(&GcsConfig::default())?),
         Cmd::Serve(args) => {
             let kb = load_kb(cli.kb.as_deref())?;
-            cli_serve::serve(args, &kb, cfg.mqtt, cfg.mission, cfg.planner, cfg.oversight)?;
+            let reasoning = cairn_gcs::serve::ReasonerOptions {
+                openai: cfg.openai,
+                local: cfg.local,
+                calls: cfg.reasoning,
+            };
+            cli_serve::serve(
+                args,
+                &kb,
+                cfg.mqtt,
+                cfg.mission,
+                cfg.planner,
+                cfg.oversight,
+                reasoning,
+            )?;
         }
         Cmd::Status { url, json } => std::process::exit(cli_serve::status(&url, json)?),
         Cmd::Replay { recording } => {

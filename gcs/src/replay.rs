@@ -72,10 +72,11 @@ impl std::fmt::Display for ReplayReport {
 /// Replays a recording and compares.
 pub fn replay(rec: &RecordedMission, kb: &KnowledgeBase) -> Result<ReplayReport, ServeError> {
     let setup = rec.header.setup.mission_setup(kb)?;
-    let mut mc = setup.mission_control(
+    let mut mc = setup.mission_control_with(
         rec.header.setup.planner.clone(),
         rec.header.setup.mission.clone(),
         rec.header.start,
+        crate::reasoner::replay_backend(&rec.header.setup.reasoner),
     )?;
     let groups = groups(&rec.entries);
     let mut report = ReplayReport {

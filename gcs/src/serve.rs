@@ -42,6 +42,15 @@ pub struct ServeSetup {
     pub drones: Option<usize>,
     pub planner: PlannerConfig,
     pub mission: MissionConfig,
+    /// The clue reasoner: `deterministic`, `openai:URL`, `local` or `local:PATH` (the
+    /// mission file's `[gcs] reasoner`, or a command line's). A restart replays the
+    /// journal's model answers into a core with the same reasoner.
+    #[serde(default = "deterministic")]
+    pub reasoner: String,
+}
+
+fn deterministic() -> String {
+    "deterministic".into()
 }
 
 /// The GCS part of a mission file: `[gcs]`, optional.
@@ -50,7 +59,7 @@ pub struct ServeSetup {
 struct GcsSection {
     /// `wait` (approvals wait for a person) or `approve-after:SECONDS`.
     policy: Option<String>,
-    /// Only `deterministic` runs in the live loop today.
+    /// `deterministic` (default), `openai:URL`, `local` or `local:PATH`.
     reasoner: Option<String>,
 }
 
@@ -68,6 +77,8 @@ pub enum ServeError {
     Oversight(#[from] OversightError),
     #[error("mqtt settings")]
     Mqtt(#[from] shell::ConfigError),
+    #[error("reasoner: {0}")]
+    Reasoner(String),
     #[error("{0}")]
     Io(String),
     /// The state folder belongs to another mission or another setup.
@@ -178,18 +189,8 @@ impl ServeSetup {
         if let Some(p) = &gcs.policy {
             mission.unattended = parse_policy(p).map_err(|m| bad("gcs.policy", m))?;
         }
-        if let Some(r) = gcs.reasoner.as_deref()
-            && r != "deterministic"
-        {
-            return Err(bad(
-                "gcs.reasoner",
-                format!(
-                    "`{r}`: only `deterministic` runs in the live mission loop today \
-                     (an LLM reasoner is available to `cairn-gcs assess` and `eval`)"
-                ),
-            )
-            .into());
-        }
+        let reasoner = gcs.reasoner.unwrap_or_else(deterministic);
+        crate::reasoner::check_spec(&reasoner).map_err(|m| bad("gcs.reasoner", m))?;
         let map_path = resolve_map(mission_path, &parsed.map, &kb_maps_dir());
         let map_file = map_path.display().to_string();
         let map_text = std::fs::read_to_string(&map_path)
@@ -202,9 +203,21 @@ impl ServeSetup {
             drones,
             planner,
             mission,
+            reasoner,
         };
         setup.mission_setup(kb)?;
         Ok(setup)
+    }
+
+    /// The reasoner given on a command line, over the mission file's.
+    pub fn with_reasoner(mut self, spec: &str) -> Result<ServeSetup, ServeError> {
+        crate::reasoner::check_spec(spec).map_err(|message| ScenarioError {
+            file: "--reasoner".into(),
+            field: "reasoner".into(),
+            message,
+        })?;
+        self.reasoner = spec.to_owned();
+        Ok(self)
     }
 
     /// The GCS's mission (briefing, map, rings), validated.
@@ -260,6 +273,17 @@ pub struct ServeOptions {
     pub speedup: f64,
     /// Mission time of a new mission's start (a simulator's clock); default 0.
     pub start: MissionTime,
+    /// The model backends' settings and the deadline of each model call.
+    pub reasoning: ReasonerOptions,
+}
+
+/// How the live mission builds and calls its reasoner (`gcs.toml`'s `[openai]`, `[local]`
+/// and `[reasoning]`).
+#[derive(Debug, Clone, Default)]
+pub struct ReasonerOptions {
+    pub openai: crate::reasoner::openai::OpenAiConfig,
+    pub local: crate::reasoner::local::LocalConfig,
+    pub calls: crate::reasoner::runner::ReasoningConfig,
 }
 
 /// A restart's catch-up.
@@ -343,10 +367,27 @@ pub async fn start(
         Some(p) => Some(Recording::create(p, &header)?),
         None => None,
     };
-    let mc = mission_setup.mission_control(
+    opts.reasoning
+        .calls
+        .validate()
+        .map_err(ServeError::Reasoner)?;
+    // Off the async runtime: a blocking HTTP client or a model load may not run on it.
+    let backend = {
+        let (spec, openai, local) = (
+            header.setup.reasoner.clone(),
+            opts.reasoning.openai.clone(),
+            opts.reasoning.local.clone(),
+        );
+        tokio::task::spawn_blocking(move || crate::reasoner::from_spec(&spec, &openai, &local))
+            .await
+            .map_err(|e| ServeError::Reasoner(e.to_string()))?
+            .map_err(ServeError::Reasoner)?
+    };
+    let mc = mission_setup.mission_control_with(
         header.setup.planner.clone(),
         header.setup.mission.clone(),
         header.start,
+        backend,
     )?;
     // The clock carries on from the journal's epoch (never behind its last input).
     let last_input = contents
@@ -391,6 +432,10 @@ pub async fn start(
     };
     let journal_file = journal.as_ref().map(|j| j.path().to_owned());
     service.attach_journal(journal);
+    // Calls the replay left unanswered go out now, with the new ones.
+    service
+        .attach_reasoner(&opts.reasoning.calls)
+        .map_err(|e| ServeError::Io(format!("model-call threads: {e}")))?;
     if let Some(r) = &resumed {
         tracing::info!(
             inputs = r.inputs,
@@ -453,6 +498,9 @@ fn check_same_mission(
         }
         if h.setup.planner != setup.planner || h.setup.mission != setup.mission {
             diff.push("the [planner] or [mission] settings");
+        }
+        if h.setup.reasoner != setup.reasoner {
+            diff.push("the reasoner");
         }
         return fail(format!(
             "mission `{mission}` was started with a different setup ({})",

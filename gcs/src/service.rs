@@ -9,6 +9,7 @@
 
 use crate::journal::Journal;
 use crate::mission::{MissionControl, MissionError, MissionInput, StampedInput};
+use crate::reasoner::runner::{CallRunner, ReasoningConfig};
 use crate::recording::{Output, Recording};
 use cairn_proto::MissionTime;
 use std::collections::VecDeque;
@@ -27,6 +28,8 @@ pub struct MissionService {
     broker_connected: AtomicBool,
     log_errors: AtomicU64,
     slow_inputs: AtomicU64,
+    /// Runs the core's model calls once attached (after a restart's replay).
+    runner: Mutex<Option<CallRunner>>,
 }
 
 /// An input the core takes longer than this on is logged at WARN and counted.
@@ -83,6 +86,7 @@ impl MissionService {
             broker_connected: AtomicBool::new(false),
             log_errors: AtomicU64::new(0),
             slow_inputs: AtomicU64::new(0),
+            runner: Mutex::new(None),
         })
     }
 
@@ -154,8 +158,53 @@ impl MissionService {
             }
         }
         core.outbox.extend(fx.outputs);
+        self.dispatch_model_calls(core);
         self.revision.send_modify(|r| *r += 1);
         result
+    }
+
+    /// Hands the core's new model calls to the runner, if one is attached.
+    fn dispatch_model_calls(&self, core: &mut Core) {
+        let runner = self.runner.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(r) = runner.as_ref() {
+            for call in core.mc.take_model_calls() {
+                tracing::debug!(clue = %call.clue, seq = call.seq, stage = %call.stage, "model call");
+                r.dispatch(call);
+            }
+        }
+    }
+
+    /// Starts running the core's model calls with its reasoner (off the core's lock, each
+    /// under `cfg`'s deadline; answers come back as [`MissionInput::ModelAnswer`]), the
+    /// ones a replay left unanswered first. Nothing to do for the deterministic reasoner.
+    pub fn attach_reasoner(self: &Arc<Self>, cfg: &ReasoningConfig) -> std::io::Result<()> {
+        let backend = self.read(|mc| mc.reasoner().clone());
+        if !backend.is_model() {
+            return Ok(());
+        }
+        let weak = Arc::downgrade(self);
+        let sink: crate::reasoner::runner::AnswerSink = Arc::new(move |a| {
+            if let Some(service) = weak.upgrade() {
+                let (r, _) = service.apply(MissionInput::ModelAnswer(a));
+                if let Err(e) = r {
+                    tracing::warn!(error = %e, "a model answer was refused");
+                }
+            }
+        });
+        let runner = CallRunner::spawn(backend, cfg, sink)?;
+        *self.runner.lock().unwrap_or_else(|e| e.into_inner()) = Some(runner);
+        let mut core = self.lock();
+        self.dispatch_model_calls(&mut core);
+        Ok(())
+    }
+
+    /// What the model-call runner did (`None` without one).
+    pub fn runner_stats(&self) -> Option<crate::reasoner::runner::RunnerStats> {
+        self.runner
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .as_ref()
+            .map(CallRunner::stats)
     }
 
     /// What the core queued, to publish now. The inputs behind it are fsynced to the

@@ -104,13 +104,27 @@ impl MissionSetup {
         cfg: MissionConfig,
         now: MissionTime,
     ) -> Result<MissionControl, MissionError> {
-        MissionControl::embedded(
+        let backend = std::sync::Arc::new(crate::pipeline::deterministic::Deterministic);
+        self.mission_control_with(planner, cfg, now, backend)
+    }
+
+    /// [`MissionSetup::mission_control`] with another reasoner (its calls are the shell's
+    /// to make: [`MissionControl::take_model_calls`]).
+    pub fn mission_control_with(
+        &self,
+        planner: PlannerConfig,
+        cfg: MissionConfig,
+        now: MissionTime,
+        backend: std::sync::Arc<dyn crate::reasoner::Reasoner>,
+    ) -> Result<MissionControl, MissionError> {
+        MissionControl::embedded_with(
             self.ctx.clone(),
             self.map.clone(),
             self.rings,
             planner,
             cfg,
             now,
+            backend,
         )
     }
 }

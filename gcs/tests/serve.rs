@@ -61,6 +61,7 @@ async fn start(dir: &Path, drones: Option<usize>) -> Result<Serving, ServeError>
             console: None,
             speedup: 1.0,
             start: MissionTime::ZERO,
+            reasoning: Default::default(),
         },
         &kb,
     )

@@ -31,6 +31,8 @@ fn options(dir: &std::path::Path) -> MissionOptions {
         startup_timeout_s: 90.0,
         recall_timeout: Duration::from_secs(15 * 60),
         console: None,
+        reasoner: None,
+        reasoning: Default::default(),
     }
 }
 
@@ -381,4 +383,107 @@ fn a_person_answers_the_approvals_over_the_gcs_http_api() {
     );
     assert_safe(&o);
     assert_recalled(&o, &[]);
+}
+
+/// An OpenAI-compatible server that accepts connections and never answers.
+fn stalled_server() -> std::net::SocketAddr {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    std::thread::spawn(move || {
+        let mut held = Vec::new();
+        for s in listener.incoming().flatten() {
+            held.push(s);
+        }
+    });
+    addr
+}
+
+#[test]
+fn a_stalled_model_server_falls_back_within_the_deadline_and_the_girl_is_still_found() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut opts = options(dir.path());
+    opts.reasoner = Some(format!("openai:http://{}", stalled_server()));
+    opts.reasoning.calls.stage_deadline_s = 1.0;
+    let o = fly(opts);
+    let (clue, _) = o.found.clone().expect("the person is found");
+    assert!(o.clues.iter().any(|c| c.clue == clue && c.person));
+    // Every clue's stages were asked of the model, none answered, each fell back at its
+    // deadline: the decisions are the rules' (the doll relevant, the rest not).
+    let rec = cairn_gcs::recording::read(o.gcs_recording.as_ref().unwrap()).unwrap();
+    assert!(rec.header.setup.reasoner.starts_with("openai:"));
+    let answers: Vec<_> = rec
+        .entries
+        .iter()
+        .filter_map(|e| match e {
+            cairn_gcs::recording::Entry::Input(i) => match &i.input {
+                cairn_gcs::mission::MissionInput::ModelAnswer(a) => Some(a),
+                _ => None,
+            },
+            _ => None,
+        })
+        .collect();
+    let assessed = o.clues.iter().filter(|c| c.decision.is_some()).count();
+    assert!(
+        answers.len() >= 6 * assessed && assessed >= 2,
+        "{} answers for {assessed} clues",
+        answers.len()
+    );
+    for a in &answers {
+        assert_eq!(
+            a.result,
+            Err(cairn_gcs::reasoner::ReasonerError::Timeout(1000)),
+            "{a:?}"
+        );
+    }
+    let doll = decisions_for(&o, "doll");
+    assert!(doll.iter().all(|d| *d != "Ignore"), "doll: {doll:?}");
+    for irrelevant in ["spectacles", "old_adult_boots", "bicycle_adult"] {
+        let d = decisions_for(&o, irrelevant);
+        assert!(d.iter().all(|d| *d == "Ignore"), "{irrelevant}: {d:?}");
+    }
+    // The recording replays without a model: the answers (timeouts) are in it.
+    let kb = cairn_kb::KnowledgeBase::embedded().unwrap();
+    let replayed = cairn_gcs::replay::replay(&rec, &kb).unwrap();
+    assert!(replayed.identical(), "{replayed}");
+    assert_safe(&o);
+    assert_exactly_once(&o, false);
+    assert_recalled(&o, &[]);
+}
+
+/// Nightly-sized (`cargo test -p cairn --test mission_e2e -- --ignored a_local_model`): the
+/// in-process GGUF model ($CAIRN_SMOLLM2_GGUF, `.ci/setup.d/llm.sh`) reasons about the clues
+/// while the swarm flies; what it does not answer within the deadline the rules answer.
+#[test]
+#[ignore = "minutes of CPU inference; run nightly"]
+fn a_local_model_reasons_in_the_live_mission_and_the_girl_is_found() {
+    if std::env::var_os("CAIRN_SMOLLM2_GGUF").is_none() {
+        eprintln!("SKIPPED: $CAIRN_SMOLLM2_GGUF is not set (run .ci/setup.d/llm.sh)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mut opts = options(dir.path());
+    opts.reasoner = Some("local".into());
+    opts.reasoning.calls.stage_deadline_s = 30.0;
+    let o = fly(opts);
+    assert!(o.found.is_some(), "not found: {}", o.timeline_markdown);
+    let rec = cairn_gcs::recording::read(o.gcs_recording.as_ref().unwrap()).unwrap();
+    let answered = rec
+        .entries
+        .iter()
+        .filter(|e| {
+            matches!(e, cairn_gcs::recording::Entry::Input(i)
+                if matches!(&i.input, cairn_gcs::mission::MissionInput::ModelAnswer(a) if a.result.is_ok()))
+        })
+        .count();
+    assert!(answered > 0, "the model answered no stage");
+    let kb = cairn_kb::KnowledgeBase::embedded().unwrap();
+    let replayed = cairn_gcs::replay::replay(&rec, &kb).unwrap();
+    assert!(replayed.identical(), "{replayed}");
+    assert_safe(&o);
+    assert_exactly_once(&o, false);
+    eprintln!(
+        "{answered} model answers; wall {:.0} s; {:?}",
+        o.wall_s,
+        rec.entries.len()
+    );
 }

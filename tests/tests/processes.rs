@@ -56,6 +56,8 @@ fn lost_girl_found_by_separate_processes_through_a_gcs_kill_9() {
         startup_timeout_s: 90.0,
         recall_timeout: Duration::from_secs(15 * 60),
         console: None,
+        reasoner: None,
+        reasoning: Default::default(),
     };
     let (o, restarts) =
         mission::processes::fly(opts, Some(MissionTime::from_secs_f64(180.0)), |p| {

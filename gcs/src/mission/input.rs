@@ -36,6 +36,9 @@ pub enum MissionInput {
     /// The GCS restarted: every drone's current task is sent again (agents ignore a task
     /// they already hold).
     Resumed,
+    /// A model backend's answer to a call the core made (or why there is none: the
+    /// deadline passed, the connection was refused), as the shell got it.
+    ModelAnswer(crate::pipeline::job::ModelAnswer),
 }
 
 /// An input with the mission time it was applied at.
@@ -56,6 +59,7 @@ impl MissionInput {
             MissionInput::Operator { .. } => "operator",
             MissionInput::EndSearch { .. } => "end_search",
             MissionInput::Resumed => "resumed",
+            MissionInput::ModelAnswer(_) => "model_answer",
         }
     }
 
@@ -129,6 +133,10 @@ impl MissionControl {
             MissionInput::Resumed => {
                 let n = self.reconfirm_tasks(now);
                 Ok(format!("resumed; {n} current tasks sent again"))
+            }
+            MissionInput::ModelAnswer(a) => {
+                self.now = self.now.max(now);
+                self.on_model_answer(a.clone())
             }
         }
     }

@@ -34,6 +34,7 @@ pub use input::{MissionInput, StampedInput};
 use crate::belief::{Belief, BeliefModel, CoverageOutcome};
 use crate::context::MissionContext;
 use crate::guardrails::DecisionKind;
+use crate::pipeline::job::{ClueJob, ModelAnswer, ModelCall, Step};
 use crate::pipeline::types::{PlannedTask, TaskAction};
 use crate::pipeline::{AssessInput, Assessment, DroneState, Pipeline};
 use crate::planner::{GlobalPlanner, PlannerInput};
@@ -418,6 +419,12 @@ pub struct MissionControl {
     last_assignment: BTreeMap<DroneId, TaskAssignment>,
     /// Drones reported overdue after the recall.
     overdue: BTreeSet<DroneId>,
+    /// Clues whose stages wait on a model's answer (the mission goes on meanwhile).
+    reasoning: BTreeMap<ClueId, ClueJob>,
+    /// Model calls asked and not answered yet, by clue and call number.
+    calls_out: BTreeMap<(ClueId, u32), ModelCall>,
+    /// Calls not yet handed to the shell by [`MissionControl::take_model_calls`].
+    calls_new: Vec<(ClueId, u32)>,
 }
 
 impl std::fmt::Debug for MissionControl {
@@ -492,6 +499,9 @@ impl MissionControl {
             landed: BTreeSet::new(),
             last_assignment: BTreeMap::new(),
             overdue: BTreeSet::new(),
+            reasoning: BTreeMap::new(),
+            calls_out: BTreeMap::new(),
+            calls_new: Vec::new(),
         };
         let rationale = format!(
             "briefing for {} ({}), {} drones; initial belief dominant {} (Eq. 1)",
@@ -522,10 +532,27 @@ impl MissionControl {
         cfg: MissionConfig,
         now: MissionTime,
     ) -> Result<MissionControl, MissionError> {
+        let backend = std::sync::Arc::new(crate::pipeline::deterministic::Deterministic);
+        Self::embedded_with(ctx, map, rings, planner, cfg, now, backend)
+    }
+
+    /// [`MissionControl::embedded`] with another reasoner: a model's calls are not made
+    /// here but handed out by [`MissionControl::take_model_calls`], and their answers come
+    /// back as [`MissionInput::ModelAnswer`].
+    pub fn embedded_with(
+        ctx: MissionContext,
+        map: crate::planner::SearchMap,
+        rings: crate::planner::RingDistances,
+        planner: crate::planner::PlannerConfig,
+        cfg: MissionConfig,
+        now: MissionTime,
+        backend: std::sync::Arc<dyn crate::reasoner::Reasoner>,
+    ) -> Result<MissionControl, MissionError> {
         let setup = |e: String| MissionError::Setup(e);
         let kb = cairn_kb::KnowledgeBase::embedded().map_err(|e| setup(e.to_string()))?;
-        let pipeline = Pipeline::deterministic(
+        let pipeline = Pipeline::with_shared(
             kb,
+            backend,
             crate::pipeline::PipelineConfig {
                 retriever: cairn_kb::RetrieverConfig::bm25_only(),
                 ..crate::pipeline::PipelineConfig::default()
@@ -551,6 +578,79 @@ impl MissionControl {
     /// The stage 2-7 trace of a clue, if it was assessed.
     pub fn assessment(&self, clue: &ClueId) -> Option<&Assessment> {
         self.assessments.get(clue)
+    }
+
+    /// The model calls made since the last time, for the shell to run (off the core's
+    /// lock, under its deadline); each answer comes back as [`MissionInput::ModelAnswer`].
+    /// Calls answered in the meantime (a restart's replay) are left out.
+    pub fn take_model_calls(&mut self) -> Vec<ModelCall> {
+        std::mem::take(&mut self.calls_new)
+            .into_iter()
+            .filter_map(|k| self.calls_out.get(&k).cloned())
+            .collect()
+    }
+
+    /// Clues waiting on a model, and the stages they wait for.
+    pub fn reasoning(&self) -> Vec<(ClueId, Vec<cairn_kb::Stage>)> {
+        self.reasoning
+            .iter()
+            .map(|(c, j)| (c.clone(), j.waiting_on()))
+            .collect()
+    }
+
+    /// The pipeline's backend (the shell runs its calls).
+    pub fn reasoner(&self) -> &std::sync::Arc<dyn crate::reasoner::Reasoner> {
+        self.pipeline.backend()
+    }
+
+    /// A model's answer to one of the calls: the clue's job goes on, and when its stages
+    /// are done the decision is taken as for any clue.
+    fn on_model_answer(&mut self, answer: ModelAnswer) -> Result<String, MissionError> {
+        let key = (answer.clue.clone(), answer.seq);
+        if self.calls_out.remove(&key).is_none() {
+            return Err(MissionError::Refused(format!(
+                "model answer for clue {} call {}: no such call is waiting",
+                key.0, key.1
+            )));
+        }
+        let Some(mut job) = self.reasoning.remove(&key.0) else {
+            return Err(MissionError::Refused(format!(
+                "model answer for clue {}: the clue is not being reasoned about",
+                key.0
+            )));
+        };
+        let what = match &answer.result {
+            Ok(_) => format!("answered in {} ms", answer.elapsed_ms),
+            Err(e) => format!("no answer ({e})"),
+        };
+        if let Err(e) = self.pipeline.answer(&mut job, &self.ctx, answer) {
+            self.reasoning.insert(key.0.clone(), job);
+            return Err(MissionError::Refused(e.to_string()));
+        }
+        self.continue_job(job);
+        self.after_change();
+        Ok(format!("clue {} call {}: {what}", key.0, key.1))
+    }
+
+    /// Steps a clue's job: its calls go out, or its assessment is acted on.
+    fn continue_job(&mut self, mut job: ClueJob) {
+        match self.pipeline.step(&mut job, &self.ctx) {
+            Step::Done(a) => {
+                let c = job.clue().clone();
+                self.on_assessed(*a, c);
+            }
+            Step::Ask(calls) => {
+                for call in calls {
+                    let key = (call.clue.clone(), call.seq);
+                    self.calls_new.push(key.clone());
+                    self.calls_out.insert(key, call);
+                }
+                self.reasoning.insert(job.clue().clue.clone(), job);
+            }
+            Step::Waiting => {
+                self.reasoning.insert(job.clue().clue.clone(), job);
+            }
+        }
     }
 
     /// Whether an operator paused the swarm.
@@ -1076,8 +1176,8 @@ impl MissionControl {
                 remaining_task_minutes: DroneState::default().remaining_task_minutes,
             },
         };
-        let a = match self.pipeline.assess(&input) {
-            Ok(a) => a,
+        let job = match self.pipeline.begin(&input) {
+            Ok(j) => j,
             Err(e) => {
                 self.event(
                     EventKind::DroneAlert {
@@ -1090,6 +1190,11 @@ impl MissionControl {
                 return;
             }
         };
+        self.continue_job(job);
+    }
+
+    /// Stages 2-7 are done for clue `c`: the decision, the belief and the tasks.
+    fn on_assessed(&mut self, a: Assessment, c: ClueReport) {
         let kind = a.decision.kind;
         self.assessments.insert(c.clue.clone(), a.clone());
         self.event(

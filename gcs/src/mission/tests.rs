@@ -983,3 +983,202 @@ fn the_ablation_switches_are_off_by_default_and_not_written_unless_on() {
         toml::from_str("ablate_clue_updates = true\nablate_negative_evidence = true\n").unwrap();
     assert!(on.ablate_clue_updates && on.ablate_negative_evidence);
 }
+
+/// A model the mission core must never call itself: its calls are the shell's to make.
+struct ShellOnly;
+
+impl crate::reasoner::Reasoner for ShellOnly {
+    fn name(&self) -> String {
+        "scripted-model".into()
+    }
+
+    fn complete(
+        &self,
+        _req: &crate::reasoner::StageRequest<'_>,
+    ) -> Result<String, crate::reasoner::ReasonerError> {
+        panic!("the mission core called the model inline")
+    }
+}
+
+fn model_mission() -> MissionControl {
+    let map = SearchMap::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../knowledge_base/scenarios/maps/rocky_lake.geojson"
+    ))
+    .unwrap();
+    let rings = RingDistances {
+        p25_m: 161.0,
+        p50_m: 805.0,
+        p75_m: 1448.0,
+        p95_m: 3701.0,
+    };
+    MissionControl::embedded_with(
+        ctx(),
+        map,
+        rings,
+        PlannerConfig::default(),
+        MissionConfig {
+            unattended: UnattendedPolicy::AlwaysWait,
+            drone_timeout_s: 1e6,
+            ..MissionConfig::default()
+        },
+        MissionTime::ZERO,
+        std::sync::Arc::new(ShellOnly),
+    )
+    .unwrap()
+}
+
+/// Answers every call the core hands out with `answer(call)` until the clue is decided;
+/// returns the inputs applied (for a replay).
+fn answer_all(
+    mc: &mut MissionControl,
+    at: MissionTime,
+    answer: impl Fn(&crate::pipeline::job::ModelCall) -> Result<String, crate::reasoner::ReasonerError>,
+) -> Vec<MissionInput> {
+    let mut inputs = Vec::new();
+    for _ in 0..50 {
+        let calls = mc.take_model_calls();
+        if calls.is_empty() {
+            break;
+        }
+        for c in calls {
+            let input = MissionInput::ModelAnswer(crate::pipeline::job::ModelAnswer {
+                clue: c.clue.clone(),
+                seq: c.seq,
+                result: answer(&c),
+                elapsed_ms: 2000,
+            });
+            mc.apply(&input, at).unwrap();
+            inputs.push(input);
+        }
+    }
+    inputs
+}
+
+#[test]
+fn a_model_reasons_beside_the_mission_and_a_timeout_falls_back_to_the_rules() {
+    let mut mc = model_mission();
+    drain(&mut mc);
+    let hat = clue("red_hat_in_water", 1);
+    mc.handle(
+        from_drone(1, "uav-3", Message::ClueReport(hat.clone())),
+        t(300.0),
+    );
+    // Nothing is decided yet: the core made its first call and carries on.
+    assert!(decisions(&mc).is_empty());
+    let waiting = mc.reasoning();
+    assert_eq!(waiting.len(), 1);
+    assert_eq!(waiting[0].0, hat.clue);
+    mc.tick(t(310.0));
+    mc.handle(
+        from_drone(
+            2,
+            "uav-1",
+            Message::Presence(Presence {
+                drone: DroneId::new("uav-1").unwrap(),
+                online: true,
+                reason: "test".into(),
+            }),
+        ),
+        t(311.0),
+    );
+    assert!(decisions(&mc).is_empty(), "still reasoning");
+    // An answer to no call is refused and changes nothing.
+    let stray = MissionInput::ModelAnswer(crate::pipeline::job::ModelAnswer {
+        clue: hat.clue.clone(),
+        seq: 99,
+        result: Ok("{}".into()),
+        elapsed_ms: 1,
+    });
+    assert!(matches!(
+        mc.apply(&stray, t(312.0)),
+        Err(MissionError::Refused(_))
+    ));
+    // Every call times out: each stage is the deterministic reasoner's, and the decision is
+    // the one the rules take (the operator is asked to switch Region→Waterways).
+    answer_all(&mut mc, t(320.0), |_| {
+        Err(crate::reasoner::ReasonerError::Timeout(2000))
+    });
+    assert!(mc.reasoning().is_empty());
+    assert_eq!(
+        decisions(&mc),
+        vec![(hat.label.clone(), DecisionKind::AskHuman)]
+    );
+    let a = mc.assessment(&hat.clue).expect("assessed");
+    let asked: Vec<_> = a.stages.iter().filter(|s| s.backend.is_some()).collect();
+    assert!(asked.len() >= 6, "stages 3-6 asked the model: {asked:?}");
+    for s in asked {
+        assert_eq!(s.source, crate::pipeline::OutputSource::Fallback, "{s:?}");
+        assert_eq!(s.backend.as_deref(), Some("scripted-model"));
+        assert_eq!(s.elapsed_ms, Some(2000));
+        assert!(matches!(
+            &s.attempts[0].outcome,
+            crate::pipeline::AttemptOutcome::Failed { error } if error.contains("timed out")
+        ));
+    }
+    let out = drain(&mut mc);
+    assert!(out.iter().any(|(_, e)| matches!(
+        &e.message,
+        Message::ApprovalRequest(r) if r.subject == ApprovalSubject::StrategySwitch {
+            from: Strategy::Region,
+            to: Strategy::Waterways
+        }
+    )));
+}
+
+#[test]
+fn model_answers_are_taken_checked_and_replay_to_the_same_assessment() {
+    // What the rules answer for each stage is a valid model answer.
+    let mut rules = mission(UnattendedPolicy::AlwaysWait);
+    let hat = clue("red_hat_in_water", 1);
+    rules.handle(
+        from_drone(1, "uav-3", Message::ClueReport(hat.clone())),
+        t(300.0),
+    );
+    let by_rules = rules.assessment(&hat.clue).unwrap().clone();
+    let rules_answer = |stage: cairn_kb::Stage| {
+        by_rules
+            .stages
+            .iter()
+            .find(|s| s.stage == stage && s.source == crate::pipeline::OutputSource::Deterministic)
+            .map(|s| s.output.to_string())
+    };
+    let persona =
+        r#"{"vote":"approve","concerns":[],"rationale":"no hazard to people below","cited":[]}"#;
+    let script = |c: &crate::pipeline::job::ModelCall| {
+        // The first relevance answer is not JSON: the stage is asked again.
+        if c.stage == cairn_kb::Stage::Relevance && c.seq == 0 {
+            return Ok("I think it is relevant.".to_owned());
+        }
+        Ok(rules_answer(c.stage).unwrap_or_else(|| persona.to_owned()))
+    };
+    let mut live = model_mission();
+    let env = from_drone(1, "uav-3", Message::ClueReport(hat.clone()));
+    live.handle(env.clone(), t(300.0));
+    let answers = answer_all(&mut live, t(305.0), script);
+    let a = live.assessment(&hat.clue).expect("assessed").clone();
+    assert_eq!(a.decision.kind, by_rules.decision.kind);
+    assert_eq!(a.plan.strategy, by_rules.plan.strategy);
+    let relevance = a
+        .stages
+        .iter()
+        .find(|s| s.stage == cairn_kb::Stage::Relevance)
+        .unwrap();
+    assert_eq!(relevance.source, crate::pipeline::OutputSource::Model);
+    assert_eq!(relevance.attempts.len(), 2, "{relevance:?}");
+    assert!(matches!(
+        relevance.attempts[0].outcome,
+        crate::pipeline::AttemptOutcome::Invalid { .. }
+    ));
+    assert_eq!(a.counts.regenerations, 1);
+    assert_eq!(relevance.elapsed_ms, Some(4000), "both attempts' time");
+    // A fresh core fed the same inputs (a restart's journal) ends in the same place
+    // without asking anyone.
+    let mut again = model_mission();
+    again.handle(env, t(300.0));
+    for i in &answers {
+        again.apply(i, t(305.0)).unwrap();
+    }
+    assert_eq!(again.assessment(&hat.clue), Some(&a));
+    assert!(again.reasoning().is_empty());
+}

@@ -52,6 +52,8 @@ pub fn clue_detail(mc: &MissionControl, c: &ClueReport) -> Value {
         "summary": clue_summary(mc, c),
         "report": report,
         "assessment": mc.assessment(&c.clue),
+        // The stages a model is still working on (null once assessed).
+        "reasoning": mc.reasoning().into_iter().find(|(id, _)| id == &c.clue).map(|(_, s)| s),
         "belief_updates": belief_changes,
     })
 }

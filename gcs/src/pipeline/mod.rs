@@ -14,28 +14,26 @@
 pub mod deterministic;
 pub mod evidence;
 pub mod facts;
+pub mod job;
 pub mod repair;
 pub mod types;
 pub mod whereabouts;
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use cairn_kb::{KnowledgeBase, PromptVars, Retriever, RetrieverConfig, Stage};
-use cairn_proto::{ClueId, ClueReport, Level, Strategy};
+use cairn_kb::{KnowledgeBase, Retriever, RetrieverConfig, Stage};
+use cairn_proto::{ClueId, ClueReport, Strategy};
 use serde::{Deserialize, Serialize};
 
-use crate::advocates::{self, AdvocateInput, AdvocateReport};
+use crate::advocates::AdvocateReport;
 use crate::belief::{Belief, ClueEvidence};
 use crate::context::MissionContext;
-use crate::guardrails::{self, AutonomyInput, Decision, GuardrailConfig, TaskCost};
-use crate::reasoner::{Reasoner, StageRequest};
+use crate::guardrails::{Decision, GuardrailConfig, TaskCost};
+use crate::reasoner::{Reasoner, ReasonerError};
 use deterministic::Deterministic;
 use facts::{RetrievedEntry, StageFacts};
 use repair::Fix;
-use types::{
-    EthicsOpinion, PlanOutput, ReclassifyOutput, RegulatoryOpinion, RelevanceOutput, SafetyOpinion,
-    StageOutput, TacticsOutput, TaskAction, ValidationContext,
-};
+use types::{PlanOutput, RelevanceOutput, StageOutput, TacticsOutput, TaskAction};
 
 /// Pipeline settings (TOML section `[pipeline]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -130,15 +128,6 @@ pub struct Counts {
     pub fallbacks: u64,
 }
 
-impl Counts {
-    fn add(&mut self, o: &Counts) {
-        self.model_calls += o.model_calls;
-        self.repairs += o.repairs;
-        self.regenerations += o.regenerations;
-        self.fallbacks += o.fallbacks;
-    }
-}
-
 /// How one answer fared.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "outcome", rename_all = "snake_case")]
@@ -154,6 +143,9 @@ pub struct Attempt {
     /// The raw answer, truncated to 2000 characters.
     pub raw: String,
     pub outcome: AttemptOutcome,
+    /// How long the model took on it, wall time (none for the deterministic reasoner).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub elapsed_ms: Option<u64>,
 }
 
 /// Where a stage's output came from.
@@ -180,6 +172,12 @@ pub struct StageTrace {
     pub prompt_chars: usize,
     pub attempts: Vec<Attempt>,
     pub output: serde_json::Value,
+    /// The model backend asked for this stage (none for rules and the deterministic reasoner).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backend: Option<String>,
+    /// The model's wall time over every attempt of the stage.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub elapsed_ms: Option<u64>,
 }
 
 /// Stage 9's update, if the clue is accepted.
@@ -255,7 +253,7 @@ fn truncate(s: &str, n: usize) -> String {
 pub struct Pipeline {
     kb: KnowledgeBase,
     retriever: Retriever,
-    backend: Box<dyn Reasoner>,
+    backend: std::sync::Arc<dyn Reasoner>,
     config: PipelineConfig,
     model_calls: AtomicU64,
     repairs: AtomicU64,
@@ -276,6 +274,15 @@ impl Pipeline {
     pub fn new(
         kb: KnowledgeBase,
         backend: Box<dyn Reasoner>,
+        config: PipelineConfig,
+    ) -> Result<Pipeline, PipelineError> {
+        Self::with_shared(kb, std::sync::Arc::from(backend), config)
+    }
+
+    /// A pipeline whose backend is shared with the shell that runs its calls.
+    pub fn with_shared(
+        kb: KnowledgeBase,
+        backend: std::sync::Arc<dyn Reasoner>,
         config: PipelineConfig,
     ) -> Result<Pipeline, PipelineError> {
         config.validate().map_err(PipelineError::Config)?;
@@ -359,590 +366,90 @@ impl Pipeline {
             .collect()
     }
 
-    /// Stages 2-7 for one clue.
+    /// Stages 2-7 for one clue, asking the backend in this thread (the advocates' personas
+    /// concurrently): [`Pipeline::begin`], [`Pipeline::step`] and [`Pipeline::answer`] run
+    /// with the backend as the shell. The live mission drives the same job without waiting
+    /// ([`crate::mission`]).
     pub fn assess(&self, input: &AssessInput<'_>) -> Result<Assessment, PipelineError> {
         let ctx = input.ctx;
-        ctx.validate().map_err(PipelineError::Context)?;
-        let clue = input.clue;
-        let belief = *input.belief.distribution();
-        let active = input.active.unwrap_or_else(|| input.belief.dominant());
-        let profile = self.kb.profile(&ctx.briefing.subject.profile);
-        let mut counts = Counts::default();
-        let mut stages = Vec::new();
-        let vcx = ValidationContext {
-            kb: &self.kb,
-            area: ctx.area(),
-            feature_names: ctx.map.features.iter().map(|f| f.name.as_str()).collect(),
-            max_drones: ctx.briefing.drones.len(),
-        };
-        let query_base = format!(
-            "{} {} {}",
-            clue.label.replace('_', " "),
-            clue.attributes
-                .iter()
-                .map(|(k, v)| format!("{k} {v}"))
-                .collect::<Vec<_>>()
-                .join(" "),
-            ctx.briefing.subject.profile.replace('_', " ")
-        );
-        let mut facts = StageFacts {
-            kb: &self.kb,
-            embedder: self.retriever.embedder(),
-            ctx,
-            clue,
-            profile,
-            belief: &belief,
-            active,
-            retrieved: &[],
-            reclassified: None,
-            relevance: None,
-            tactics: None,
-            plan: None,
-        };
-        let location = facts.location().map(|l| {
-            serde_json::to_value(l)
-                .ok()
-                .and_then(|v| v.as_str().map(str::to_owned))
-                .unwrap_or_default()
-        });
-        // One query per clue: label, attributes, profile, the person's description and the
-        // place it was found; every stage searches it with its own tag filter.
-        let query = self.retriever.prepare(&format!(
-            "{query_base} {} {}",
-            ctx.briefing.subject.description,
-            location.clone().unwrap_or_default().replace('_', " ")
-        ));
-        let mut vars = PromptVars::new()
-            .trusted(
-                "profile",
-                profile.map_or_else(
-                    || ctx.briefing.subject.profile.clone(),
-                    |p| format!("{} — {}", p.name, p.summary),
-                ),
-            )
-            .untrusted(
-                "subject_description",
-                ctx.briefing.subject.description.clone(),
-            )
-            .trusted("mission_context", mission_summary(ctx))
-            .untrusted("clue_label", clue.label.clone())
-            .trusted(
-                "clue_location",
-                location.clone().unwrap_or_else(|| "unknown".into()),
-            )
-            .trusted(
-                "clue_position",
-                format!("{:.6}, {:.6}", clue.position.lat, clue.position.lon),
-            )
-            .untrusted(
-                "clue_description",
-                clue.description.clone().unwrap_or_default(),
-            )
-            .untrusted(
-                "clue_attributes",
-                clue.attributes
-                    .iter()
-                    .map(|(k, v)| format!("{k} = {v}"))
-                    .collect::<Vec<_>>()
-                    .join("\n"),
-            )
-            .trusted("c_cv", format!("{:.2}", clue.c_cv))
-            .trusted("belief", belief_summary(&belief));
-
-        // Stage 2: open-world re-classification when C_cv is not High.
-        let stage1 = Level::from_score(clue.c_cv);
-        let mut c_cv_used = stage1;
-        let retrieved2;
-        let reclassified = if stage1 == Level::High {
-            stages.push(StageTrace {
-                stage: Stage::Reclassify,
-                paper_stage: 2,
-                source: OutputSource::Skipped,
-                note: Some(format!("skipped: stage 1 C_cv {:.2} is High", clue.c_cv)),
-                retrieved: vec![],
-                prompt_chars: 0,
-                attempts: vec![],
-                output: serde_json::Value::Null,
-            });
-            None
-        } else {
-            retrieved2 = self.retrieve(Stage::Reclassify, &query, None);
-            let retrieved = &retrieved2;
-            facts.retrieved = retrieved;
-            let image = clue
-                .thumbnail
-                .as_ref()
-                .filter(|_| self.backend.supports_vision())
-                .map(|t| t.jpeg.as_slice());
-            let note = if image.is_some() {
-                "thumbnail sent to the vision backend".to_owned()
-            } else if clue.thumbnail.is_some() {
-                "no vision-capable backend: used the clue's attached description instead of the thumbnail".to_owned()
-            } else {
-                "no thumbnail: used the clue's attached description".to_owned()
-            };
-            let out: ReclassifyOutput = self.run_stage(
-                &facts,
-                &vars,
-                retrieved,
-                image,
-                &vcx,
-                &mut counts,
-                &mut stages,
-                Some(note),
-            );
-            c_cv_used = out.confidence;
-            Some(out)
-        };
-        if let Some(r) = &reclassified {
-            vars = vars.untrusted("clue_label", r.label.clone());
-        }
-        facts.reclassified = reclassified.as_ref();
-
-        // Stage 3: relevance.
-        let retrieved = self.retrieve(Stage::Relevance, &query, None);
-        facts.retrieved = &retrieved;
-        let relevance: RelevanceOutput = self.run_stage(
-            &facts,
-            &vars,
-            &retrieved,
-            None,
-            &vcx,
-            &mut counts,
-            &mut stages,
-            None,
-        );
-        vars = vars
-            .trusted("relevance", relevance.relevance.to_string())
-            .untrusted("relevance_rationale", relevance.rationale.clone());
-        facts.relevance = Some(&relevance);
-
-        // Stage 4: tactics and C_interp.
-        let retrieved = self.retrieve(Stage::Tactics, &query, None);
-        facts.retrieved = &retrieved;
-        let tactics: TacticsOutput = self.run_stage(
-            &facts,
-            &vars,
-            &retrieved,
-            None,
-            &vcx,
-            &mut counts,
-            &mut stages,
-            None,
-        );
-        vars = vars.untrusted(
-            "tactics",
-            format!(
-                "{} (strategy {}, C_interp {})",
-                tactics.implication, tactics.strategy, tactics.c_interp
-            ),
-        );
-        facts.tactics = Some(&tactics);
-
-        // Stage 5: plan.
-        let retrieved = self.retrieve(Stage::Plan, &query, Some(tactics.strategy));
-        facts.retrieved = &retrieved;
-        let plan: PlanOutput = self.run_stage(
-            &facts,
-            &vars,
-            &retrieved,
-            None,
-            &vcx,
-            &mut counts,
-            &mut stages,
-            None,
-        );
-        facts.plan = Some(&plan);
-        let cost = self.estimate_cost(&plan, input);
-
-        // Stage 6: advocates.
-        let adv_in = AdvocateInput {
-            ctx,
-            clue,
-            plan: &plan,
-            relevance: relevance.relevance,
-            cost: &cost,
-            battery_reserve_pct: self.config.guardrails.battery_reserve_pct,
-        };
-        let mut reports = vec![
-            advocates::safety(&adv_in),
-            advocates::ethics(&adv_in),
-            advocates::regulatory(&adv_in),
-        ];
-        vars = vars.untrusted("plan", serde_json::to_string(&plan).unwrap_or_default());
-        if self.backend.is_model() {
-            let queries: Vec<(Stage, Vec<RetrievedEntry>)> = [
-                Stage::AdvocateSafety,
-                Stage::AdvocateEthics,
-                Stage::AdvocateRegulatory,
-            ]
-            .into_iter()
-            .map(|s| (s, self.retrieve(s, &query, None)))
-            .collect();
-            // The three personas are independent: ask them concurrently.
-            let results: Vec<(Option<types::AdvocateOpinion>, Counts, Vec<StageTrace>)> =
-                std::thread::scope(|sc| {
-                    let handles: Vec<_> = queries
-                        .iter()
-                        .map(|(stage, retrieved)| {
-                            let (facts, vars, vcx) = (&facts, &vars, &vcx);
-                            sc.spawn(move || {
-                                let mut c = Counts::default();
-                                let mut t = Vec::new();
-                                let op = match stage {
-                                    Stage::AdvocateSafety => self
-                                        .run_persona::<SafetyOpinion>(
-                                            facts, vars, retrieved, vcx, &mut c, &mut t,
-                                        )
-                                        .map(|o| o.0),
-                                    Stage::AdvocateEthics => self
-                                        .run_persona::<EthicsOpinion>(
-                                            facts, vars, retrieved, vcx, &mut c, &mut t,
-                                        )
-                                        .map(|o| o.0),
-                                    _ => self
-                                        .run_persona::<RegulatoryOpinion>(
-                                            facts, vars, retrieved, vcx, &mut c, &mut t,
-                                        )
-                                        .map(|o| o.0),
-                                };
-                                (op, c, t)
-                            })
-                        })
-                        .collect();
-                    handles
-                        .into_iter()
-                        .map(|h| h.join().unwrap_or((None, Counts::default(), Vec::new())))
-                        .collect()
-                });
-            for (report, (op, c, t)) in reports.iter_mut().zip(results) {
-                counts.add(&c);
-                stages.extend(t);
-                if let Some(op) = op {
-                    report.merge_persona(op);
+        let mut job = self.begin(input)?;
+        loop {
+            match self.step(&mut job, ctx) {
+                job::Step::Done(a) => return Ok(*a),
+                job::Step::Waiting => {
+                    return Err(PipelineError::Context(
+                        "the clue job waits for an answer no call was made for".into(),
+                    ));
                 }
-            }
-        }
-        for (r, stage) in reports.iter().zip([
-            Stage::AdvocateSafety,
-            Stage::AdvocateEthics,
-            Stage::AdvocateRegulatory,
-        ]) {
-            stages.push(StageTrace {
-                stage,
-                paper_stage: 6,
-                source: OutputSource::Rules,
-                note: Some(format!(
-                    "{:?} rule checks{}",
-                    r.advocate,
-                    if r.persona.is_some() {
-                        " + model persona"
+                job::Step::Ask(calls) => {
+                    let answers: Vec<job::ModelAnswer> = if calls.len() == 1 {
+                        calls.iter().map(|c| self.call_backend(c)).collect()
                     } else {
-                        ""
+                        std::thread::scope(|sc| {
+                            let handles: Vec<_> = calls
+                                .iter()
+                                .map(|c| sc.spawn(move || self.call_backend(c)))
+                                .collect();
+                            handles
+                                .into_iter()
+                                .zip(&calls)
+                                .map(|(h, c)| {
+                                    h.join().unwrap_or_else(|_| job::ModelAnswer {
+                                        clue: c.clue.clone(),
+                                        seq: c.seq,
+                                        result: Err(ReasonerError::Transport(
+                                            "the backend thread panicked".into(),
+                                        )),
+                                        elapsed_ms: 0,
+                                    })
+                                })
+                                .collect()
+                        })
+                    };
+                    for a in answers {
+                        // Each answer is for a call this job just made.
+                        let _ = self.answer(&mut job, ctx, a);
                     }
-                )),
-                retrieved: vec![],
-                prompt_chars: 0,
-                attempts: vec![],
-                output: serde_json::to_value(r).unwrap_or_default(),
-            });
-        }
-        let votes = advocates::tally(&reports);
-
-        // Stage 7: guardrails.
-        let evidence = ClueEvidence {
-            clue: Some(clue.clue.clone()),
-            relevance: relevance.relevance,
-            c_cv: c_cv_used,
-            c_interp: tactics.c_interp,
-        };
-        let alpha = input.belief.alpha(&evidence);
-        let inspect_only = plan.tasks.iter().all(|t| t.action == TaskAction::Inspect);
-        let is_person = clue.is_person();
-        // A verify-first inspection defers the update to the close-up; a sighting does not.
-        let updates_belief = relevance.relevance != Level::Low && (!inspect_only || is_person);
-        let mut cited: Vec<String> = Vec::new();
-        for id in relevance
-            .cited
-            .iter()
-            .chain(&tactics.cited)
-            .chain(&plan.cited)
-        {
-            if !cited.contains(id) {
-                cited.push(id.clone());
-            }
-        }
-        let decision = guardrails::decide(
-            &AutonomyInput {
-                relevance: relevance.relevance,
-                alpha,
-                proposed: plan.strategy,
-                active,
-                belief: &belief,
-                updates_belief,
-                cost,
-                votes,
-                must_notify: is_person,
-                cited,
-            },
-            &self.config.guardrails,
-        );
-        stages.push(StageTrace {
-            stage: Stage::Autonomy,
-            paper_stage: 7,
-            source: OutputSource::Rules,
-            note: Some("belief-entropy and cost-benefit guardrails (rules, not a model)".into()),
-            retrieved: vec![],
-            prompt_chars: 0,
-            attempts: vec![],
-            output: serde_json::to_value(&decision).unwrap_or_default(),
-        });
-        use guardrails::DecisionKind as K;
-        let belief_update = updates_belief.then_some(ProposedUpdate {
-            strategy: plan.strategy,
-            evidence,
-            gamma: alpha,
-            autonomous: matches!(decision.kind, K::Act | K::ActAndNotify),
-        });
-        if counts.fallbacks > 0 {
-            tracing::warn!(clue = %clue.clue, fallbacks = counts.fallbacks, "model answers replaced by the deterministic reasoner");
-        }
-        Ok(Assessment {
-            clue: clue.clue.clone(),
-            backend: self.backend.name(),
-            retrieval: format!("{:?}", self.retriever.mode()),
-            stages,
-            relevance,
-            tactics,
-            plan,
-            cost,
-            advocates: reports,
-            decision,
-            belief_update,
-            counts,
-        })
-    }
-
-    /// Asks the backend for stage `T`, validating and regenerating; falls back to the
-    /// deterministic reasoner.
-    #[allow(clippy::too_many_arguments)]
-    fn run_stage<T: StageOutput>(
-        &self,
-        facts: &StageFacts<'_>,
-        vars: &PromptVars,
-        retrieved: &[RetrievedEntry],
-        image: Option<&[u8]>,
-        vcx: &ValidationContext<'_>,
-        counts: &mut Counts,
-        trace: &mut Vec<StageTrace>,
-        note: Option<String>,
-    ) -> T {
-        let facts = StageFacts {
-            retrieved,
-            ..*facts
-        };
-        let (out, source, attempts, prompt_chars) = match self
-            .ask::<T>(&facts, vars, retrieved, image, vcx, counts)
-        {
-            (Some(v), attempts, n) => (
-                v,
-                if self.backend.is_model() {
-                    OutputSource::Model
-                } else {
-                    OutputSource::Deterministic
-                },
-                attempts,
-                n,
-            ),
-            (None, attempts, n) => {
-                counts.fallbacks += 1;
-                self.fallbacks.fetch_add(1, Ordering::Relaxed);
-                tracing::warn!(stage = %T::STAGE, backend = %self.backend.name(), "no valid answer: falling back to the deterministic reasoner");
-                (fallback::<T>(&facts), OutputSource::Fallback, attempts, n)
-            }
-        };
-        trace.push(StageTrace {
-            stage: T::STAGE,
-            paper_stage: T::STAGE.paper_stage(),
-            source,
-            note,
-            retrieved: retrieved.iter().map(|e| e.id.clone()).collect(),
-            prompt_chars,
-            attempts,
-            output: serde_json::to_value(&out).unwrap_or_default(),
-        });
-        out
-    }
-
-    /// An advocate persona (model only); `None` when no valid answer came.
-    fn run_persona<T: StageOutput>(
-        &self,
-        facts: &StageFacts<'_>,
-        vars: &PromptVars,
-        retrieved: &[RetrievedEntry],
-        vcx: &ValidationContext<'_>,
-        counts: &mut Counts,
-        trace: &mut Vec<StageTrace>,
-    ) -> Option<T> {
-        let facts = StageFacts {
-            retrieved,
-            ..*facts
-        };
-        let (out, attempts, prompt_chars) =
-            self.ask::<T>(&facts, vars, retrieved, None, vcx, counts);
-        if out.is_none() {
-            counts.fallbacks += 1;
-            self.fallbacks.fetch_add(1, Ordering::Relaxed);
-            tracing::warn!(stage = %T::STAGE, "persona gave no valid answer: rule checks only");
-        }
-        trace.push(StageTrace {
-            stage: T::STAGE,
-            paper_stage: 6,
-            source: if out.is_some() {
-                OutputSource::Model
-            } else {
-                OutputSource::Fallback
-            },
-            note: Some("advocate persona".into()),
-            retrieved: retrieved.iter().map(|e| e.id.clone()).collect(),
-            prompt_chars,
-            attempts,
-            output: out
-                .as_ref()
-                .and_then(|o| serde_json::to_value(o).ok())
-                .unwrap_or_default(),
-        });
-        out
-    }
-
-    fn ask<T: StageOutput>(
-        &self,
-        facts: &StageFacts<'_>,
-        vars: &PromptVars,
-        retrieved: &[RetrievedEntry],
-        image: Option<&[u8]>,
-        vcx: &ValidationContext<'_>,
-        counts: &mut Counts,
-    ) -> (Option<T>, Vec<Attempt>, usize) {
-        let schema = types::schema_of::<T>();
-        let schema_text = serde_json::to_string(&schema).unwrap_or_default();
-        let guidance = retrieved
-            .iter()
-            .map(|e| format!("- [{}] {} (source: {})", e.id, e.text, e.source))
-            .collect::<Vec<_>>()
-            .join("\n");
-        let vars = vars
-            .clone()
-            .trusted("guidance", guidance)
-            .trusted("output_schema", schema_text.clone());
-        let base = match self.kb.prompts().render(T::STAGE, &vars) {
-            Ok(p) => p,
-            Err(e) => {
-                tracing::warn!(stage = %T::STAGE, error = %e, "prompt could not be rendered");
-                return (
-                    None,
-                    vec![Attempt {
-                        raw: String::new(),
-                        outcome: AttemptOutcome::Failed {
-                            error: e.to_string(),
-                        },
-                    }],
-                    0,
-                );
-            }
-        };
-        let mut prompt = base.clone();
-        let mut attempts = Vec::new();
-        let tries = if self.backend.is_model() {
-            self.config.max_attempts
-        } else {
-            1
-        };
-        for n in 0..tries {
-            if n > 0 {
-                counts.regenerations += 1;
-                self.regenerations.fetch_add(1, Ordering::Relaxed);
-            }
-            if self.backend.is_model() {
-                counts.model_calls += 1;
-                self.model_calls.fetch_add(1, Ordering::Relaxed);
-            }
-            let req = StageRequest {
-                stage: T::STAGE,
-                prompt: &prompt,
-                schema: &schema,
-                schema_name: T::STAGE.as_str(),
-                image_jpeg: image,
-                facts,
-            };
-            let raw = match self.backend.complete(&req) {
-                Ok(r) => r,
-                Err(e) => {
-                    // Transport failures were already retried by the backend: give up.
-                    attempts.push(Attempt {
-                        raw: String::new(),
-                        outcome: AttemptOutcome::Failed {
-                            error: e.to_string(),
-                        },
-                    });
-                    return (None, attempts, prompt.len());
                 }
-            };
-            let error = match repair::repair(&raw) {
-                Err(e) => e,
-                Ok((value, fixes)) => match serde_json::from_value::<T>(value) {
-                    Err(e) => format!("does not match the schema: {e}"),
-                    Ok(v) => match v.validate(vcx) {
-                        Err(e) => e,
-                        Ok(()) => {
-                            let outcome = if fixes.is_empty() {
-                                AttemptOutcome::Valid
-                            } else {
-                                counts.repairs += 1;
-                                self.repairs.fetch_add(1, Ordering::Relaxed);
-                                AttemptOutcome::Repaired { fixes }
-                            };
-                            attempts.push(Attempt {
-                                raw: truncate(&raw, 2000),
-                                outcome,
-                            });
-                            return (Some(v), attempts, prompt.len());
-                        }
-                    },
-                },
-            };
-            tracing::info!(stage = %T::STAGE, attempt = n + 1, %error, "invalid answer");
-            attempts.push(Attempt {
-                raw: truncate(&raw, 2000),
-                outcome: AttemptOutcome::Invalid {
-                    error: error.clone(),
-                },
-            });
-            let rv = PromptVars::new()
-                .trusted("validation_error", error)
-                .untrusted("previous_answer", truncate(&raw, 4000))
-                .trusted("output_schema", schema_text.clone());
-            prompt = match self.kb.prompts().render_named("repair", &rv) {
-                Ok(r) => format!("{base}\n\n{r}"),
-                Err(_) => base.clone(),
-            };
+            }
         }
-        (None, attempts, prompt.len())
+    }
+
+    /// One call to the backend, timed.
+    fn call_backend(&self, call: &job::ModelCall) -> job::ModelAnswer {
+        let started = std::time::Instant::now();
+        let result = self.backend.complete(&call.request());
+        job::ModelAnswer {
+            clue: call.clue.clone(),
+            seq: call.seq,
+            result,
+            elapsed_ms: started.elapsed().as_millis() as u64,
+        }
+    }
+
+    /// The backend that answers this pipeline's model calls.
+    pub fn backend(&self) -> &std::sync::Arc<dyn Reasoner> {
+        &self.backend
     }
 
     /// Minutes, battery and abandoned work of a plan, from its geometry.
-    fn estimate_cost(&self, plan: &PlanOutput, input: &AssessInput<'_>) -> TaskCost {
+    fn estimate_cost(
+        &self,
+        plan: &PlanOutput,
+        clue: &ClueReport,
+        drone: DroneState,
+        ctx: &MissionContext,
+    ) -> TaskCost {
         let cfg = &self.config;
-        let clue_at = input.clue.position.latlon();
-        let detour = input
-            .clue
+        let clue_at = clue.position.latlon();
+        let detour = clue
             .attributes
             .get("detour_minutes")
             .and_then(|v| v.trim().parse::<f64>().ok())
             .filter(|m| m.is_finite() && *m >= 0.0);
         let feature = |name: &Option<String>| {
             name.as_ref()
-                .and_then(|n| input.ctx.map.features.iter().find(|f| &f.name == n))
+                .and_then(|n| ctx.map.features.iter().find(|f| &f.name == n))
         };
         let mut flight = 0.0;
         let mut worst_drone: f64 = 0.0;
@@ -992,10 +499,10 @@ impl Pipeline {
             abandoned_minutes: if inspect_only {
                 0.0
             } else {
-                input.drone.remaining_task_minutes
+                drone.remaining_task_minutes
             },
             battery_pct: worst_drone * cfg.battery_pct_per_minute,
-            battery_available_pct: input.drone.battery_pct,
+            battery_available_pct: drone.battery_pct,
         }
     }
 }

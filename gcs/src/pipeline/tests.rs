@@ -1,5 +1,5 @@
 use cairn_kb::{ExpectedAction, KnowledgeBase, LocationType, Scenario};
-use cairn_proto::{MissionTime, Strategy};
+use cairn_proto::{Level, MissionTime, Strategy};
 
 use super::*;
 use crate::belief::{BeliefConfig, BeliefModel};

@@ -291,21 +291,14 @@ impl LocalReasoner {
 
     /// What the stage knows that narrows its schema.
     fn refine(&self, req: &StageRequest<'_>) -> Refine {
-        let ctx = req.facts.ctx;
-        let bbox = ctx.area().and_then(|a| {
-            let (lats, lons): (Vec<f64>, Vec<f64>) =
-                a.exterior.iter().map(|p| (p.lat, p.lon)).unzip();
-            let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
-            let max = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            (!lats.is_empty()).then(|| (min(&lats), min(&lons), max(&lats), max(&lons)))
-        });
+        let scope = req.scope;
         Refine {
             max_text_chars: self.cfg.max_text_chars,
             max_list_items: self.cfg.max_list_items,
-            cited: req.facts.retrieved.iter().map(|e| e.id.clone()).collect(),
-            features: ctx.map.features.iter().map(|f| f.name.clone()).collect(),
-            bbox,
-            max_drones: u8::try_from(ctx.briefing.drones.len().max(1)).unwrap_or(u8::MAX),
+            cited: scope.cited.clone(),
+            features: scope.features.clone(),
+            bbox: scope.bbox,
+            max_drones: u8::try_from(scope.max_drones.max(1)).unwrap_or(u8::MAX),
             max_tasks: self.cfg.max_tasks,
         }
     }

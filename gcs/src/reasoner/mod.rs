@@ -6,6 +6,7 @@
 
 pub mod local;
 pub mod openai;
+pub mod runner;
 
 use cairn_kb::Stage;
 
@@ -23,12 +24,30 @@ pub struct StageRequest<'a> {
     pub schema_name: &'a str,
     /// The clue's thumbnail, for vision-capable backends (stage 2).
     pub image_jpeg: Option<&'a [u8]>,
-    /// The typed facts (the deterministic reasoner reads these, never the prompt).
-    pub facts: &'a StageFacts<'a>,
+    /// What narrows the answer (citable entries, map features, the area).
+    pub scope: &'a StageScope,
+    /// The typed facts (the deterministic reasoner reads these, never the prompt); `None`
+    /// when the request left the mission core for a model backend.
+    pub facts: Option<&'a StageFacts<'a>>,
+}
+
+/// What a stage's answer may refer to: the entries it may cite, the map's features, the
+/// mission area's bounding box and the number of drones. Owned, so a request can travel to
+/// a backend's worker thread.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StageScope {
+    /// Ids of the guidance entries retrieved for the stage.
+    pub cited: Vec<String>,
+    /// Names of the map's features.
+    pub features: Vec<String>,
+    /// (south, west, north, east) of the mission area, degrees.
+    pub bbox: Option<(f64, f64, f64, f64)>,
+    pub max_drones: usize,
 }
 
 /// Why a backend gave no answer.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "error", content = "detail", rename_all = "snake_case")]
 pub enum ReasonerError {
     #[error("timed out after {0} ms")]
     Timeout(u64),
@@ -40,6 +59,86 @@ pub enum ReasonerError {
     BadResponse(String),
     #[error("stage {0} is not supported by this backend")]
     Unsupported(Stage),
+}
+
+/// A backend from its name: `deterministic`, `openai:URL` (with `openai`'s other
+/// settings), `local` (`local`'s `model_path`, else `$CAIRN_SMOLLM2_GGUF`) or `local:PATH`.
+pub fn from_spec(
+    spec: &str,
+    openai: &openai::OpenAiConfig,
+    local: &local::LocalConfig,
+) -> Result<std::sync::Arc<dyn Reasoner>, String> {
+    use std::sync::Arc;
+    if spec == "deterministic" {
+        return Ok(Arc::new(Deterministic));
+    }
+    if let Some(url) = spec.strip_prefix("openai:") {
+        let oc = openai::OpenAiConfig {
+            base_url: url.to_owned(),
+            ..openai.clone()
+        };
+        return Ok(Arc::new(openai::OpenAiReasoner::new(oc)?));
+    }
+    if spec == "local" {
+        return local::LocalReasoner::new(local.clone())
+            .map(|r| Arc::new(r) as Arc<dyn Reasoner>)
+            .map_err(|e| format!("reasoner `local`: {e}"));
+    }
+    if let Some(path) = spec.strip_prefix("local:") {
+        return local::LocalReasoner::load(std::path::Path::new(path), local.clone())
+            .map(|r| Arc::new(r) as Arc<dyn Reasoner>)
+            .map_err(|e| format!("reasoner `{spec}`: {e}"));
+    }
+    Err(format!(
+        "reasoner `{spec}`: expected deterministic, openai:URL, local or local:PATH"
+    ))
+}
+
+/// The backend a replay builds for a recording made with `spec`: the deterministic
+/// reasoner, or a model that is never called (its answers are in the recording).
+pub fn replay_backend(spec: &str) -> std::sync::Arc<dyn Reasoner> {
+    if spec == "deterministic" {
+        std::sync::Arc::new(Deterministic)
+    } else {
+        std::sync::Arc::new(Recorded {
+            name: spec.to_owned(),
+        })
+    }
+}
+
+/// A model backend whose answers come from a recording, never from a call.
+#[derive(Debug, Clone)]
+pub struct Recorded {
+    pub name: String,
+}
+
+impl Reasoner for Recorded {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn complete(&self, _req: &StageRequest<'_>) -> Result<String, ReasonerError> {
+        Err(ReasonerError::Transport(
+            "a replay takes the model's answers from the recording".into(),
+        ))
+    }
+}
+
+/// Checks a reasoner name without building the backend (no model is loaded).
+pub fn check_spec(spec: &str) -> Result<(), String> {
+    let ok = spec == "deterministic"
+        || spec == "local"
+        || spec.strip_prefix("local:").is_some_and(|p| !p.is_empty())
+        || spec
+            .strip_prefix("openai:")
+            .is_some_and(|u| u.starts_with("http://") || u.starts_with("https://"));
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "reasoner `{spec}`: expected deterministic, openai:http(s)://HOST:PORT, local or local:PATH"
+        ))
+    }
 }
 
 /// A reasoning backend.
@@ -69,7 +168,11 @@ impl Reasoner for Deterministic {
     }
 
     fn complete(&self, req: &StageRequest<'_>) -> Result<String, ReasonerError> {
-        let f = req.facts;
+        let Some(f) = req.facts else {
+            return Err(ReasonerError::BadResponse(
+                "the deterministic reasoner needs the stage's facts".into(),
+            ));
+        };
         let v = match req.stage {
             Stage::Reclassify => serde_json::to_string(&self.reclassify(f)),
             Stage::Relevance => serde_json::to_string(&self.relevance(f)),

@@ -397,13 +397,15 @@ async function inspect(id) {
   const stages = (a?.stages || []).map((t) => `<div class="stage ${t.source === 'fallback' ? 'fallback' : ''}" data-testid="stage">
       <b>Stage ${esc(t.paper_stage)} · ${esc(t.stage)}</b> [${esc(t.source)}]${t.note ? ` — ${esc(t.note)}` : ''}
       ${t.retrieved?.length ? `<div>KB retrieved: ${t.retrieved.map(esc).join(', ')}</div>` : ''}
-      ${t.attempts?.length ? `<div>${t.attempts.length} model attempt(s)</div>` : ''}</div>`).join('');
+      ${t.backend ? `<div data-testid="stage-backend">by ${esc(t.backend)} in ${esc(((t.elapsed_ms || 0) / 1000).toFixed(1))} s</div>` : ''}
+      ${t.attempts?.length ? `<div>${t.attempts.length} attempt(s): ${t.attempts.map((x) => esc(x.outcome) + (x.error ? ` (${esc(x.error)})` : '')).join(', ')}</div>` : ''}</div>`).join('');
   const adv = (a?.advocates || []).map((r) => `<li><b>${esc(r.advocate)}</b>: ${esc(JSON.stringify(r.vote))}${r.concerns.map((c) => `<div class="concern">${esc(c.text)} [${esc(c.rule)}]</div>`).join('')}</li>`).join('');
   $('inspector-body').innerHTML = `<h2 data-testid="inspector-title">${esc(s.label)} <small>${esc(s.clue)}</small></h2>
     ${s.has_thumbnail ? `<img alt="clue thumbnail" src="./api/clues/${encodeURIComponent(s.clue)}/thumbnail">` : '<p><i>No thumbnail was sent with this report.</i></p>'}
     <div class="kv"><b>Detector label</b><span>${esc(s.label)}</span><b>C_cv</b><span data-testid="inspector-ccv">${s.c_cv.toFixed(2)}</span>
       <b>Drone</b><span>${esc(s.drone)}</span><b>Position</b><span>${s.position.lat.toFixed(6)}, ${s.position.lon.toFixed(6)} (±${s.error_radius_m} m)</span>
       <b>Description</b><span>${esc(s.description || '')}</span></div>
+    ${!a && d.reasoning ? `<p data-testid="inspector-reasoning"><i>The model is reasoning about this clue (waiting on ${esc(d.reasoning.join(', '))}); the mission goes on.</i></p>` : ''}
     ${a ? `<h3>Pipeline trace (backend ${esc(a.backend)}, retrieval ${esc(a.retrieval)})</h3>${stages}
       <div class="kv"><b>Relevance</b><span>${esc(a.relevance.relevance)} — ${esc(a.relevance.rationale)}</span>
       <b>Tactics</b><span>${esc(a.tactics.implication)} (strategy ${esc(a.tactics.strategy)}, C_interp ${esc(a.tactics.c_interp)})</span>

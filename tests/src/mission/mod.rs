@@ -170,6 +170,11 @@ pub struct MissionOptions {
     /// Serve the GCS HTTP API and operator console (`cairn_gcs::oversight`) on the mission
     /// for a person to answer approvals; `None` = no HTTP server.
     pub console: Option<cairn_gcs::oversight::OversightConfig>,
+    /// The GCS's clue reasoner over the scenario's `[gcs] reasoner` (`deterministic`,
+    /// `openai:URL`, `local`, `local:PATH`); `None` = the scenario's, else deterministic.
+    pub reasoner: Option<String>,
+    /// The model backends' settings and each model call's deadline.
+    pub reasoning: cairn_gcs::serve::ReasonerOptions,
 }
 
 impl MissionOptions {
@@ -652,8 +657,11 @@ pub async fn fly(
         ..MissionConfig::default()
     };
     // The GCS as `cairn-gcs serve` runs it: journal and recording under `gcs/`.
-    let gcs_setup =
+    let mut gcs_setup =
         ServeSetup::read_scenario(&opts.scenario, opts.drones, planner_cfg, mission_cfg, &kb)?;
+    if let Some(r) = &opts.reasoner {
+        gcs_setup = gcs_setup.with_reasoner(r)?;
+    }
     let serving = serve::start(
         gcs_setup,
         ServeOptions {
@@ -667,6 +675,7 @@ pub async fn fly(
             console: opts.console.clone(),
             speedup: opts.speedup,
             start,
+            reasoning: opts.reasoning.clone(),
         },
         &kb,
     )

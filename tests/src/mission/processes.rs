@@ -354,8 +354,10 @@ pub fn fly(
     std::fs::write(
         &gcs_toml,
         format!(
-            "[mission]\ndrone_timeout_s = {}\n\n[[oversight.operators]]\nname = \"{RUNNER}\"\npassword_hash = \"{hash}\"\n",
-            slack(30.0, 3.0)
+            "[mission]\ndrone_timeout_s = {}\n\n[reasoning]\nstage_deadline_s = {}\nmax_concurrent_calls = {}\n\n[[oversight.operators]]\nname = \"{RUNNER}\"\npassword_hash = \"{hash}\"\n",
+            slack(30.0, 3.0),
+            opts.reasoning.calls.stage_deadline_s,
+            opts.reasoning.calls.max_concurrent_calls
         ),
     )?;
     let mut gcs_cmd: Vec<String> = vec![
@@ -376,6 +378,9 @@ pub fn fly(
     ];
     if let Some(n) = opts.drones {
         gcs_cmd.extend(["--drones".into(), n.to_string()]);
+    }
+    if let Some(r) = &opts.reasoner {
+        gcs_cmd.extend(["--reasoner".into(), r.clone()]);
     }
     let mut gcs = start_gcs(&gcs_cmd, &work.join("gcs/serve-1.log"))?;
     progress(Progress::Console(gcs.url.clone()));

@@ -69,6 +69,15 @@ pub struct MissionArgs {
     /// (it resumes from its journal).
     #[arg(long, requires = "processes")]
     kill_gcs_at_min: Option<f64>,
+    /// The GCS's clue reasoner: `deterministic`, `openai:URL` (an OpenAI-compatible
+    /// server), `local` (the GGUF in $CAIRN_SMOLLM2_GGUF) or `local:PATH`. Default: the
+    /// scenario's `[gcs] reasoner`, else deterministic. Model calls run beside the mission.
+    #[arg(long)]
+    reasoner: Option<String>,
+    /// Wall seconds a model may take on one stage before the deterministic reasoner
+    /// answers it instead.
+    #[arg(long, default_value_t = 30.0)]
+    stage_deadline_s: f64,
     /// Log filter for the components' own logs (stderr), e.g. `info` or `cairn_gcs=debug`.
     #[arg(long, default_value = "warn")]
     log: String,
@@ -163,6 +172,14 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
         startup_timeout_s: 60.0,
         recall_timeout: Duration::from_secs_f64(a.recall_timeout_min * 60.0),
         console,
+        reasoner: a.reasoner.clone(),
+        reasoning: cairn_gcs::serve::ReasonerOptions {
+            calls: cairn_gcs::reasoner::runner::ReasoningConfig {
+                stage_deadline_s: a.stage_deadline_s,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
