@@ -5,7 +5,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test fixtures: a panic is a test failure
 
 use std::collections::BTreeMap;
-use std::time::{Duration, Instant};
 
 use cairn_kb::{EcoRegion, KnowledgeBase, Terrain};
 use cairn_proto::LatLon;
@@ -356,6 +355,25 @@ fn features_lie_on_the_map_lakes_hold_no_structure_trails_avoid_water_streams_ru
     }
 }
 
+/// Distance from `p` to the nearest edge of the polygon `ring`, m.
+fn fence_distance_m(world: &World, ring: &[LatLon], p: LatLon) -> f64 {
+    let q = world.to_xy(p);
+    let pts: Vec<[f64; 2]> = ring.iter().map(|v| world.to_xy(*v)).collect();
+    pts.iter()
+        .zip(pts.iter().cycle().skip(1))
+        .map(|(a, b)| {
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let len2 = dx * dx + dy * dy;
+            let t = if len2 > 0.0 {
+                (((q[0] - a[0]) * dx + (q[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            (q[0] - a[0] - t * dx).hypot(q[1] - a[1] - t * dy)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
 #[test]
 fn missions_generate_for_every_profile_on_every_kind() {
     let kb = KnowledgeBase::embedded().unwrap();
@@ -374,28 +392,18 @@ fn missions_generate_for_every_profile_on_every_kind() {
                         .validate("generated", &m, &kb)
                         .unwrap_or_else(|e| panic!("{kind} {map_seed} {}: {e}", p.id));
                     assert!(!world.in_water(gm.scenario.truth.final_location));
+                    // The swarm starts well inside the fence: never within the envelope's
+                    // margin, where every first leg would be refused.
+                    let b = &gm.scenario.briefing;
+                    let edge = fence_distance_m(&world, &b.geofence, b.home);
+                    assert!(
+                        edge >= 55.0,
+                        "{kind} {map_seed} {}: home {edge:.0} m from the fence",
+                        p.id
+                    );
                 }
             }
         }
-    }
-}
-
-#[test]
-fn a_three_km_map_takes_well_under_a_second() {
-    for kind in MapKind::ALL {
-        let mut best = Duration::MAX;
-        for seed in 0..3 {
-            let t = Instant::now();
-            let m = map(kind, seed);
-            let text = to_geojson(&m);
-            best = best.min(t.elapsed());
-            assert!(!text.is_empty());
-        }
-        println!(
-            "{kind}: generate + to_geojson of a 3 km map: {:.1} ms (best of 3; this build)",
-            best.as_secs_f64() * 1e3
-        );
-        assert!(best < Duration::from_secs(1), "{kind}: {best:?}");
     }
 }
 

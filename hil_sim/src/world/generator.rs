@@ -27,6 +27,12 @@ use super::map::{Cover, MapFeature, StructureCategory};
 use super::model::World;
 use super::scenario::{BriefingSpec, ClueTruth, GroundTruth, ScenarioFile, TrajectoryPoint};
 
+/// How far inside the geofence the LKP (and the home beside it) must be: the envelope's
+/// fence margin (20 m) plus the home's offset from the LKP (21 m) plus the fleet's spread
+/// on the ground, with room to spare. Closer, the drones start inside the margin and the
+/// envelope refuses every first leg.
+pub const HOME_INSET_M: f64 = 80.0;
+
 /// Generator settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GeneratorConfig {
@@ -111,8 +117,13 @@ impl<'a> MissionGenerator<'a> {
             ne[0] - fence_margin_m,
             ne[1] - fence_margin_m,
         ];
-        let inside =
-            |p: [f64; 2]| p[0] > fence[0] && p[0] < fence[2] && p[1] > fence[1] && p[1] < fence[3];
+        let inside_by = |p: [f64; 2], inset: f64| {
+            p[0] > fence[0] + inset
+                && p[0] < fence[2] - inset
+                && p[1] > fence[1] + inset
+                && p[1] < fence[3] - inset
+        };
+        let inside = |p: [f64; 2]| inside_by(p, 0.0);
         let mut candidates = Vec::new();
         let mut lkps = Vec::new();
         let push_line = |f: FindFeature, line: &[LatLon], c: &mut Vec<(FindFeature, [f64; 2])>| {
@@ -143,7 +154,8 @@ impl<'a> MissionGenerator<'a> {
                         if matches!(
                             category,
                             StructureCategory::Parking | StructureCategory::Trailhead
-                        ) {
+                        ) && inside_by(xy, HOME_INSET_M)
+                        {
                             lkps.push(xy);
                         }
                     }
@@ -182,8 +194,9 @@ impl<'a> MissionGenerator<'a> {
         }
         if lkps.is_empty() {
             let centre = [(fence[0] + fence[2]) / 2.0, (fence[1] + fence[3]) / 2.0];
-            if let Some((_, p)) = world.nearest_trail_xy(centre) {
-                lkps.push(p);
+            match world.nearest_trail_xy(centre) {
+                Some((_, p)) if inside_by(p, HOME_INSET_M) => lkps.push(p),
+                _ => lkps.push(centre),
             }
         }
         MissionGenerator {
