@@ -9,24 +9,81 @@
 //! Every flight request from the mission passes through the [`SafetyEnvelope`]; only an
 //! [`ApprovedCommand`] reaches [`AutopilotLink::execute`].
 
-use crate::autopilot::{AutopilotEvent, AutopilotLink, message_name};
-use crate::config::OnboardConfig;
-use crate::gcs_link::{Dedup, JournalOp, LinkLossMonitor, LinkLossStage, Outbox, OutboxRecord};
-use crate::mission::{FlightRequest, Mission, MissionOutput, MissionState, PreflightEvent};
-use crate::planner::{DroneSituation, LocalAction, LocalDecision, LocalPlanner};
-use crate::safety::{ApprovedCommand, FailsafeAction, Refusal, SafetyEnvelope};
+use crate::autopilot::{AutopilotConfig, AutopilotEvent, AutopilotLink, message_name};
+use crate::gcs_link::{
+    Dedup, GcsLinkConfig, JournalOp, LinkLossMonitor, LinkLossStage, Outbox, OutboxRecord,
+};
+use crate::mission::{
+    FlightConfig, FlightRequest, Mission, MissionOutput, MissionState, PreflightEvent,
+};
+use crate::planner::{
+    DroneSituation, LocalAction, LocalDecision, LocalPlanner, LocalPlannerConfig,
+};
+use crate::safety::{ApprovedCommand, FailsafeAction, Refusal, SafetyConfig, SafetyEnvelope};
 use crate::vehicle_state::{TelemetryUpdate, VehicleState};
 use cairn_proto::topics::{self, Channel};
 use cairn_proto::{
-    Alert, ApprovalRequest, ApprovalSubject, ClueReport, Envelope, GeoPoint, LatLon, Message,
-    MessageId, MissionCommand, MissionTime, NodeId, Presence, Severity, TaskState, Telemetry,
-    Verdict,
+    Alert, ApprovalRequest, ApprovalSubject, ClueReport, DroneId, Envelope, GeoPoint, LatLon,
+    Message, MessageId, MissionCommand, MissionId, MissionTime, NodeId, Presence, Severity,
+    TaskState, Telemetry, Verdict,
 };
 use mavlink::dialects::ardupilotmega::MavMessage;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::json;
 use std::collections::VecDeque;
 use std::time::Duration;
+
+/// What the agent core is configured with: the sections of the file its cores own
+/// (`config::OnboardConfig::agent` builds it). The log, broker, outbox directory, perception
+/// and clock settings are the shell's and never reach the core.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentConfig {
+    pub drone: DroneId,
+    pub mission: MissionId,
+    pub autopilot: AutopilotConfig,
+    /// `[gcs]`'s telemetry rate, re-send interval and link-loss policy.
+    pub gcs: GcsLinkConfig,
+    pub safety: SafetyConfig,
+    pub flight: FlightConfig,
+    pub planner: LocalPlannerConfig,
+}
+
+impl AgentConfig {
+    /// A config for the given ids with every other field at its default.
+    pub fn new(drone: DroneId, mission: MissionId) -> Self {
+        Self {
+            drone,
+            mission,
+            autopilot: AutopilotConfig::default(),
+            gcs: GcsLinkConfig::default(),
+            safety: SafetyConfig::default(),
+            flight: FlightConfig::default(),
+            planner: LocalPlannerConfig::default(),
+        }
+    }
+
+    /// Checks every section (each core's own `validate`) and what spans two of them; returns
+    /// the offending field (e.g. `gcs.link_loss.hold_s`) and why.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        self.autopilot.validate("autopilot")?;
+        self.gcs.validate("gcs")?;
+        self.safety
+            .validate("safety")
+            .map_err(|e| (e.field, e.reason))?;
+        self.flight.validate("flight")?;
+        if self.flight.takeoff_alt_m > self.safety.max_alt_rel_m {
+            return Err((
+                "flight.takeoff_alt_m".into(),
+                "above safety.max_alt_rel_m".into(),
+            ));
+        }
+        self.planner
+            .validate("planner")
+            .map_err(|e| (e.field, e.reason))?;
+        Ok(())
+    }
+}
 
 /// One MQTT publication.
 #[derive(Debug, Clone, PartialEq)]
@@ -65,7 +122,7 @@ pub struct AgentStats {
 const TICK: Duration = Duration::from_millis(100);
 
 pub struct Agent {
-    cfg: OnboardConfig,
+    cfg: AgentConfig,
     link: AutopilotLink,
     state: VehicleState,
     envelope: Option<SafetyEnvelope>,
@@ -95,7 +152,10 @@ pub struct Agent {
 impl Agent {
     /// `id_nonce` must differ between process starts (the shell draws it at random), so
     /// message ids never repeat across restarts.
-    pub fn new(cfg: OnboardConfig, id_nonce: u64) -> Self {
+    /// Takes an [`AgentConfig`], or anything that converts into one (the whole file's
+    /// `OnboardConfig` gives up its agent part).
+    pub fn new(cfg: impl Into<AgentConfig>, id_nonce: u64) -> Self {
+        let cfg: AgentConfig = cfg.into();
         let link = AutopilotLink::new(cfg.autopilot.clone());
         let mission = Mission::new(cfg.flight.clone(), cfg.drone.clone());
         let planner = LocalPlanner::new(cfg.planner.clone(), cfg.drone.as_str());
@@ -127,7 +187,7 @@ impl Agent {
         }
     }
 
-    pub fn config(&self) -> &OnboardConfig {
+    pub fn config(&self) -> &AgentConfig {
         &self.cfg
     }
 

@@ -21,8 +21,7 @@
 // for SET_POSITION_TARGET_GLOBAL_INT; MISSION_REQUEST is still sent by older autopilots.
 #![allow(deprecated)]
 
-use crate::config::AutopilotConfig;
-use crate::safety::{Approved, ApprovedCommand, ApprovedMission};
+use crate::safety::{Approved, ApprovedCommand, ApprovedMission, FailsafeAction};
 use crate::vehicle_state::{
     Attitude, EstimatorFlags, EstimatorSource, Flavour, FlightMode, LandedState, SensorBits,
     TelemetryUpdate,
@@ -33,8 +32,132 @@ use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavCmd, MavFrame, MavLandedState, MavMessage, MavMissionResult, MavModeFlag,
     MavResult, MavState, MavType, PositionTargetTypemask, SET_POSITION_TARGET_GLOBAL_INT_DATA,
 };
+use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::time::Duration;
+
+/// `[autopilot]`: the MAVLink link to the flight controller.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AutopilotConfig {
+    /// Connection: `udpin:0.0.0.0:14540`, `udpout:host:port`, `tcp:host:port` (client; also
+    /// `tcpout:`), `tcpin:addr:port`, or `serial:/dev/ttyTHS1:921600`.
+    pub url: String,
+    /// Expected firmware; `None` detects it from the HEARTBEAT `autopilot` field.
+    pub flavour: Option<Flavour>,
+    /// Our MAVLink system id (normally the vehicle's).
+    pub system_id: u8,
+    /// Our component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
+    pub component_id: u8,
+    /// The link is lost after this long without a vehicle HEARTBEAT, s.
+    pub heartbeat_timeout_s: f64,
+    /// Requested rate for position, attitude, battery and GPS messages, Hz.
+    pub telemetry_rate_hz: f64,
+    /// Time to wait for COMMAND_ACK before a retry, s (MAVSDK: 0.5 s).
+    pub command_timeout_s: f64,
+    /// Retries after the first try (MAVSDK: 3).
+    pub command_retries: u32,
+    /// PX4 OFFBOARD setpoint stream rate, Hz (PX4 requires > 2 Hz).
+    pub setpoint_rate_hz: f64,
+    /// What to command when the flight-controller link comes back after a loss.
+    pub on_link_regained: FailsafeAction,
+    /// An envelope approval older than this is refused (approve again), s; unset = one
+    /// telemetry interval (`1 / telemetry_rate_hz`), the age of the state it was checked on.
+    pub approval_max_age_s: Option<f64>,
+}
+
+impl AutopilotConfig {
+    /// [`AutopilotConfig::approval_max_age_s`], or one telemetry interval.
+    pub fn approval_max_age(&self) -> std::time::Duration {
+        std::time::Duration::from_secs_f64(
+            self.approval_max_age_s
+                .unwrap_or(1.0 / self.telemetry_rate_hz),
+        )
+    }
+}
+
+impl Default for AutopilotConfig {
+    fn default() -> Self {
+        Self {
+            url: "udpin:0.0.0.0:14540".into(),
+            flavour: None,
+            system_id: 1,
+            component_id: 191,
+            heartbeat_timeout_s: 3.0,
+            telemetry_rate_hz: 10.0,
+            command_timeout_s: 1.0,
+            command_retries: 3,
+            setpoint_rate_hz: 5.0,
+            on_link_regained: FailsafeAction::Hold,
+            approval_max_age_s: None,
+        }
+    }
+}
+
+impl AutopilotConfig {
+    /// Checks every field; `prefix` is prepended to field names (e.g. `autopilot`). Returns
+    /// the offending field and why.
+    pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
+        let f = |name: &str| format!("{prefix}.{name}");
+        mavlink_address(&self.url).map_err(|r| (f("url"), r))?;
+        if self.system_id == 0 {
+            return Err((f("system_id"), "0 is the broadcast id".into()));
+        }
+        if self.component_id == 0 {
+            return Err((f("component_id"), "0 is the broadcast id".into()));
+        }
+        positive(f("heartbeat_timeout_s"), self.heartbeat_timeout_s)?;
+        positive(f("telemetry_rate_hz"), self.telemetry_rate_hz)?;
+        positive(f("command_timeout_s"), self.command_timeout_s)?;
+        if let Some(age) = self.approval_max_age_s {
+            positive(f("approval_max_age_s"), age)?;
+        }
+        if !(self.setpoint_rate_hz.is_finite() && self.setpoint_rate_hz > 2.0) {
+            return Err((
+                f("setpoint_rate_hz"),
+                format!(
+                    "{} must be above 2 Hz (PX4 OFFBOARD)",
+                    self.setpoint_rate_hz
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn positive(field: String, v: f64) -> Result<(), (String, String)> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err((field, format!("{v} must be a positive number")))
+    }
+}
+
+/// Normalises a connection string to the `mavlink` crate's form (`tcp:` means `tcpout:`),
+/// or says why it is not one.
+pub fn mavlink_address(url: &str) -> Result<String, String> {
+    let (scheme, rest) = url
+        .split_once(':')
+        .ok_or_else(|| format!("`{url}` has no scheme (udpin:, udpout:, tcp:, tcpin:, serial:)"))?;
+    let scheme = match scheme {
+        "tcp" | "tcpout" => "tcpout",
+        "tcpin" | "udpin" | "udpout" | "udpbcast" | "serial" => scheme,
+        other => {
+            return Err(format!(
+                "unknown scheme `{other}:` (udpin:, udpout:, tcp:, tcpin:, serial:)"
+            ));
+        }
+    };
+    let (host, port) = rest
+        .rsplit_once(':')
+        .ok_or_else(|| format!("`{url}` needs HOST:PORT (or DEVICE:BAUD)"))?;
+    if host.is_empty() || port.parse::<u32>().is_err() {
+        return Err(format!(
+            "`{url}` needs HOST:PORT (or DEVICE:BAUD) with a numeric port"
+        ));
+    }
+    Ok(format!("{scheme}:{rest}"))
+}
 
 /// Why an approved command could not be sent to the flight controller.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]

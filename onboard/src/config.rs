@@ -1,10 +1,21 @@
-//! The agent's TOML configuration. Every field is documented here and in
-//! `onboard/onboard.example.toml`; [`OnboardConfig::validate`] runs at start and names the
-//! offending field.
+//! The agent's TOML configuration file. Every field is documented here, in the section's
+//! owner, and in `onboard/onboard.example.toml`; [`OnboardConfig::validate`] runs at start and
+//! names the offending field.
+//!
+//! This module only aggregates: each core owns and validates its section (`[autopilot]`:
+//! [`crate::autopilot::AutopilotConfig`], `[flight]`: [`crate::mission::FlightConfig`],
+//! `[gcs.link_loss]`: [`crate::gcs_link::LinkLossPolicy`], `[safety]`:
+//! [`crate::safety::SafetyConfig`], `[planner]`: [`crate::planner::LocalPlannerConfig`],
+//! `[detections]`, `[perception]`), and the agent core gets only its part,
+//! [`AgentConfig`] ([`OnboardConfig::agent`]); the log directory, the broker address, the
+//! outbox directory, perception and `clock_speedup` stay with the shell.
 
+pub use crate::agent::AgentConfig;
+pub use crate::autopilot::AutopilotConfig;
+pub use crate::gcs_link::{GcsLinkConfig, LinkLossPolicy};
+pub use crate::mission::FlightConfig;
 use crate::planner::LocalPlannerConfig;
-use crate::safety::{FailsafeAction, SafetyConfig};
-use crate::vehicle_state::Flavour;
+use crate::safety::SafetyConfig;
 use cairn_proto::{DroneId, MissionId};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -26,6 +37,10 @@ fn field_err<T>(field: &str, reason: impl Into<String>) -> Result<T, ConfigError
         field: field.to_owned(),
         reason: reason.into(),
     })
+}
+
+fn field((field, reason): (String, String)) -> ConfigError {
+    ConfigError::Field { field, reason }
 }
 
 fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
@@ -73,65 +88,9 @@ fn one() -> f64 {
     1.0
 }
 
-/// `[autopilot]`: the MAVLink link to the flight controller.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AutopilotConfig {
-    /// Connection: `udpin:0.0.0.0:14540`, `udpout:host:port`, `tcp:host:port` (client; also
-    /// `tcpout:`), `tcpin:addr:port`, or `serial:/dev/ttyTHS1:921600`.
-    pub url: String,
-    /// Expected firmware; `None` detects it from the HEARTBEAT `autopilot` field.
-    pub flavour: Option<Flavour>,
-    /// Our MAVLink system id (normally the vehicle's).
-    pub system_id: u8,
-    /// Our component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
-    pub component_id: u8,
-    /// The link is lost after this long without a vehicle HEARTBEAT, s.
-    pub heartbeat_timeout_s: f64,
-    /// Requested rate for position, attitude, battery and GPS messages, Hz.
-    pub telemetry_rate_hz: f64,
-    /// Time to wait for COMMAND_ACK before a retry, s (MAVSDK: 0.5 s).
-    pub command_timeout_s: f64,
-    /// Retries after the first try (MAVSDK: 3).
-    pub command_retries: u32,
-    /// PX4 OFFBOARD setpoint stream rate, Hz (PX4 requires > 2 Hz).
-    pub setpoint_rate_hz: f64,
-    /// What to command when the flight-controller link comes back after a loss.
-    pub on_link_regained: FailsafeAction,
-    /// An envelope approval older than this is refused (approve again), s; unset = one
-    /// telemetry interval (`1 / telemetry_rate_hz`), the age of the state it was checked on.
-    pub approval_max_age_s: Option<f64>,
-}
-
-impl AutopilotConfig {
-    /// [`AutopilotConfig::approval_max_age_s`], or one telemetry interval.
-    pub fn approval_max_age(&self) -> std::time::Duration {
-        std::time::Duration::from_secs_f64(
-            self.approval_max_age_s
-                .unwrap_or(1.0 / self.telemetry_rate_hz),
-        )
-    }
-}
-
-impl Default for AutopilotConfig {
-    fn default() -> Self {
-        Self {
-            url: "udpin:0.0.0.0:14540".into(),
-            flavour: None,
-            system_id: 1,
-            component_id: 191,
-            heartbeat_timeout_s: 3.0,
-            telemetry_rate_hz: 10.0,
-            command_timeout_s: 1.0,
-            command_retries: 3,
-            setpoint_rate_hz: 5.0,
-            on_link_regained: FailsafeAction::Hold,
-            approval_max_age_s: None,
-        }
-    }
-}
-
-/// `[gcs]`: the MQTT link to the ground station.
+/// `[gcs]`: the MQTT link to the ground station. The broker, keep-alive and outbox directory
+/// are the shell's; `resend_after_s`, `telemetry_rate_hz` and `link_loss` are the agent's
+/// ([`GcsConfig::link`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GcsConfig {
@@ -150,6 +109,29 @@ pub struct GcsConfig {
     pub link_loss: LinkLossPolicy,
 }
 
+impl GcsConfig {
+    /// The agent's part of `[gcs]`.
+    pub fn link(&self) -> GcsLinkConfig {
+        GcsLinkConfig {
+            resend_after_s: self.resend_after_s,
+            telemetry_rate_hz: self.telemetry_rate_hz,
+            link_loss: self.link_loss.clone(),
+        }
+    }
+}
+
+impl From<&OnboardConfig> for AgentConfig {
+    fn from(c: &OnboardConfig) -> Self {
+        c.agent()
+    }
+}
+
+impl From<OnboardConfig> for AgentConfig {
+    fn from(c: OnboardConfig) -> Self {
+        c.agent()
+    }
+}
+
 impl Default for GcsConfig {
     fn default() -> Self {
         Self {
@@ -160,67 +142,6 @@ impl Default for GcsConfig {
             resend_after_s: 5.0,
             telemetry_rate_hz: 2.0,
             link_loss: LinkLossPolicy::default(),
-        }
-    }
-}
-
-/// `[gcs.link_loss]`: what to do while the GCS link is down.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LinkLossPolicy {
-    /// Keep flying the current task this long after the link drops, s.
-    pub continue_s: f64,
-    /// Then hold position this long, s.
-    pub hold_s: f64,
-    /// Then do this (`rtl` or `land`; `hold` keeps holding).
-    pub then: FailsafeAction,
-}
-
-impl Default for LinkLossPolicy {
-    fn default() -> Self {
-        Self {
-            continue_s: 30.0,
-            hold_s: 60.0,
-            then: FailsafeAction::Rtl,
-        }
-    }
-}
-
-/// `[flight]`: how tasks are flown.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct FlightConfig {
-    /// Takeoff altitude above home, m.
-    pub takeoff_alt_m: f64,
-    /// Default horizontal speed when a task gives none, m/s.
-    pub cruise_speed_m_s: f64,
-    /// A waypoint is reached within this horizontal distance, m.
-    pub acceptance_radius_m: f64,
-    /// Width of ground the camera images, m (for area covered and sweep spacing checks).
-    pub camera_swath_m: f64,
-    /// Start (preflight, arm, take off) on the first task instead of waiting for `start`.
-    pub auto_start: bool,
-    /// How long an `Inspect` request hovers over its point, s.
-    pub inspect_hold_s: f64,
-    /// Preflight waits for the flight controller to report ready (pre-arm checks, EKF
-    /// position); still waiting after this long, the agent raises a critical alert with the
-    /// missing check and keeps waiting, s.
-    pub preflight_timeout_s: f64,
-    /// Altitude for the flight home, m above home (clamped by the envelope).
-    pub return_alt_m: f64,
-}
-
-impl Default for FlightConfig {
-    fn default() -> Self {
-        Self {
-            takeoff_alt_m: 30.0,
-            cruise_speed_m_s: 8.0,
-            acceptance_radius_m: 3.0,
-            camera_swath_m: 30.0,
-            auto_start: true,
-            inspect_hold_s: 10.0,
-            preflight_timeout_s: 180.0,
-            return_alt_m: 30.0,
         }
     }
 }
@@ -278,29 +199,6 @@ impl OnboardConfig {
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         positive("clock_speedup", self.clock_speedup)?;
-        let a = &self.autopilot;
-        crate::shell::mavlink_address(&a.url).map_err(|r| ConfigError::Field {
-            field: "autopilot.url".into(),
-            reason: r,
-        })?;
-        if a.system_id == 0 {
-            return field_err("autopilot.system_id", "0 is the broadcast id");
-        }
-        if a.component_id == 0 {
-            return field_err("autopilot.component_id", "0 is the broadcast id");
-        }
-        positive("autopilot.heartbeat_timeout_s", a.heartbeat_timeout_s)?;
-        positive("autopilot.telemetry_rate_hz", a.telemetry_rate_hz)?;
-        positive("autopilot.command_timeout_s", a.command_timeout_s)?;
-        if let Some(age) = a.approval_max_age_s {
-            positive("autopilot.approval_max_age_s", age)?;
-        }
-        if !(a.setpoint_rate_hz.is_finite() && a.setpoint_rate_hz > 2.0) {
-            return field_err(
-                "autopilot.setpoint_rate_hz",
-                format!("{} must be above 2 Hz (PX4 OFFBOARD)", a.setpoint_rate_hz),
-            );
-        }
         let g = &self.gcs;
         if g.host.is_empty() {
             return field_err("gcs.host", "must not be empty");
@@ -311,46 +209,23 @@ impl OnboardConfig {
         if g.keep_alive_s < 1 {
             return field_err("gcs.keep_alive_s", "must be at least 1");
         }
-        positive("gcs.resend_after_s", g.resend_after_s)?;
-        positive("gcs.telemetry_rate_hz", g.telemetry_rate_hz)?;
-        for (f, v) in [
-            ("gcs.link_loss.continue_s", g.link_loss.continue_s),
-            ("gcs.link_loss.hold_s", g.link_loss.hold_s),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return field_err(f, format!("{v} must be >= 0"));
-            }
-        }
-        self.safety
-            .validate("safety")
-            .map_err(|e| ConfigError::Field {
-                field: e.field,
-                reason: e.reason,
-            })?;
-        let f = &self.flight;
-        positive("flight.takeoff_alt_m", f.takeoff_alt_m)?;
-        if f.takeoff_alt_m > self.safety.max_alt_rel_m {
-            return field_err("flight.takeoff_alt_m", "above safety.max_alt_rel_m");
-        }
-        positive("flight.cruise_speed_m_s", f.cruise_speed_m_s)?;
-        positive("flight.acceptance_radius_m", f.acceptance_radius_m)?;
-        positive("flight.camera_swath_m", f.camera_swath_m)?;
-        positive("flight.inspect_hold_s", f.inspect_hold_s)?;
-        positive("flight.preflight_timeout_s", f.preflight_timeout_s)?;
-        positive("flight.return_alt_m", f.return_alt_m)?;
-        self.detections
-            .validate()
-            .map_err(|(field, reason)| ConfigError::Field { field, reason })?;
-        self.perception
-            .validate_field()
-            .map_err(|(field, reason)| ConfigError::Field { field, reason })?;
-        self.planner
-            .validate("planner")
-            .map_err(|e| ConfigError::Field {
-                field: e.field,
-                reason: e.reason,
-            })?;
+        self.agent().validate().map_err(field)?;
+        self.detections.validate().map_err(field)?;
+        self.perception.validate_field().map_err(field)?;
         Ok(())
+    }
+
+    /// The agent core's part of the file (no log, broker, perception or clock settings).
+    pub fn agent(&self) -> AgentConfig {
+        AgentConfig {
+            drone: self.drone.clone(),
+            mission: self.mission.clone(),
+            autopilot: self.autopilot.clone(),
+            gcs: self.gcs.link(),
+            safety: self.safety.clone(),
+            flight: self.flight.clone(),
+            planner: self.planner.clone(),
+        }
     }
 
     pub fn heartbeat_timeout(&self) -> Duration {

@@ -8,12 +8,86 @@
 //! `Ack`. Replaying the journal after a restart restores the outbox. Receivers de-duplicate by
 //! message id, so at-least-once delivery becomes exactly-once processing.
 
-use crate::config::LinkLossPolicy;
 use crate::safety::FailsafeAction;
 use cairn_proto::{MessageId, MissionTime};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::time::Duration;
+
+/// `[gcs.link_loss]`: what to do while the GCS link is down.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinkLossPolicy {
+    /// Keep flying the current task this long after the link drops, s.
+    pub continue_s: f64,
+    /// Then hold position this long, s.
+    pub hold_s: f64,
+    /// Then do this (`rtl` or `land`; `hold` keeps holding).
+    pub then: FailsafeAction,
+}
+
+impl Default for LinkLossPolicy {
+    fn default() -> Self {
+        Self {
+            continue_s: 30.0,
+            hold_s: 60.0,
+            then: FailsafeAction::Rtl,
+        }
+    }
+}
+
+impl LinkLossPolicy {
+    /// Checks every field; `prefix` is prepended to field names (e.g. `gcs.link_loss`).
+    pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
+        for (name, v) in [("continue_s", self.continue_s), ("hold_s", self.hold_s)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err((format!("{prefix}.{name}"), format!("{v} must be >= 0")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The agent's side of `[gcs]`: how often it publishes telemetry, when unacknowledged
+/// records are re-sent, and the link-loss policy. (The broker address, keep-alive and outbox
+/// directory are the shell's: `config::GcsConfig`.)
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GcsLinkConfig {
+    /// Unacknowledged records are re-sent after this long, s.
+    pub resend_after_s: f64,
+    /// Telemetry publish rate, Hz.
+    pub telemetry_rate_hz: f64,
+    pub link_loss: LinkLossPolicy,
+}
+
+impl Default for GcsLinkConfig {
+    fn default() -> Self {
+        Self {
+            resend_after_s: 5.0,
+            telemetry_rate_hz: 2.0,
+            link_loss: LinkLossPolicy::default(),
+        }
+    }
+}
+
+impl GcsLinkConfig {
+    /// Checks every field; `prefix` is prepended to field names (e.g. `gcs`).
+    pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
+        for (name, v) in [
+            ("resend_after_s", self.resend_after_s),
+            ("telemetry_rate_hz", self.telemetry_rate_hz),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err((
+                    format!("{prefix}.{name}"),
+                    format!("{v} must be a positive number"),
+                ));
+            }
+        }
+        self.link_loss.validate(&format!("{prefix}.link_loss"))
+    }
+}
 
 /// One reliable outgoing message: its id, MQTT topic and encoded envelope.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

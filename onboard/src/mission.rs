@@ -5,7 +5,6 @@
 //! transitions (each with a cause), flight requests (which the agent passes through the
 //! [`SafetyEnvelope`] before anything reaches the flight controller) and task status reports.
 
-use crate::config::FlightConfig;
 use crate::safety::{FailsafeAction, SafetyEnvelope};
 use crate::vehicle_state::{LandedState, VehicleState};
 use cairn_proto::sweep;
@@ -14,9 +13,73 @@ use cairn_proto::{
     TaskId, TaskKind, TaskState, TaskStatus,
 };
 use geo::Area;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::time::Duration;
+
+/// `[flight]`: how tasks are flown.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FlightConfig {
+    /// Takeoff altitude above home, m.
+    pub takeoff_alt_m: f64,
+    /// Default horizontal speed when a task gives none, m/s.
+    pub cruise_speed_m_s: f64,
+    /// A waypoint is reached within this horizontal distance, m.
+    pub acceptance_radius_m: f64,
+    /// Width of ground the camera images, m (for area covered and sweep spacing checks).
+    pub camera_swath_m: f64,
+    /// Start (preflight, arm, take off) on the first task instead of waiting for `start`.
+    pub auto_start: bool,
+    /// How long an `Inspect` request hovers over its point, s.
+    pub inspect_hold_s: f64,
+    /// Preflight waits for the flight controller to report ready (pre-arm checks, EKF
+    /// position); still waiting after this long, the agent raises a critical alert with the
+    /// missing check and keeps waiting, s.
+    pub preflight_timeout_s: f64,
+    /// Altitude for the flight home, m above home (clamped by the envelope).
+    pub return_alt_m: f64,
+}
+
+impl Default for FlightConfig {
+    fn default() -> Self {
+        Self {
+            takeoff_alt_m: 30.0,
+            cruise_speed_m_s: 8.0,
+            acceptance_radius_m: 3.0,
+            camera_swath_m: 30.0,
+            auto_start: true,
+            inspect_hold_s: 10.0,
+            preflight_timeout_s: 180.0,
+            return_alt_m: 30.0,
+        }
+    }
+}
+
+impl FlightConfig {
+    /// Checks every field; `prefix` is prepended to field names (e.g. `flight`). Returns the
+    /// offending field and why. (That the takeoff altitude is within the envelope's altitude
+    /// band is checked by [`crate::agent::AgentConfig::validate`], which sees both sections.)
+    pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
+        for (name, v) in [
+            ("takeoff_alt_m", self.takeoff_alt_m),
+            ("cruise_speed_m_s", self.cruise_speed_m_s),
+            ("acceptance_radius_m", self.acceptance_radius_m),
+            ("camera_swath_m", self.camera_swath_m),
+            ("inspect_hold_s", self.inspect_hold_s),
+            ("preflight_timeout_s", self.preflight_timeout_s),
+            ("return_alt_m", self.return_alt_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err((
+                    format!("{prefix}.{name}"),
+                    format!("{v} must be a positive number"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
 
 /// Where the mission stands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]

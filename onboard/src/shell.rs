@@ -26,32 +26,6 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
 
-/// Normalises a connection string to the `mavlink` crate's form (`tcp:` means `tcpout:`),
-/// or says why it is not one.
-pub fn mavlink_address(url: &str) -> Result<String, String> {
-    let (scheme, rest) = url
-        .split_once(':')
-        .ok_or_else(|| format!("`{url}` has no scheme (udpin:, udpout:, tcp:, tcpin:, serial:)"))?;
-    let scheme = match scheme {
-        "tcp" | "tcpout" => "tcpout",
-        "tcpin" | "udpin" | "udpout" | "udpbcast" | "serial" => scheme,
-        other => {
-            return Err(format!(
-                "unknown scheme `{other}:` (udpin:, udpout:, tcp:, tcpin:, serial:)"
-            ));
-        }
-    };
-    let (host, port) = rest
-        .rsplit_once(':')
-        .ok_or_else(|| format!("`{url}` needs HOST:PORT (or DEVICE:BAUD)"))?;
-    if host.is_empty() || port.parse::<u32>().is_err() {
-        return Err(format!(
-            "`{url}` needs HOST:PORT (or DEVICE:BAUD) with a numeric port"
-        ));
-    }
-    Ok(format!("{scheme}:{rest}"))
-}
-
 #[derive(Debug, thiserror::Error)]
 pub enum ShellError {
     #[error("config: {0}")]
@@ -483,7 +457,8 @@ pub fn spawn(
     cfg: OnboardConfig,
 ) -> Result<(AgentHandle, tokio::task::JoinHandle<Result<(), ShellError>>), ShellError> {
     cfg.validate()?;
-    let address = mavlink_address(&cfg.autopilot.url).map_err(ShellError::Mavlink)?;
+    let address =
+        crate::autopilot::mavlink_address(&cfg.autopilot.url).map_err(ShellError::Mavlink)?;
     let clock = AgentClock::new(cfg.clock_speedup);
     let detections = match &cfg.detections.sim_feed {
         Some(feed) => Some(bind_detections(feed)?),
@@ -501,7 +476,7 @@ pub fn spawn(
     let flight_log = FlightLog::create(&cfg.log.dir, cfg.drone.as_str(), &stamp)?;
     let boot = next_boot(&cfg.gcs.outbox_dir)?;
     let perception = start_perception(&cfg, clock.clone(), boot)?;
-    let mut agent = Agent::new(cfg.clone(), random_nonce());
+    let mut agent = Agent::new(cfg.agent(), random_nonce());
     agent.start_seq_epoch(boot);
     agent.restore_outbox(pending, clock.now());
 
