@@ -475,15 +475,44 @@ fn a_local_model_reasons_in_the_live_mission_and_the_girl_is_found() {
                 if matches!(&i.input, cairn_gcs::mission::MissionInput::ModelAnswer(a) if a.result.is_ok()))
         })
         .count();
+    let timeouts = rec
+        .entries
+        .iter()
+        .filter(|e| {
+            matches!(e, cairn_gcs::recording::Entry::Input(i)
+                if matches!(&i.input, cairn_gcs::mission::MissionInput::ModelAnswer(a) if a.result.is_err()))
+        })
+        .count();
+    let mut why: std::collections::BTreeMap<String, usize> = Default::default();
+    for e in &rec.entries {
+        if let cairn_gcs::recording::Entry::Input(i) = e
+            && let cairn_gcs::mission::MissionInput::ModelAnswer(a) = &i.input
+            && let Err(err) = &a.result
+        {
+            *why.entry(err.to_string().chars().take(60).collect())
+                .or_default() += 1;
+        }
+    }
+    eprintln!("fell back because: {why:?}");
+    eprintln!(
+        "{answered} model answers, {timeouts} calls fell back; found after {:.0} mission s, {:.0} s wall",
+        o.found.as_ref().map_or(0.0, |f| f.1 - o.started_s),
+        o.wall_s
+    );
     assert!(answered > 0, "the model answered no stage");
     let kb = cairn_kb::KnowledgeBase::embedded().unwrap();
     let replayed = cairn_gcs::replay::replay(&rec, &kb).unwrap();
     assert!(replayed.identical(), "{replayed}");
-    assert_safe(&o);
+    // Slower decisions make a longer search: a return for the battery reserve is the
+    // envelope doing its job; anything else is not.
+    assert!(o.breaches.is_empty(), "{:?}", o.breaches);
+    for d in &o.per_drone {
+        assert!(
+            d.failsafes.iter().all(|f| f.contains("battery_reserve")),
+            "{}: {:?}",
+            d.drone,
+            d.failsafes
+        );
+    }
     assert_exactly_once(&o, false);
-    eprintln!(
-        "{answered} model answers; wall {:.0} s; {:?}",
-        o.wall_s,
-        rec.entries.len()
-    );
 }

@@ -518,6 +518,10 @@ impl Reasoner for LocalReasoner {
         )
     }
 
+    fn concurrency(&self) -> Option<usize> {
+        Some(1) // one model state, behind one lock
+    }
+
     fn complete(&self, req: &StageRequest<'_>) -> Result<String, ReasonerError> {
         let (tokens, prompt) = self.prompt_tokens(req.prompt)?;
         let mut refine = self.refine(req);

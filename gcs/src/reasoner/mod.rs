@@ -154,6 +154,12 @@ pub trait Reasoner: Send + Sync {
     fn supports_vision(&self) -> bool {
         false
     }
+    /// Calls it can work on at once (more wait inside `complete`); `None`: no limit of its
+    /// own. A live mission runs no more calls than this at a time, so a queued call's
+    /// deadline is not spent waiting on a lock.
+    fn concurrency(&self) -> Option<usize> {
+        None
+    }
     /// The raw answer text.
     fn complete(&self, req: &StageRequest<'_>) -> Result<String, ReasonerError>;
 }

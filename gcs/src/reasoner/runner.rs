@@ -99,7 +99,11 @@ impl CallRunner {
         let work = Arc::new(Mutex::new(work));
         let deadline = cfg.deadline();
         let stats = Arc::new(Mutex::new(RunnerStats::default()));
-        for n in 0..cfg.max_concurrent_calls {
+        let workers = cfg
+            .max_concurrent_calls
+            .min(backend.concurrency().unwrap_or(usize::MAX))
+            .max(1);
+        for n in 0..workers {
             let (backend, work, stats) = (backend.clone(), work.clone(), stats.clone());
             std::thread::Builder::new()
                 .name(format!("model-call-{n}"))
