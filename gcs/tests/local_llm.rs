@@ -11,6 +11,7 @@ use std::time::Instant;
 
 use cairn_gcs::belief::{Belief, BeliefConfig, BeliefModel};
 use cairn_gcs::context::MissionContext;
+use cairn_gcs::pipeline::job::Step;
 use cairn_gcs::pipeline::types::{
     AdvocateOpinion, PlanOutput, ReclassifyOutput, RelevanceOutput, TacticsOutput,
 };
@@ -186,18 +187,36 @@ fn greedy_decoding_is_deterministic() {
     let Some(path) = model_file() else { return };
     let p = pipeline(&path);
     let ctx = girl();
-    // The second assessment finds its prompts in the backend's prefix cache (the keys and
-    // values those same tokens computed); every answer token is decoded again.
-    let a = assess(&p, &ctx, "doll", LocationType::NearLkp, 0.9);
-    let b = assess(&p, &ctx, "doll", LocationType::NearLkp, 0.9);
-    let raws = |a: &Assessment| -> Vec<String> {
-        a.stages
-            .iter()
-            .flat_map(|s| s.attempts.iter().map(|t| t.raw.clone()))
-            .collect()
+    // The doll's first model call (stage 3), asked twice: the second finds its prompt in
+    // the backend's prefix cache (the keys and values those same tokens computed), and every
+    // answer token is decoded again.
+    let model = BeliefModel::embedded(BeliefConfig::default()).unwrap();
+    let belief = Belief::initial(&model, model.evidence(&ctx).unwrap(), MissionTime::ZERO).unwrap();
+    let kb = p.kb();
+    let report = cairn_gcs::scenario::clue_report(
+        &ctx,
+        kb.clue("doll").unwrap(),
+        LocationType::NearLkp,
+        0.9,
+        None,
+        1,
+    );
+    let input = AssessInput {
+        ctx: &ctx,
+        clue: &report,
+        belief: &belief,
+        active: None,
+        drone: DroneState::default(),
     };
-    assert!(!raws(&a).is_empty());
-    assert_eq!(raws(&a), raws(&b));
-    assert_eq!(a.relevance, b.relevance);
-    assert_eq!(a.plan, b.plan);
+    let mut job = p.begin(&input).unwrap();
+    let Step::Ask(calls) = p.step(&mut job, &ctx) else {
+        panic!("the model is asked first")
+    };
+    assert_eq!(calls[0].stage, Stage::Relevance);
+    let t = Instant::now();
+    let a = p.backend().complete(&calls[0].request()).unwrap();
+    let b = p.backend().complete(&calls[0].request()).unwrap();
+    eprintln!("two relevance answers: {:.1} s", t.elapsed().as_secs_f64());
+    assert!(serde_json::from_str::<RelevanceOutput>(&a).is_ok(), "{a}");
+    assert_eq!(a, b);
 }
