@@ -357,21 +357,13 @@ fn features_lie_on_the_map_lakes_hold_no_structure_trails_avoid_water_streams_ru
 
 /// Distance from `p` to the nearest edge of the polygon `ring`, m.
 fn fence_distance_m(world: &World, ring: &[LatLon], p: LatLon) -> f64 {
-    let q = world.to_xy(p);
-    let pts: Vec<[f64; 2]> = ring.iter().map(|v| world.to_xy(*v)).collect();
-    pts.iter()
-        .zip(pts.iter().cycle().skip(1))
-        .map(|(a, b)| {
-            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-            let len2 = dx * dx + dy * dy;
-            let t = if len2 > 0.0 {
-                (((q[0] - a[0]) * dx + (q[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            (q[0] - a[0] - t * dx).hypot(q[1] - a[1] - t * dy)
-        })
-        .fold(f64::INFINITY, f64::min)
+    use geo::{Distance, Euclidean};
+    let xy = |v: &LatLon| {
+        let [x, y] = world.to_xy(*v);
+        geo::coord! { x: x, y: y }
+    };
+    let edge = geo::LineString::new(ring.iter().chain(ring.first()).map(xy).collect());
+    Euclidean.distance(&geo::Point::from(xy(&p)), &edge)
 }
 
 #[test]

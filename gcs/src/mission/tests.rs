@@ -22,7 +22,8 @@ fn mission(policy: UnattendedPolicy) -> MissionControl {
     })
 }
 
-fn mission_with(cfg: MissionConfig) -> MissionControl {
+/// The lost girl's map and the child's ISRID rings.
+fn rocky_lake() -> (SearchMap, RingDistances) {
     let map = SearchMap::load(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../knowledge_base/scenarios/maps/rocky_lake.geojson"
@@ -34,6 +35,11 @@ fn mission_with(cfg: MissionConfig) -> MissionControl {
         p75_m: 1448.0,
         p95_m: 3701.0,
     };
+    (map, rings)
+}
+
+fn mission_with(cfg: MissionConfig) -> MissionControl {
+    let (map, rings) = rocky_lake();
     MissionControl::embedded(
         ctx(),
         map,
@@ -1001,17 +1007,7 @@ impl crate::reasoner::Reasoner for ShellOnly {
 }
 
 fn model_mission() -> MissionControl {
-    let map = SearchMap::load(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../knowledge_base/scenarios/maps/rocky_lake.geojson"
-    ))
-    .unwrap();
-    let rings = RingDistances {
-        p25_m: 161.0,
-        p50_m: 805.0,
-        p75_m: 1448.0,
-        p95_m: 3701.0,
-    };
+    let (map, rings) = rocky_lake();
     MissionControl::embedded_with(
         ctx(),
         map,
