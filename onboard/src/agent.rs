@@ -9,6 +9,11 @@
 //! Every flight request from the mission passes through the [`SafetyEnvelope`]; only an
 //! [`ApprovedCommand`] reaches [`AutopilotLink::execute`].
 
+pub mod event;
+pub mod replay;
+
+pub use event::{AgentEvent, AgentInput, Bytes, LinkKind, LogRecord, MavFrame, TimedEvent};
+
 use crate::autopilot::{AutopilotConfig, AutopilotEvent, AutopilotLink, message_name};
 use crate::gcs_link::{
     Dedup, GcsLinkConfig, JournalOp, LinkLossMonitor, LinkLossStage, Outbox, OutboxRecord,
@@ -29,7 +34,6 @@ use cairn_proto::{
 };
 use mavlink::dialects::ardupilotmega::MavMessage;
 use serde::{Deserialize, Serialize};
-use serde_json::json;
 use std::collections::VecDeque;
 use std::time::Duration;
 
@@ -95,14 +99,6 @@ pub struct MqttPublish {
     pub retain: bool,
 }
 
-/// One flight-log entry: a topic (MCAP channel) and a JSON body, on the mission clock.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct LogRecord {
-    pub time: MissionTime,
-    pub topic: &'static str,
-    pub data: serde_json::Value,
-}
-
 /// Counters, for the log summary and tests.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct AgentStats {
@@ -144,8 +140,10 @@ pub struct Agent {
     next_tick: MissionTime,
     next_state_log: MissionTime,
     journal: VecDeque<JournalOp>,
+    /// MAVLink messages to send, taken from the autopilot link after every input.
+    mavlink: VecDeque<MavMessage>,
     mqtt: VecDeque<MqttPublish>,
-    log: VecDeque<LogRecord>,
+    log: VecDeque<TimedEvent>,
     pub stats: AgentStats,
 }
 
@@ -161,7 +159,11 @@ impl Agent {
         let planner = LocalPlanner::new(cfg.planner.clone(), cfg.drone.as_str());
         let outbox = Outbox::new(Duration::from_secs_f64(cfg.gcs.resend_after_s));
         let gcs_loss = LinkLossMonitor::new(cfg.gcs.link_loss.clone());
-        Self {
+        let start = AgentInput::Start {
+            config: Box::new(cfg.clone()),
+            id_nonce,
+        };
+        let mut agent = Self {
             cfg,
             link,
             state: VehicleState::default(),
@@ -181,10 +183,13 @@ impl Agent {
             next_tick: MissionTime::ZERO,
             next_state_log: MissionTime::ZERO,
             journal: VecDeque::new(),
+            mavlink: VecDeque::new(),
             mqtt: VecDeque::new(),
             log: VecDeque::new(),
             stats: AgentStats::default(),
-        }
+        };
+        agent.input(MissionTime::ZERO, start);
+        agent
     }
 
     pub fn config(&self) -> &AgentConfig {
@@ -194,6 +199,7 @@ impl Agent {
     /// Starts envelope numbering at `boot << 32` (the shell counts boots on disk), so `seq`
     /// keeps increasing across process restarts.
     pub fn start_seq_epoch(&mut self, boot: u64) {
+        self.input(MissionTime::ZERO, AgentInput::SeqEpoch { boot });
         self.seq = self.seq.max(boot << 32);
     }
     pub fn vehicle(&self) -> &VehicleState {
@@ -256,12 +262,30 @@ impl Agent {
         topics::drone_topic(&self.cfg.mission, &self.cfg.drone, c)
     }
 
-    fn log(&mut self, now: MissionTime, topic: &'static str, data: serde_json::Value) {
-        self.log.push_back(LogRecord {
-            time: now,
-            topic,
-            data,
-        });
+    fn log(&mut self, now: MissionTime, event: AgentEvent) {
+        self.log.push_back(TimedEvent { time: now, event });
+    }
+
+    /// Records an input in full, before its effects (what `log replay` feeds back).
+    fn input(&mut self, now: MissionTime, input: AgentInput) {
+        self.log(now, AgentEvent::Input(input));
+    }
+
+    /// After every input: what the autopilot link queued is taken for sending and logged
+    /// (HEARTBEATs left out), so the log holds it at the time it was decided.
+    fn flush_link(&mut self, now: MissionTime) {
+        while let Some(m) = self.link.poll_transmit() {
+            if !matches!(m, MavMessage::HEARTBEAT(_)) {
+                self.log(
+                    now,
+                    AgentEvent::MavlinkOut {
+                        msg: message_name(&m),
+                        debug: format!("{m:?}"),
+                    },
+                );
+            }
+            self.mavlink.push_back(m);
+        }
     }
 
     /// Stores a reliable message (journal first) and queues it for publishing.
@@ -275,8 +299,11 @@ impl Agent {
         };
         self.log(
             now,
-            "/mqtt/out",
-            json!({ "topic": record.topic, "id": env.id, "message": env.message }),
+            AgentEvent::MqttOut {
+                topic: record.topic.clone(),
+                id: env.id,
+                message: Box::new(env.message.clone()),
+            },
         );
         self.journal.push_back(JournalOp::Put {
             record: record.clone(),
@@ -290,8 +317,11 @@ impl Agent {
         let qos = if channel.is_reliable() { 1 } else { 0 };
         self.log(
             now,
-            "/mqtt/out",
-            json!({ "topic": self.topic(channel), "id": env.id, "message": env.message }),
+            AgentEvent::MqttOut {
+                topic: self.topic(channel),
+                id: env.id,
+                message: Box::new(env.message.clone()),
+            },
         );
         self.mqtt.push_back(MqttPublish {
             topic: self.topic(channel),
@@ -339,36 +369,62 @@ impl Agent {
 
     /// Records replayed from the journal after a restart: they are re-sent until acked.
     pub fn restore_outbox(&mut self, records: Vec<OutboxRecord>, now: MissionTime) {
+        self.input(
+            now,
+            AgentInput::RestoreOutbox {
+                records: records.clone(),
+            },
+        );
         let n = records.len();
         for r in records {
             self.outbox.push(r);
         }
-        self.log(
-            now,
-            "/gcs/link",
-            json!({ "event": "outbox_restored", "records": n }),
-        );
+        self.log(now, AgentEvent::OutboxRestored { records: n });
     }
 
     // ---- hooks for perception and the Local Planner (issues 6, 7) ----
 
     /// Publishes a clue report with store-and-forward; returns its message id.
     pub fn report_clue(&mut self, clue: ClueReport, now: MissionTime) -> MessageId {
+        self.input(
+            now,
+            AgentInput::ReportClue {
+                clue: Box::new(clue.clone()),
+            },
+        );
+        let id = self.send_clue(clue, now);
+        self.flush_link(now);
+        id
+    }
+
+    fn send_clue(&mut self, clue: ClueReport, now: MissionTime) -> MessageId {
         self.log(
             now,
-            "/clues",
-            json!({ "clue": clue.clue, "label": clue.label, "c_cv": clue.c_cv }),
+            AgentEvent::Clue {
+                clue: clue.clue.clone(),
+                label: clue.label.clone(),
+                c_cv: clue.c_cv,
+            },
         );
         self.send_reliable(Channel::Clues, Message::ClueReport(clue), now)
     }
 
     /// Asks the mission to inspect `point` (fly over, hover, resume).
     pub fn request_inspect(&mut self, point: LatLon, now: MissionTime) -> Result<(), String> {
+        self.input(now, AgentInput::Inspect { point });
+        let r = self.inspect(point, now);
+        self.flush_link(now);
+        r
+    }
+
+    fn inspect(&mut self, point: LatLon, now: MissionTime) -> Result<(), String> {
         let r = self.mission.inspect(point, now);
         self.log(
             now,
-            "/mission/inspect",
-            json!({ "lat": point.lat, "lon": point.lon, "result": format!("{r:?}") }),
+            AgentEvent::Inspect {
+                point,
+                result: r.clone(),
+            },
         );
         self.drain_mission(now);
         r
@@ -378,6 +434,12 @@ impl Agent {
     /// [`LocalPlanner`] decides, the agent carries it out, and the decision is logged on
     /// `/planner/decision` with its rationale.
     pub fn handle_detection(&mut self, report: ClueReport, now: MissionTime) -> LocalDecision {
+        self.input(
+            now,
+            AgentInput::Detection {
+                report: Box::new(report.clone()),
+            },
+        );
         let state = self.mission.state();
         let position = self.state.position;
         let needed = match (self.envelope.as_ref(), position) {
@@ -404,6 +466,7 @@ impl Agent {
         };
         let d = self.planner.handle_detection(report, &situation, now);
         self.carry_out(&d, now);
+        self.flush_link(now);
         d
     }
 
@@ -411,20 +474,19 @@ impl Agent {
     fn carry_out(&mut self, d: &LocalDecision, now: MissionTime) {
         self.log(
             now,
-            "/planner/decision",
-            json!({
-                "action": d.action,
-                "track": d.track,
-                "clue": d.report.as_ref().map(|r| r.clue.clone()),
-                "expected_value": d.expected_value,
-                "detour_min": d.detour_min,
-                "cost_min": d.cost_min,
-                "rationale": d.rationale,
-            }),
+            AgentEvent::PlannerDecision {
+                action: d.action.clone(),
+                track: d.track,
+                clue: d.report.as_ref().map(|r| r.clue.clone()),
+                expected_value: d.expected_value,
+                detour_min: d.detour_min,
+                cost_min: d.cost_min,
+                rationale: d.rationale.clone(),
+            },
         );
         if let Some(r) = d.report.clone() {
             let (clue, label, point) = (r.clue.clone(), r.label.clone(), r.position);
-            self.report_clue(r, now);
+            self.send_clue(r, now);
             match &d.action {
                 LocalAction::RequestHelp => {
                     let task = self.mission.current_task().cloned();
@@ -472,7 +534,7 @@ impl Agent {
             }
         }
         if let (LocalAction::Inspect { point }, Some(track)) = (&d.action, d.track)
-            && let Err(why) = self.request_inspect(*point, now)
+            && let Err(why) = self.inspect(*point, now)
             && let Some(back) = self.planner.inspection_refused(track, &why)
         {
             self.carry_out(&back, now);
@@ -488,19 +550,46 @@ impl Agent {
         msg: &MavMessage,
         now: MissionTime,
     ) {
+        self.input(
+            now,
+            AgentInput::Mavlink {
+                sys: system_id,
+                comp: component_id,
+                msg: MavFrame(Box::new(msg.clone())),
+            },
+        );
         self.stats.mavlink_in += 1;
-        self.log(now, "/mavlink/in", json!({ "sys": system_id, "comp": component_id, "msg": message_name(msg), "debug": format!("{msg:?}") }));
+        self.log(
+            now,
+            AgentEvent::MavlinkIn {
+                sys: system_id,
+                comp: component_id,
+                msg: message_name(msg),
+                debug: format!("{msg:?}"),
+            },
+        );
         self.link.handle_message(system_id, component_id, msg, now);
         self.drain_link(now);
+        self.flush_link(now);
     }
 
     /// A frame the shell could not decode (CRC, unknown id, truncated).
     pub fn mavlink_decode_error(&mut self, reason: String, now: MissionTime) {
+        self.input(
+            now,
+            AgentInput::MavlinkDecodeError {
+                reason: reason.clone(),
+            },
+        );
         self.stats.mavlink_rejected += 1;
         self.log(
             now,
-            "/rejected",
-            json!({ "link": "mavlink", "reason": reason }),
+            AgentEvent::Rejected {
+                link: LinkKind::Mavlink,
+                topic: None,
+                message: None,
+                reason,
+            },
         );
     }
 
@@ -513,18 +602,20 @@ impl Agent {
                     match u {
                         TelemetryUpdate::Home(h) if self.envelope.is_none() => {
                             self.envelope = Some(SafetyEnvelope::new(self.cfg.safety.clone(), *h));
-                            self.log(
-                                now,
-                                "/envelope/decision",
-                                json!({ "event": "envelope_armed", "home": h }),
-                            );
+                            self.log(now, AgentEvent::EnvelopeArmed { home: *h });
                         }
                         TelemetryUpdate::Position { .. } => position_update = true,
                         _ => {}
                     }
                 }
                 AutopilotEvent::LinkUp { flavour, system_id } => {
-                    self.log(now, "/link", json!({ "link": "mavlink", "event": "up", "flavour": flavour, "system_id": system_id }));
+                    self.log(
+                        now,
+                        AgentEvent::MavlinkUp {
+                            flavour: *flavour,
+                            system_id: *system_id,
+                        },
+                    );
                     if self.fc_link_lost {
                         self.fc_link_lost = false;
                         let action = self.cfg.autopilot.on_link_regained;
@@ -543,8 +634,9 @@ impl Agent {
                         format!("flight-controller link lost ({silent_s:.1} s without HEARTBEAT)");
                     self.log(
                         now,
-                        "/link",
-                        json!({ "link": "mavlink", "event": "lost", "silent_s": silent_s }),
+                        AgentEvent::MavlinkLost {
+                            silent_s: *silent_s,
+                        },
                     );
                     if self.state.airborne() {
                         self.mission
@@ -558,8 +650,12 @@ impl Agent {
                     tracing::debug!(message, reason, "rejected MAVLink message");
                     self.log(
                         now,
-                        "/rejected",
-                        json!({ "link": "mavlink", "message": message, "reason": reason }),
+                        AgentEvent::Rejected {
+                            link: LinkKind::Mavlink,
+                            topic: None,
+                            message: Some(message.clone()),
+                            reason: reason.clone(),
+                        },
                     );
                 }
                 AutopilotEvent::CommandDone {
@@ -572,22 +668,29 @@ impl Agent {
                     }
                     self.log(
                         now,
-                        "/mavlink/command",
-                        json!({ "command": command, "ok": ok, "detail": detail }),
+                        AgentEvent::CommandDone {
+                            command: command.clone(),
+                            ok: *ok,
+                            detail: detail.clone(),
+                        },
                     );
                 }
                 AutopilotEvent::MissionUpload { ok, detail } => {
                     self.log(
                         now,
-                        "/mavlink/command",
-                        json!({ "command": "mission_upload", "ok": ok, "detail": detail }),
+                        AgentEvent::MissionUpload {
+                            ok: *ok,
+                            detail: detail.clone(),
+                        },
                     );
                 }
                 AutopilotEvent::StatusText { severity, text } => {
                     self.log(
                         now,
-                        "/mavlink/statustext",
-                        json!({ "severity": severity, "text": text }),
+                        AgentEvent::StatusText {
+                            severity: severity.clone(),
+                            text: text.clone(),
+                        },
                     );
                 }
             }
@@ -609,8 +712,11 @@ impl Agent {
             tracing::warn!(%action, reason, "failsafe");
             self.log(
                 now,
-                "/envelope/failsafe",
-                json!({ "action": action, "reason": reason, "breaches": status.breaches }),
+                AgentEvent::Failsafe {
+                    action,
+                    reason: reason.clone(),
+                    breaches: status.breaches.clone(),
+                },
             );
             self.mission.failsafe(action, &reason);
             if let Some(cmd) = self
@@ -648,17 +754,26 @@ impl Agent {
 
     fn execute(&mut self, cmd: ApprovedCommand, now: MissionTime) {
         self.stats.commands_approved += 1;
-        let (action, reason) = (json!(cmd.action()), cmd.reason().to_owned());
+        let (action, reason) = (cmd.action().clone(), cmd.reason().to_owned());
         let r = self.link.execute(cmd, now);
-        self.log(now, "/envelope/decision", json!({ "approved": action, "reason": reason, "sent": r.is_ok(), "error": r.err().map(|e| e.to_string()) }));
+        self.log(
+            now,
+            AgentEvent::Approved {
+                action,
+                reason,
+                sent: r.map_err(|e| e.to_string()),
+            },
+        );
     }
 
     fn refuse(&mut self, what: &FlightRequest, refusal: &Refusal, now: MissionTime) {
         self.stats.commands_refused += 1;
         self.log(
             now,
-            "/envelope/decision",
-            json!({ "refused": what, "reason": refusal.to_string(), "refusal": refusal }),
+            AgentEvent::Refused {
+                request: what.clone(),
+                refusal: refusal.clone(),
+            },
         );
         self.alert_refusal(format!("refused {}: {refusal}", what.kind()), now);
     }
@@ -696,11 +811,7 @@ impl Agent {
                         cause,
                         "mission transition"
                     );
-                    self.log(
-                        now,
-                        "/mission/transition",
-                        json!({ "from": from, "to": to, "cause": cause }),
-                    );
+                    self.log(now, AgentEvent::Transition { from, to, cause });
                 }
                 MissionOutput::TaskStatus(s) => {
                     if let TaskState::Rejected { reason } = &s.state {
@@ -708,8 +819,10 @@ impl Agent {
                         // was not ours): the log and the GCS hear it beyond task_status.
                         self.log(
                             now,
-                            "/envelope/decision",
-                            json!({ "refused": { "task": s.task }, "reason": reason }),
+                            AgentEvent::TaskRefused {
+                                task: s.task.clone(),
+                                reason: reason.clone(),
+                            },
                         );
                         self.alert_refusal(format!("task {} refused: {reason}", s.task), now);
                     }
@@ -741,7 +854,7 @@ impl Agent {
                 self.alert(Severity::Critical, "preflight", text, now);
             }
         }
-        self.log(now, "/mission/preflight", json!(e));
+        self.log(now, AgentEvent::Preflight(e));
     }
 
     /// Why preflight is waiting to arm, while it is.
@@ -802,12 +915,19 @@ impl Agent {
     // ---- MQTT ----
 
     pub fn handle_mqtt_connected(&mut self, up: bool, now: MissionTime) {
+        self.input(now, AgentInput::MqttConnected { up });
         if up == self.mqtt_up {
             return;
         }
         self.mqtt_up = up;
         self.outbox.set_connected(up);
-        self.log(now, "/link", json!({ "link": "mqtt", "event": if up { "up" } else { "down" }, "outbox": self.outbox.len() }));
+        self.log(
+            now,
+            AgentEvent::MqttLink {
+                up,
+                outbox: self.outbox.len(),
+            },
+        );
         if up {
             self.gcs_loss.link_up();
             let (topic, payload) = self.presence(true, "agent connected");
@@ -827,12 +947,28 @@ impl Agent {
         tracing::warn!(topic, reason, "rejected MQTT message");
         self.log(
             now,
-            "/rejected",
-            json!({ "link": "mqtt", "topic": topic, "reason": reason }),
+            AgentEvent::Rejected {
+                link: LinkKind::Mqtt,
+                topic: Some(topic.to_owned()),
+                message: None,
+                reason,
+            },
         );
     }
 
     pub fn handle_mqtt(&mut self, topic: &str, payload: &[u8], now: MissionTime) {
+        self.input(
+            now,
+            AgentInput::Mqtt {
+                topic: topic.to_owned(),
+                payload: Bytes::new(payload),
+            },
+        );
+        self.mqtt_message(topic, payload, now);
+        self.flush_link(now);
+    }
+
+    fn mqtt_message(&mut self, topic: &str, payload: &[u8], now: MissionTime) {
         self.stats.mqtt_in += 1;
         let me = NodeId::Drone(self.cfg.drone.clone());
         let env = match topics::accept(&self.cfg.mission, &me, topic, payload) {
@@ -843,15 +979,20 @@ impl Agent {
             self.stats.mqtt_duplicates += 1;
             self.log(
                 now,
-                "/mqtt/in",
-                json!({ "topic": topic, "id": env.id, "duplicate": true }),
+                AgentEvent::MqttDuplicate {
+                    topic: topic.to_owned(),
+                    id: env.id,
+                },
             );
             return;
         }
         self.log(
             now,
-            "/mqtt/in",
-            json!({ "topic": topic, "id": env.id, "message": env.message }),
+            AgentEvent::MqttIn {
+                topic: topic.to_owned(),
+                id: env.id,
+                message: Box::new(env.message.clone()),
+            },
         );
         match env.message {
             Message::TaskAssignment(task) => {
@@ -869,21 +1010,25 @@ impl Agent {
             Message::OperatorDecision(d) => {
                 self.log(
                     now,
-                    "/mission/decision",
-                    json!({ "approval": d.approval, "verdict": d.verdict }),
+                    AgentEvent::OperatorDecision {
+                        approval: d.approval.clone(),
+                        verdict: d.verdict.clone(),
+                    },
                 );
                 // A Local Planner deferral: divert to inspect when approved.
                 let approved = !matches!(d.verdict, Verdict::Reject);
                 if let Some(point) = self.planner.operator_decided(&d.approval, approved) {
-                    let _ = self.request_inspect(point, now);
+                    let _ = self.inspect(point, now);
                 }
             }
             Message::MissionBriefing(b) => {
                 self.planner.set_subject(&b.subject.description);
                 self.log(
                     now,
-                    "/mission/briefing",
-                    json!({ "mission": b.mission, "home": b.home }),
+                    AgentEvent::Briefing {
+                        mission: b.mission.clone(),
+                        home: b.home,
+                    },
                 );
             }
             _ => {}
@@ -899,11 +1044,7 @@ impl Agent {
         };
         match cleared {
             Ok(()) => {
-                self.log(
-                    now,
-                    "/envelope/failsafe",
-                    json!({ "event": "cleared", "by": by }),
-                );
+                self.log(now, AgentEvent::FailsafeCleared { by: by.to_owned() });
                 self.mission
                     .failsafe_cleared(self.envelope.as_ref(), &self.state, now);
                 true
@@ -911,8 +1052,10 @@ impl Agent {
             Err(why) => {
                 self.log(
                     now,
-                    "/envelope/failsafe",
-                    json!({ "event": "clear_refused", "reason": why, "by": by }),
+                    AgentEvent::FailsafeClearRefused {
+                        reason: why.to_string(),
+                        by: by.to_owned(),
+                    },
                 );
                 self.alert(
                     Severity::Warning,
@@ -967,6 +1110,12 @@ impl Agent {
     }
 
     pub fn handle_timeout(&mut self, now: MissionTime) {
+        self.input(now, AgentInput::Timeout);
+        self.timeout(now);
+        self.flush_link(now);
+    }
+
+    fn timeout(&mut self, now: MissionTime) {
         self.link.handle_timeout(now);
         self.drain_link(now);
         for d in self.planner.handle_timeout(now) {
@@ -983,8 +1132,10 @@ impl Agent {
                 .map_or(0.0, |s| now.since(s).as_secs_f64());
             self.log(
                 now,
-                "/gcs/link_loss",
-                json!({ "stage": stage, "down_s": down }),
+                AgentEvent::GcsLinkLoss {
+                    stage,
+                    down_s: down,
+                },
             );
             let action = match stage {
                 LinkLossStage::Continue => None,
@@ -999,8 +1150,10 @@ impl Agent {
                 tracing::warn!(%action, reason, "link-loss failsafe");
                 self.log(
                     now,
-                    "/envelope/failsafe",
-                    json!({ "action": action, "reason": reason, "source": "gcs_link_loss" }),
+                    AgentEvent::LinkLossFailsafe {
+                        action,
+                        reason: reason.clone(),
+                    },
                 );
                 // Queued with store-and-forward: the GCS reads it when the link is back.
                 self.alert(
@@ -1025,8 +1178,14 @@ impl Agent {
         }
         if now >= self.next_state_log {
             self.next_state_log = now + Duration::from_secs(1);
-            let v = json!({ "vehicle": self.state, "mission_state": self.mission.state(), "outbox": self.outbox.len() });
-            self.log(now, "/vehicle_state", v);
+            self.log(
+                now,
+                AgentEvent::VehicleState {
+                    vehicle: Box::new(self.state.clone()),
+                    mission_state: self.mission.state(),
+                    outbox: self.outbox.len(),
+                },
+            );
         }
     }
 
@@ -1057,16 +1216,10 @@ impl Agent {
         self.journal.pop_front()
     }
 
-    pub fn poll_mavlink(&mut self, now: MissionTime) -> Option<MavMessage> {
-        let m = self.link.poll_transmit()?;
-        if !matches!(m, MavMessage::HEARTBEAT(_)) {
-            self.log(
-                now,
-                "/mavlink/out",
-                json!({ "msg": message_name(&m), "debug": format!("{m:?}") }),
-            );
-        }
-        Some(m)
+    /// The next MAVLink message to send (logged when it was queued, at that input's time;
+    /// `_now` is kept for callers).
+    pub fn poll_mavlink(&mut self, _now: MissionTime) -> Option<MavMessage> {
+        self.mavlink.pop_front()
     }
 
     /// Call only after [`Self::poll_journal`] is drained and synced.
@@ -1075,6 +1228,7 @@ impl Agent {
             return Some(p);
         }
         let r = self.outbox.poll_transmit(now)?;
+        self.input(now, AgentInput::OutboxSend { id: r.id });
         Some(MqttPublish {
             topic: r.topic,
             payload: r.payload.into_bytes(),
@@ -1083,8 +1237,14 @@ impl Agent {
         })
     }
 
-    pub fn poll_log(&mut self) -> Option<LogRecord> {
+    /// The next event for the flight log: inputs in full and everything decided.
+    pub fn poll_event(&mut self) -> Option<TimedEvent> {
         self.log.pop_front()
+    }
+
+    /// [`Self::poll_event`] in the flight log's form (topic and JSON body).
+    pub fn poll_log(&mut self) -> Option<LogRecord> {
+        self.poll_event().map(|e| e.record())
     }
 
     /// Publications sent from the outbox, re-sends included.

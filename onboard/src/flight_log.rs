@@ -1,9 +1,12 @@
-//! The flight log: every [`LogRecord`] (inbound and outbound messages, transitions, envelope
-//! decisions, failsafes, link events) in an MCAP file that Foxglove opens, one channel per
-//! topic, JSON messages, log time = the mission clock in nanoseconds. One file per flight.
-//! [`summarize`] backs `cairn-onboard log summarize FILE`.
+//! The flight log: every [`TimedEvent`] of the agent core (its inputs in full, inbound and
+//! outbound messages, transitions, envelope decisions, failsafes, link events) in an MCAP
+//! file that Foxglove opens, one channel per topic ([`crate::agent::AgentEvent::topic`]), JSON
+//! messages, log time = the mission clock in nanoseconds. One file per flight.
+//! [`summarize`] backs `cairn-onboard log summarize FILE`, [`read_records`] and
+//! [`crate::agent::replay`] `cairn-onboard log replay FILE...`.
 
-use crate::agent::LogRecord;
+use crate::agent::replay::Logged;
+use crate::agent::{LogRecord, TimedEvent};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
@@ -75,6 +78,12 @@ impl FlightLog {
         }
     }
 
+    /// Writes one event of the agent core.
+    pub fn write_event(&mut self, e: &TimedEvent) -> Result<(), FlightLogError> {
+        self.write(&e.record())
+    }
+
+    /// Writes one record (an event in the flight log's form).
     pub fn write(&mut self, r: &LogRecord) -> Result<(), FlightLogError> {
         let channel = match self.channels.get(r.topic) {
             Some(c) => *c,
@@ -135,6 +144,33 @@ pub struct Summary {
 /// "Arming denied..."); "PreArm: ..." reports the checks while disarmed and refuses nothing.
 pub fn is_arm_refusal_text(text: &str) -> bool {
     text.starts_with("Arm: ") || text.starts_with("Arming denied")
+}
+
+/// Every record of the flight logs `paths`, file after file, each in its written order.
+pub fn read_records(paths: &[PathBuf]) -> Result<Vec<Logged>, FlightLogError> {
+    let mut out = Vec::new();
+    for path in paths {
+        let bytes = std::fs::read(path).map_err(|source| FlightLogError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let mcap_err = |e: mcap::McapError| FlightLogError::Mcap {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        };
+        for m in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
+            let m = m.map_err(mcap_err)?;
+            out.push(Logged {
+                time: cairn_proto::MissionTime::from_millis(m.log_time / 1_000_000),
+                topic: m.channel.topic.clone(),
+                data: serde_json::from_slice(&m.data).map_err(|e| FlightLogError::Mcap {
+                    path: path.display().to_string(),
+                    reason: format!("record {} is not JSON: {e}", m.sequence),
+                })?,
+            });
+        }
+    }
+    Ok(out)
 }
 
 /// Reads a flight log and summarises it.

@@ -5,6 +5,7 @@
 //! cairn-onboard --config onboard.toml check-config
 //! cairn-camera  --config onboard.toml            # the camera process (src/bin/cairn-camera.rs)
 //! cairn-onboard log summarize FLIGHT.mcap
+//! cairn-onboard log replay FLIGHT.mcap [NEXT.mcap ...]   # exit 1 on a difference
 //! ```
 
 use anyhow::Context;
@@ -39,6 +40,16 @@ enum Cmd {
 enum LogCmd {
     /// Print what an MCAP flight log contains.
     Summarize { file: PathBuf },
+    /// Feed a flight log's inputs back through a fresh agent core and compare its outputs
+    /// with the logged ones; exit status 1 on a difference. A run's later files (after a
+    /// landing) continue its first: give them in order after it.
+    Replay {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// How many differences to print.
+        #[arg(long, default_value_t = 10)]
+        max_differences: usize,
+    },
 }
 
 fn load(path: Option<&PathBuf>) -> anyhow::Result<OnboardConfig> {
@@ -68,6 +79,21 @@ fn main() -> anyhow::Result<()> {
         } => {
             let s = cairn_onboard::flight_log::summarize(&file)?;
             println!("{s}");
+            Ok(())
+        }
+        Cmd::Log {
+            command:
+                LogCmd::Replay {
+                    files,
+                    max_differences,
+                },
+        } => {
+            let records = cairn_onboard::flight_log::read_records(&files)?;
+            let report = cairn_onboard::agent::replay::replay(&records, max_differences)?;
+            println!("{report}");
+            if !report.identical() {
+                std::process::exit(1);
+            }
             Ok(())
         }
         Cmd::Run => {

@@ -729,12 +729,10 @@ async fn run_loop(
         }
         // 4. Flight log; a new file per flight after landing.
         let mut rotate = false;
-        while let Some(r) = agent.poll_log() {
-            if r.topic == "/mission/transition" && r.data["to"] == "landed" {
-                rotate = true;
-            }
+        while let Some(e) = agent.poll_event() {
+            rotate |= e.event.is_landing();
             if let Some(l) = flight_log.as_mut()
-                && let Err(e) = l.write(&r)
+                && let Err(e) = l.write_event(&e)
             {
                 tracing::error!(error = %e, "flight log write failed");
             }

@@ -182,6 +182,29 @@ async fn fly(flavour: Flavour) {
     );
     assert_eq!(refused_by_sim, 0, "{flavour:?}");
     assert!(arm_refusals.is_empty(), "{flavour:?}: {arm_refusals:?}");
+    // `log replay`: the run's flight logs (the flight, and the one opened after landing), in
+    // order, fed back through a fresh core reproduce every output the shell logged.
+    let mut logs: Vec<(MissionTime, std::path::PathBuf)> =
+        std::fs::read_dir(dir.path().join("logs"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .map(|p| {
+                let first = cairn_onboard::flight_log::read_records(std::slice::from_ref(&p))
+                    .unwrap()
+                    .first()
+                    .map_or(MissionTime::ZERO, |r| r.time);
+                (first, p)
+            })
+            .collect();
+    logs.sort();
+    let paths: Vec<_> = logs.into_iter().map(|(_, p)| p).collect();
+    let records = cairn_onboard::flight_log::read_records(&paths).unwrap();
+    let report = cairn_onboard::agent::replay::replay(&records, 5).unwrap();
+    eprintln!(
+        "{flavour:?}: replay of {} flight log(s): {report}",
+        paths.len()
+    );
+    assert!(report.identical(), "{flavour:?}: {report}");
     sim.shutdown();
 }
 
