@@ -1,10 +1,12 @@
 //! OpenAI-compatible chat-completions backend (`POST {base_url}/v1/chat/completions`):
-//! GPT-4o, vLLM, llama.cpp server, Ollama. Structured output (`response_format` of type
-//! `json_schema`) when the server offers it, plain JSON instructions otherwise; per-request
+//! GPT-4o, vLLM, llama.cpp server, Ollama. Structured output when the server offers it:
+//! `response_format` of type `json_schema` (OpenAI, vLLM, llama.cpp's own server), else of
+//! type `json_object` with a `schema` (llama-cpp-python's server, which answers the first with
+//! HTTP 500 naming `response_format`), else plain JSON instructions; per-request
 //! timeout, retries with exponential backoff on timeouts, connection errors, 429 and 5xx,
 //! and a limit on concurrent requests. This is an IO shell: it blocks the calling thread.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::{Condvar, Mutex};
 use std::time::Duration;
 
@@ -32,8 +34,9 @@ pub struct OpenAiConfig {
     pub backoff_ms: u64,
     /// Requests in flight at most (>= 1).
     pub max_concurrency: usize,
-    /// Ask for `response_format: json_schema`; turned off for the session if the server
-    /// rejects it.
+    /// Ask for structured output (`response_format`): `json_schema`, else `json_object` with
+    /// a `schema` for the session if the server rejects the first (HTTP 400, 422 or 500
+    /// naming `response_format`), else none if it rejects both.
     pub structured_output: bool,
     /// The model accepts image input (stage 2 sends the thumbnail).
     pub vision: bool,
@@ -116,8 +119,16 @@ pub struct OpenAiReasoner {
     key: Option<String>,
     client: reqwest::blocking::Client,
     slots: Slots,
-    structured: AtomicBool,
+    /// The form of `response_format` asked for now: one of the `FORMAT_*`.
+    format: AtomicU8,
 }
+
+/// `{"type": "json_schema", "json_schema": {"name", "schema", "strict"}}` (OpenAI).
+const FORMAT_JSON_SCHEMA: u8 = 0;
+/// `{"type": "json_object", "schema": ...}` (llama-cpp-python's server, Anyscale).
+const FORMAT_JSON_OBJECT: u8 = 1;
+/// No `response_format`: the prompt's JSON instructions only.
+const FORMAT_NONE: u8 = 2;
 
 impl std::fmt::Debug for OpenAiReasoner {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -165,14 +176,18 @@ impl OpenAiReasoner {
                 free: Mutex::new(cfg.max_concurrency),
                 cv: Condvar::new(),
             },
-            structured: AtomicBool::new(cfg.structured_output),
+            format: AtomicU8::new(if cfg.structured_output {
+                FORMAT_JSON_SCHEMA
+            } else {
+                FORMAT_NONE
+            }),
             cfg,
             key,
             client,
         })
     }
 
-    fn body(&self, req: &StageRequest<'_>, structured: bool) -> serde_json::Value {
+    fn body(&self, req: &StageRequest<'_>, format: u8) -> serde_json::Value {
         let user = match req.image_jpeg.filter(|_| self.cfg.vision) {
             Some(jpeg) => json!([
                 {"type": "text", "text": req.prompt},
@@ -186,11 +201,17 @@ impl OpenAiReasoner {
             "temperature": self.cfg.temperature,
             "max_tokens": self.cfg.max_tokens,
         });
-        if structured {
-            body["response_format"] = json!({
-                "type": "json_schema",
-                "json_schema": {"name": req.schema_name, "schema": req.schema, "strict": false}
-            });
+        match format {
+            FORMAT_JSON_SCHEMA => {
+                body["response_format"] = json!({
+                    "type": "json_schema",
+                    "json_schema": {"name": req.schema_name, "schema": req.schema, "strict": false}
+                });
+            }
+            FORMAT_JSON_OBJECT => {
+                body["response_format"] = json!({"type": "json_object", "schema": req.schema});
+            }
+            _ => {}
         }
         body
     }
@@ -257,18 +278,21 @@ impl Reasoner for OpenAiReasoner {
 
     fn complete(&self, req: &StageRequest<'_>) -> Result<String, ReasonerError> {
         let _slot = self.slots.acquire();
-        let mut structured = self.structured.load(Ordering::Relaxed);
+        let mut format = self.format.load(Ordering::Relaxed);
         let mut attempt = 0u32;
         loop {
-            match self.once(&self.body(req, structured)) {
+            match self.once(&self.body(req, format)) {
                 Ok(text) => return Ok(text),
-                Err((ReasonerError::Http { status: 400, body }, _))
-                    if structured && body.contains("response_format") =>
+                Err((ReasonerError::Http { status, body }, _))
+                    if format < FORMAT_NONE
+                        && matches!(status, 400 | 422 | 500)
+                        && body.contains("response_format") =>
                 {
-                    // Structured output not offered: ask with instructions only from now on.
-                    tracing::info!(backend = %self.name(), "server rejects response_format; using plain JSON instructions");
-                    self.structured.store(false, Ordering::Relaxed);
-                    structured = false;
+                    // This form of structured output is not offered: ask with the next one
+                    // (in the end instructions only) from now on.
+                    format += 1;
+                    tracing::info!(backend = %self.name(), status, format, "server rejects this response_format; trying the next form");
+                    self.format.fetch_max(format, Ordering::Relaxed);
                 }
                 Err((e, retry)) if retry && attempt < self.cfg.max_retries => {
                     let wait = self.cfg.backoff_ms.saturating_mul(1 << attempt.min(16));
