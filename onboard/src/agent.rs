@@ -4,7 +4,8 @@
 //! requests (hooks for perception and the Local Planner, issues 6 and 7), and time. Outputs,
 //! drained by the shell in this order after every input: [`Agent::poll_journal`] (append and
 //! fsync before anything is published), [`Agent::poll_mavlink`], [`Agent::poll_mqtt`],
-//! [`Agent::poll_log`]; then sleep until [`Agent::poll_timeout`].
+//! [`Agent::poll_event`] (the flight log; every input is among them, in full); then sleep
+//! until [`Agent::poll_timeout`], the earliest entry of the timer table ([`Timer`]).
 //!
 //! Every flight request from the mission passes through the [`SafetyEnvelope`]; only an
 //! [`ApprovedCommand`] reaches [`AutopilotLink::execute`].
@@ -117,6 +118,43 @@ pub struct AgentStats {
 /// Mission ticks run at least this often.
 const TICK: Duration = Duration::from_millis(100);
 
+/// Everything that can wake the agent, one table keyed by this enum:
+/// [`Agent::next_deadline`] is the earliest entry, [`Agent::poll_timeout`] its time. What
+/// moves each entry:
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Timer {
+    /// The mission tick, every 100 ms (the state machine advances; a position update ticks it
+    /// too). Moved by the timeout that runs it.
+    Tick,
+    /// The next telemetry publication, every `1 / gcs.telemetry_rate_hz`. Moved by the
+    /// timeout that publishes it.
+    Telemetry,
+    /// The autopilot link's deadline ([`AutopilotLink::poll_timeout`]): our 1 Hz HEARTBEAT,
+    /// the PX4 setpoint stream, a command's ACK timeout and retry, a mission upload, the
+    /// flight-controller link-loss timeout. Moved by MAVLink input, approved commands and
+    /// timeouts.
+    Autopilot,
+    /// The outbox's next re-send of an unacknowledged record (only while the broker is
+    /// connected). Moved by reliable sends, `outbox_send`, acks and connection changes.
+    Outbox,
+    /// The next GCS link-loss stage (continue, hold, then the final action). Moved by broker
+    /// connection changes and the timeout that enters a stage.
+    GcsLinkLoss,
+    /// The Local Planner's next deadline (an inspection's end, the operator's answer). Moved
+    /// by detections, operator decisions, inspections ending and timeouts.
+    Planner,
+}
+
+/// The agent's own timers ([`Timer::Tick`], [`Timer::Telemetry`]) and the once-a-second
+/// `/vehicle_state` record, which wakes nothing of its own: the first timeout at or after it
+/// writes it (the tick fires every 100 ms).
+#[derive(Debug, Clone, Copy)]
+struct OwnTimers {
+    tick: MissionTime,
+    telemetry: MissionTime,
+    state_log: MissionTime,
+}
+
 pub struct Agent {
     cfg: AgentConfig,
     link: AutopilotLink,
@@ -136,14 +174,14 @@ pub struct Agent {
     /// The last refusal the GCS was alerted about, and when (refusals repeat at the
     /// setpoint rate; the operator needs each new reason once, not a flood).
     last_refusal_alert: Option<(String, MissionTime)>,
-    next_telemetry: MissionTime,
-    next_tick: MissionTime,
-    next_state_log: MissionTime,
+    timers: OwnTimers,
     journal: VecDeque<JournalOp>,
     /// MAVLink messages to send, taken from the autopilot link after every input.
     mavlink: VecDeque<MavMessage>,
     mqtt: VecDeque<MqttPublish>,
     log: VecDeque<TimedEvent>,
+    /// Read it with [`Agent::stats`]; still public only for the `cairn` crate's lockstep
+    /// tests, which read it directly.
     pub stats: AgentStats,
 }
 
@@ -179,9 +217,11 @@ impl Agent {
             mqtt_up: false,
             fc_link_lost: false,
             last_refusal_alert: None,
-            next_telemetry: MissionTime::ZERO,
-            next_tick: MissionTime::ZERO,
-            next_state_log: MissionTime::ZERO,
+            timers: OwnTimers {
+                tick: MissionTime::ZERO,
+                telemetry: MissionTime::ZERO,
+                state_log: MissionTime::ZERO,
+            },
             journal: VecDeque::new(),
             mavlink: VecDeque::new(),
             mqtt: VecDeque::new(),
@@ -194,6 +234,12 @@ impl Agent {
 
     pub fn config(&self) -> &AgentConfig {
         &self.cfg
+    }
+
+    /// A copy of the counters.
+    #[must_use]
+    pub fn stats(&self) -> AgentStats {
+        self.stats.clone()
     }
 
     /// Starts envelope numbering at `boot << 32` (the shell counts boots on disk), so `seq`
@@ -1091,22 +1137,33 @@ impl Agent {
 
     // ---- time ----
 
+    /// The timer table: every [`Timer`] and its deadline, if it has one now.
+    #[must_use]
+    pub fn deadlines(&self) -> [(Timer, Option<MissionTime>); 6] {
+        [
+            (Timer::Tick, Some(self.timers.tick)),
+            (Timer::Telemetry, Some(self.timers.telemetry)),
+            (Timer::Autopilot, Some(self.link.poll_timeout())),
+            (Timer::Outbox, self.outbox.poll_timeout()),
+            (Timer::GcsLinkLoss, self.gcs_loss.poll_timeout()),
+            (Timer::Planner, self.planner.poll_timeout()),
+        ]
+    }
+
+    /// The earliest deadline and whose it is (the tick always has one).
+    #[must_use]
+    pub fn next_deadline(&self) -> (Timer, MissionTime) {
+        self.deadlines()
+            .into_iter()
+            .filter_map(|(timer, at)| Some((timer, at?)))
+            .min_by_key(|(_, at)| *at)
+            .unwrap_or((Timer::Tick, self.timers.tick))
+    }
+
+    /// When to call [`Self::handle_timeout`] next: [`Self::next_deadline`]'s time.
+    #[must_use]
     pub fn poll_timeout(&self) -> MissionTime {
-        let mut t = self
-            .link
-            .poll_timeout()
-            .min(self.next_tick)
-            .min(self.next_telemetry);
-        if let Some(o) = self.outbox.poll_timeout() {
-            t = t.min(o);
-        }
-        if let Some(g) = self.gcs_loss.poll_timeout() {
-            t = t.min(g);
-        }
-        if let Some(p) = self.planner.poll_timeout() {
-            t = t.min(p);
-        }
-        t
+        self.next_deadline().1
     }
 
     pub fn handle_timeout(&mut self, now: MissionTime) {
@@ -1121,8 +1178,8 @@ impl Agent {
         for d in self.planner.handle_timeout(now) {
             self.carry_out(&d, now);
         }
-        if now >= self.next_tick {
-            self.next_tick = now + TICK;
+        if now >= self.timers.tick {
+            self.timers.tick = now + TICK;
             self.tick_mission(now);
         }
         if let Some(stage) = self.gcs_loss.tick(now) {
@@ -1167,8 +1224,8 @@ impl Agent {
                 self.command_failsafe(action, now);
             }
         }
-        if now >= self.next_telemetry {
-            self.next_telemetry =
+        if now >= self.timers.telemetry {
+            self.timers.telemetry =
                 now + Duration::from_secs_f64(1.0 / self.cfg.gcs.telemetry_rate_hz);
             if self.mqtt_up
                 && let Some(t) = self.telemetry()
@@ -1176,8 +1233,8 @@ impl Agent {
                 self.send_direct(Channel::Telemetry, Message::Telemetry(t), false, now);
             }
         }
-        if now >= self.next_state_log {
-            self.next_state_log = now + Duration::from_secs(1);
+        if now >= self.timers.state_log {
+            self.timers.state_log = now + Duration::from_secs(1);
             self.log(
                 now,
                 AgentEvent::VehicleState {
@@ -1212,17 +1269,20 @@ impl Agent {
 
     // ---- outputs ----
 
+    #[must_use]
     pub fn poll_journal(&mut self) -> Option<JournalOp> {
         self.journal.pop_front()
     }
 
     /// The next MAVLink message to send (logged when it was queued, at that input's time;
     /// `_now` is kept for callers).
+    #[must_use]
     pub fn poll_mavlink(&mut self, _now: MissionTime) -> Option<MavMessage> {
         self.mavlink.pop_front()
     }
 
     /// Call only after [`Self::poll_journal`] is drained and synced.
+    #[must_use]
     pub fn poll_mqtt(&mut self, now: MissionTime) -> Option<MqttPublish> {
         if let Some(p) = self.mqtt.pop_front() {
             return Some(p);
@@ -1238,11 +1298,13 @@ impl Agent {
     }
 
     /// The next event for the flight log: inputs in full and everything decided.
+    #[must_use]
     pub fn poll_event(&mut self) -> Option<TimedEvent> {
         self.log.pop_front()
     }
 
     /// [`Self::poll_event`] in the flight log's form (topic and JSON body).
+    #[must_use]
     pub fn poll_log(&mut self) -> Option<LogRecord> {
         self.poll_event().map(|e| e.record())
     }
@@ -1250,5 +1312,30 @@ impl Agent {
     /// Publications sent from the outbox, re-sends included.
     pub fn outbox_sent_total(&self) -> u64 {
         self.outbox.sent_total
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_timer_table_gives_the_next_deadline() {
+        let d = DroneId::new("uav-1").unwrap();
+        let m = MissionId::new("m-1").unwrap();
+        let mut a = Agent::new(AgentConfig::new(d, m), 1);
+        a.handle_timeout(MissionTime::ZERO);
+        let table = a.deadlines();
+        assert_eq!(table[0], (Timer::Tick, Some(MissionTime::from_millis(100))));
+        assert_eq!(
+            table[1],
+            (Timer::Telemetry, Some(MissionTime::from_millis(500)))
+        );
+        // No broker: no re-sends and no link-loss stage yet.
+        assert_eq!(table[3], (Timer::Outbox, None));
+        let (timer, at) = a.next_deadline();
+        assert_eq!(a.poll_timeout(), at);
+        assert!(at <= MissionTime::from_millis(100), "{timer:?} at {at}");
+        assert_eq!(a.stats(), a.stats);
     }
 }

@@ -753,7 +753,7 @@ async fn run_loop(
                 now,
                 mission_state: agent.mission_state(),
                 vehicle: agent.vehicle().clone(),
-                stats: agent.stats.clone(),
+                stats: agent.stats(),
                 outbox_len: agent.outbox_len(),
                 mqtt_connected,
                 mavlink_link_up: agent.autopilot().link_up(),
