@@ -13,6 +13,7 @@
 
 pub mod baselines;
 pub mod compare;
+pub mod faults;
 pub mod fleet;
 pub mod methods;
 pub mod missions;

@@ -39,6 +39,133 @@ pub struct GcsRestart {
     pub pending_after: Vec<String>,
 }
 
+/// Fault injection into the deployed topology (`cairn bench faults`): how the parts are
+/// configured before they start (a relay between an agent and the broker or its flight
+/// controller, a broker with persistence, a simulator with GPS outages) and what happens as
+/// the mission goes ([`Control`]: kill, stop and restart the broker or an agent). Every
+/// method does nothing by default; [`fly`] uses [`NoHooks`].
+pub trait Hooks {
+    /// The generated `mosquitto.conf` (in `dir`) before the broker starts.
+    fn broker_config(&mut self, _conf: &mut String, _dir: &Path) {}
+    /// The simulator's configuration before it starts.
+    fn sim_config(&mut self, _sc: &mut cairn_sim::SimConfig) {}
+    /// Drone `i`'s agent configuration before it starts (e.g. `gcs.port` pointed at a relay).
+    fn agent_config(
+        &mut self,
+        _i: usize,
+        _cfg: &mut cairn_onboard::config::OnboardConfig,
+    ) -> anyhow::Result<()> {
+        Ok(())
+    }
+    /// About every 200 ms of wall time while the mission runs, with the GCS's mission time.
+    fn tick(&mut self, _now: MissionTime, _ctl: &mut Control<'_>) {}
+    /// Each clue's `/api/clues/{id}` detail (report, assessment with its stage traces) at
+    /// the end of the mission.
+    fn clue_detail(&mut self, _detail: &Value) {}
+    /// The GCS's `/api/health` at the end of the mission, before the processes stop.
+    fn finished(&mut self, _health: &Value) {}
+}
+
+/// No fault injection.
+pub struct NoHooks;
+impl Hooks for NoHooks {}
+
+/// One agent process and how to start it again.
+struct AgentProc {
+    drone: DroneId,
+    logs: PathBuf,
+    config: PathBuf,
+    dir: PathBuf,
+    proc: Proc,
+    starts: u32,
+}
+
+impl AgentProc {
+    fn spawn(&mut self) -> anyhow::Result<()> {
+        self.starts += 1;
+        self.proc = Proc::spawn(
+            &format!("cairn-onboard {}", self.drone),
+            Command::new(bin("cairn-onboard")?)
+                .arg("--config")
+                .arg(&self.config),
+            &self.dir.join(format!("agent-{}.log", self.starts)),
+        )?;
+        Ok(())
+    }
+}
+
+/// What a [`Hooks::tick`] may do to the running processes.
+pub struct Control<'a> {
+    broker: &'a mut Proc,
+    broker_conf: &'a Path,
+    broker_starts: &'a mut u32,
+    agents: &'a mut [AgentProc],
+    /// The GCS's HTTP API.
+    pub gcs_url: &'a str,
+    injected: Vec<String>,
+}
+
+impl Control<'_> {
+    /// `kill -9` the broker.
+    pub fn kill_broker(&mut self) {
+        let _ = self.broker.child.kill();
+        let _ = self.broker.child.wait();
+        self.injected.push("mosquitto killed (SIGKILL)".into());
+    }
+
+    /// Starts the broker again with the same configuration (same port).
+    pub fn start_broker(&mut self) -> anyhow::Result<()> {
+        *self.broker_starts += 1;
+        let log = self
+            .broker_conf
+            .with_file_name(format!("mosquitto-{}.log", self.broker_starts));
+        *self.broker = Proc::spawn(
+            "mosquitto",
+            Command::new(mosquitto()?).arg("-c").arg(self.broker_conf),
+            &log,
+        )?;
+        self.injected.push("mosquitto started again".into());
+        Ok(())
+    }
+
+    /// Sends the broker a signal (`-STOP`, `-CONT`).
+    pub fn signal_broker(&mut self, sig: &str) {
+        self.broker.signal(sig);
+        self.injected
+            .push(format!("mosquitto sent SIG{}", sig.trim_start_matches('-')));
+    }
+
+    /// `kill -9` drone `i`'s agent.
+    pub fn kill_agent(&mut self, i: usize) {
+        if let Some(a) = self.agents.get_mut(i) {
+            let _ = a.proc.child.kill();
+            let _ = a.proc.child.wait();
+            self.injected
+                .push(format!("{}: cairn-onboard killed (SIGKILL)", a.drone));
+        }
+    }
+
+    /// Starts drone `i`'s agent again with the same configuration (its journal and outbox
+    /// are where they were).
+    pub fn start_agent(&mut self, i: usize) -> anyhow::Result<()> {
+        if let Some(a) = self.agents.get_mut(i) {
+            a.spawn()?;
+            self.injected
+                .push(format!("{}: cairn-onboard started again", a.drone));
+        }
+        Ok(())
+    }
+
+    /// Notes a fault the hook injected itself (a relay it changed), for the progress lines.
+    pub fn note(&mut self, what: String) {
+        self.injected.push(what);
+    }
+
+    pub fn drones(&self) -> usize {
+        self.agents.len()
+    }
+}
+
 /// Where the workspace's binaries are: `CAIRN_BIN_DIR`, else beside this executable (or
 /// one folder up, for a test binary in `target/*/deps`).
 pub fn bin(name: &str) -> anyhow::Result<PathBuf> {
@@ -209,6 +336,16 @@ const RUNNER_PASSWORD: &str = "runner calls the search off at the time limit";
 pub fn fly(
     opts: MissionOptions,
     gcs_kill_at: Option<MissionTime>,
+    progress: impl FnMut(Progress),
+) -> anyhow::Result<(MissionOutcome, Vec<GcsRestart>)> {
+    fly_with(opts, gcs_kill_at, &mut NoHooks, progress)
+}
+
+/// [`fly`] with fault-injection [`Hooks`].
+pub fn fly_with(
+    opts: MissionOptions,
+    gcs_kill_at: Option<MissionTime>,
+    hooks: &mut dyn Hooks,
     mut progress: impl FnMut(Progress),
 ) -> anyhow::Result<(MissionOutcome, Vec<GcsRestart>)> {
     opts.validate().map_err(anyhow::Error::msg)?;
@@ -242,13 +379,13 @@ pub fn fly(
     // 1. mosquitto on a free loopback port.
     let port = crate::free_port();
     let conf = work.join("broker/mosquitto.conf");
-    std::fs::write(
-        &conf,
-        format!(
-            "# Generated by cairn mission --processes.\nlistener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nlog_dest stdout\nmax_packet_size {}\n",
-            cairn_proto::MAX_MESSAGE_BYTES + 1024
-        ),
-    )?;
+    let mut conf_text = format!(
+        "# Generated by cairn mission --processes.\nlistener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nlog_dest stdout\nmax_packet_size {}\n",
+        cairn_proto::MAX_MESSAGE_BYTES + 1024
+    );
+    hooks.broker_config(&mut conf_text, &work.join("broker"));
+    std::fs::write(&conf, conf_text)?;
+    let mut broker_starts = 1u32;
     let mut broker = Proc::spawn(
         "mosquitto",
         Command::new(mosquitto()?).arg("-c").arg(&conf),
@@ -264,7 +401,8 @@ pub fn fly(
     progress(Progress::Starting(format!("mosquitto on {addr}")));
 
     // 2. The simulator with the scenario's cameras.
-    let sc = super::sim_config(&opts, &setup);
+    let mut sc = super::sim_config(&opts, &setup);
+    hooks.sim_config(&mut sc);
     let sim_toml = work.join("sim/sim.toml");
     std::fs::write(&sim_toml, toml::to_string(&sc)?)?;
     let feed_ports: Vec<u16> = (0..n).map(|_| super::free_udp_port()).collect();
@@ -297,7 +435,7 @@ pub fn fly(
         let dir = work.join("agents").join(d.as_str());
         std::fs::create_dir_all(&dir)?;
         let remote = sc.ports.px4_remote_base + i as u16 + sc.ports.port_offset;
-        let cfg = super::agent_config(
+        let mut cfg = super::agent_config(
             &opts,
             &setup,
             &fence,
@@ -309,19 +447,24 @@ pub fn fly(
             feed_ports[i],
             &dir,
         )?;
+        hooks.agent_config(i, &mut cfg)?;
+        cfg.validate()?;
         let file = dir.join("onboard.toml");
         std::fs::write(&file, toml::to_string(&cfg)?)?;
-        agents.push((
-            d.clone(),
-            dir.join("logs"),
-            Proc::spawn(
+        agents.push(AgentProc {
+            drone: d.clone(),
+            logs: dir.join("logs"),
+            config: file.clone(),
+            dir: dir.clone(),
+            proc: Proc::spawn(
                 &format!("cairn-onboard {d}"),
                 Command::new(bin("cairn-onboard")?)
                     .arg("--config")
                     .arg(&file),
                 &dir.join("agent.log"),
             )?,
-        ));
+            starts: 1,
+        });
     }
     progress(Progress::Starting(format!("{n} cairn-onboard processes")));
     // The agents need the vehicles' home before the GCS gives them tasks.
@@ -442,6 +585,21 @@ pub fn fly(
             found: health["found"].is_string(),
             dominant,
         });
+        let mut ctl = Control {
+            broker: &mut broker,
+            broker_conf: &conf,
+            broker_starts: &mut broker_starts,
+            agents: &mut agents,
+            gcs_url: &gcs.url,
+            injected: Vec::new(),
+        };
+        hooks.tick(now, &mut ctl);
+        for what in ctl.injected {
+            progress(Progress::Injected(format!(
+                "{what} at {:.0} s",
+                now.as_secs_f64()
+            )));
+        }
         if let Some(k) = kill_at
             && now >= k
         {
@@ -511,15 +669,19 @@ pub fn fly(
             continue;
         };
         let detail = api.get(&gcs.url, &format!("/api/clues/{id}"))?;
+        hooks.clue_detail(&detail);
         let report: ClueReport = serde_json::from_value(detail["report"].clone())
             .with_context(|| format!("clue {id} from the GCS API"))?;
         received.insert(report.clue.clone(), report);
     }
-    for (_, _, p) in &mut agents {
-        p.signal("-INT");
+    if let Ok(h) = api.get(&gcs.url, "/api/health") {
+        hooks.finished(&h);
     }
-    for (_, _, p) in &mut agents {
-        p.stop("-INT", Duration::from_secs(10));
+    for a in &mut agents {
+        a.proc.signal("-INT");
+    }
+    for a in &mut agents {
+        a.proc.stop("-INT", Duration::from_secs(10));
     }
     let gcs_exit = gcs.proc.stop("-TERM", Duration::from_secs(10));
     sim.stop("-INT", Duration::from_secs(10));
@@ -536,7 +698,7 @@ pub fn fly(
     let clues = super::clue_outcomes(&received, &timeline, &feed);
     let per_drone = agents
         .iter()
-        .map(|(d, logs, _)| super::drone_outcome_from_logs(d, logs, None, false))
+        .map(|a| super::drone_outcome_from_logs(&a.drone, &a.logs, None, false))
         .collect();
     let paths = read_paths(&truth_log, &drones);
     let breaches = super::breaches(&paths, &fence, &drones);

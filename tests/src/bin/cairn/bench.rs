@@ -15,6 +15,35 @@ pub enum BenchCmd {
     /// Fly N seeded random missions (maps × all profiles × seeds) with each method and
     /// write the tables, the plots and per-mission results.
     Missions(MissionsArgs),
+    /// The fault campaign over the deployed topology (issue 20): the lost-girl mission with
+    /// every part its own process, one named fault per case (network, broker, GCS, agent,
+    /// flight controller, LLM backend, bad input); writes summary.md and results.json and
+    /// exits 1 when a case loses or duplicates a clue, breaches the envelope or misses its
+    /// expected behaviour.
+    Faults(FaultsArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct FaultsArgs {
+    /// Cases to fly, comma-separated (default: all; `--list` names them).
+    #[arg(long, value_delimiter = ',')]
+    cases: Vec<String>,
+    /// Seeds per case (1..=N); each seed's fault-free baseline is flown too.
+    #[arg(long, default_value_t = 1)]
+    seeds: u64,
+    /// Mission seconds per wall second.
+    #[arg(long, default_value_t = 20.0)]
+    speedup: f64,
+    /// Mission minutes before the search is called off.
+    #[arg(long, default_value_t = 30.0)]
+    time_limit_min: f64,
+    /// Output directory (summary.md, results.json, work/<case>-s<seed>/ with every
+    /// process's logs and a mission report).
+    #[arg(long, default_value = "fault-report")]
+    out: PathBuf,
+    /// List the cases with their expected behaviour and exit.
+    #[arg(long)]
+    list: bool,
 }
 
 #[derive(Args, Debug)]
@@ -65,7 +94,10 @@ pub struct MissionsArgs {
 }
 
 pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
-    let BenchCmd::Missions(a) = cmd;
+    let a = match cmd {
+        BenchCmd::Missions(a) => a,
+        BenchCmd::Faults(f) => return faults(f),
+    };
     let cfg = BenchConfig {
         missions: a.missions,
         seed: a.seed,
@@ -102,6 +134,61 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
     println!("{}", report::markdown(&run));
     for f in files {
         println!("wrote {}", f.display());
+    }
+    Ok(())
+}
+
+fn faults(a: FaultsArgs) -> anyhow::Result<()> {
+    use cairn::bench::faults;
+    if a.list {
+        for c in faults::cases() {
+            println!(
+                "{} [{}]\n  fault:    {}\n  expected: {}",
+                c.name, c.group, c.what, c.expected
+            );
+        }
+        for (n, why) in faults::NOT_DONE {
+            println!("not done: {n}: {why}");
+        }
+        return Ok(());
+    }
+    let cfg = faults::FaultConfig {
+        cases: a.cases,
+        seeds: a.seeds,
+        speedup: a.speedup,
+        time_limit_min: a.time_limit_min,
+        out: a.out.clone(),
+        ..faults::FaultConfig::default()
+    };
+    eprintln!(
+        "cairn bench faults: {} seed(s), speed-up {}x",
+        cfg.seeds, cfg.speedup
+    );
+    let run = faults::run(&cfg, |r| {
+        eprintln!(
+            "  {:<26} seed {} {:>5.0} s wall  {}  {}",
+            r.case,
+            r.seed,
+            r.wall_s,
+            if r.passed { "pass" } else { "FAIL" },
+            if r.passed {
+                r.observed.clone()
+            } else {
+                r.problems.join("; ")
+            }
+        );
+    })?;
+    let files = faults::write(&run, &a.out)
+        .with_context(|| format!("writing the report to {}", a.out.display()))?;
+    println!("{}", faults::markdown(&run));
+    for f in files {
+        println!("wrote {}", f.display());
+    }
+    if !run.passed() {
+        anyhow::bail!(
+            "the fault campaign failed (see {})",
+            a.out.join("summary.md").display()
+        );
     }
     Ok(())
 }
