@@ -274,24 +274,46 @@ def micro(args):
               f"{r['grammar'][1]:.1f} ({r['grammar'][2]} tokens) |")
 
 
-def subset(dst):
-    """The first [[case]] of each profile file of knowledge_base/eval/ (11 cases)."""
+def cases():
+    """The first [[case]] of each profile file of knowledge_base/eval/: (name, file text)."""
     src = os.path.join(ROOT, "knowledge_base", "eval")
+    out = []
     for name in sorted(os.listdir(src)):
-        if not name.endswith(".toml"):
-            continue
-        with open(os.path.join(src, name)) as f:
-            parts = f.read().split("[[case]]")
-        with open(os.path.join(dst, name), "w") as f:
-            f.write(parts[0] + "[[case]]" + parts[1])
+        if name.endswith(".toml"):
+            with open(os.path.join(src, name)) as f:
+                parts = f.read().split("[[case]]")
+            out.append((name, parts[0] + "[[case]]" + parts[1]))
+    return out
+
+
+def eval_model(label, reasoner, cfg, tmp, results, lock):
+    """`cairn-gcs eval` one case at a time (a loaded box may not finish all): prints each."""
+    for i, (name, text) in enumerate(cases()):
+        d = os.path.join(tmp, f"{abs(hash(label))}-{i}")
+        os.makedirs(d)
+        with open(os.path.join(d, name), "w") as f:
+            f.write(text)
+        t = time.monotonic()
+        r = subprocess.run([BIN, "--config", cfg, "eval", d, "--reasoner", reasoner],
+                           capture_output=True, text=True)
+        secs = time.monotonic() - t
+        agree = re.search(r"\*\*(\d+)/(\d+)", r.stdout)
+        wrong = re.search(r"expected (\w+)/(\w+), got (\w+)/(\w+)", r.stdout)
+        got = f"{wrong.group(3)}/{wrong.group(4)}" if wrong else "as expected"
+        row = (label, name[:-5], bool(agree and agree.group(1) == "1"), got, secs)
+        with lock:
+            results.append(row)
+            print(f"{label}: {row[1]}: {'agree' if row[2] else 'disagree'} ({got}), "
+                  f"{secs:.0f} s", flush=True)
+            if r.returncode not in (0, 1):
+                print(r.stderr[-1500:], flush=True)
 
 
 def evaluate(args):
-    """Both servers at once, one thread each (two runs share the two cores)."""
+    """The models at once, each through its own server (one thread each by default)."""
+    import threading
     build()
     tmp = tempfile.mkdtemp()
-    os.makedirs(os.path.join(tmp, "cases"))
-    subset(os.path.join(tmp, "cases"))
     runs = []
     if args.smollm2:
         runs.append(("SmolLM2-135M-Instruct Q4_1, llama.cpp",
@@ -301,37 +323,31 @@ def evaluate(args):
         # system turn; the stage prompt holds the rules and the schema anyway).
         runs.append(("Gemma 3 270M Q4_K_M, llama.cpp", env_path("CAIRN_GEMMA3_GGUF", "Gemma 3"),
                      ("--chat_format", "gemma")))
-    jobs = []
+    jobs, servers = [], []
     for i, (label, gguf, extra) in enumerate(runs):
-        cfg = config(tmp, "local", name=f"eval{i}.toml")
         srv = Server(gguf, extra, threads=args.threads)
-        jobs.append((label, "openai:" + srv.url, cfg, srv))
+        servers.append(srv)
+        jobs.append((label, "openai:" + srv.url, config(tmp, "local", name=f"eval{i}.toml")))
     if args.candle:
-        cfg = config(tmp, "local", name="candle.toml")
-        gguf = env_path("CAIRN_SMOLLM2_GGUF", "SmolLM2")
-        jobs.append(("SmolLM2-135M-Instruct Q4_1, candle in-process", "local:" + gguf, cfg,
-                     None))
-    procs = []
-    for i, (label, reasoner, cfg, srv) in enumerate(jobs):
-        out = os.path.join(tmp, f"report{i}.md")
-        procs.append((label, out, srv, time.monotonic(), subprocess.Popen(
-            [BIN, "--config", cfg, "eval", os.path.join(tmp, "cases"), "--reasoner", reasoner,
-             "--out", out], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
-    results = []
-    for label, out, srv, t, proc in procs:
-        stdout, stderr = proc.communicate()
-        secs = time.monotonic() - t
-        if srv:
+        jobs.append(("SmolLM2-135M-Instruct Q4_1, candle in-process",
+                     "local:" + env_path("CAIRN_SMOLLM2_GGUF", "SmolLM2"),
+                     config(tmp, "local", name="candle.toml")))
+    results, lock = [], threading.Lock()
+    threads = [threading.Thread(target=eval_model, args=(*j, tmp, results, lock)) for j in jobs]
+    try:
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        for srv in servers:
             srv.stop()
-        text = open(out).read() if os.path.exists(out) else stdout
-        print(f"--- {label}: {secs:.0f} s, exit {proc.returncode}\n{text}\n{stderr[-1500:]}")
-        m = re.search(r"\*\*(\d+/\d+ \([\d.]+ %\))\*\*", text)
-        results.append((label, secs, m.group(1) if m else "?"))
-    print(f"\nFirst case of each profile ({len(os.listdir(os.path.join(tmp, 'cases')))} "
-          "cases), BM25, two guidance entries per stage:")
-    print("| model (route) | seconds | agreement |\n|---|---|---|")
-    for label, secs, agree in results:
-        print(f"| {label} | {secs:.0f} | {agree} |")
+    print("\nFirst case of each profile, BM25, two guidance entries per stage:")
+    print("| model (route) | cases | agree | seconds per case |\n|---|---|---|---|")
+    for label, *_ in jobs:
+        rows = [r for r in results if r[0] == label]
+        print(f"| {label} | {len(rows)} | {sum(r[2] for r in rows)} | "
+              f"{statistics.mean(r[4] for r in rows) if rows else 0:.0f} |")
 
 
 def main():
