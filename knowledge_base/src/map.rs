@@ -646,14 +646,18 @@ impl FeatureCtx<'_> {
             .get("elevations_m")
             .and_then(JsonValue::as_array)
             .ok_or_else(|| self.err("properties.elevations_m", "missing or not an array".into()))?;
-        if values.len() != rows * cols {
+        // Checked: `rows * cols` wrapping to 0 (rows = 2^63, cols = 2) accepted an empty
+        // grid that `elevation_at` then indexed out of bounds (fuzz target `map`).
+        let cells = rows.checked_mul(cols).ok_or_else(|| {
+            self.err(
+                "properties.rows",
+                format!("a {rows} × {cols} grid is too large"),
+            )
+        })?;
+        if values.len() != cells {
             return Err(self.err(
                 "properties.elevations_m",
-                format!(
-                    "{} values, expected rows × cols = {}",
-                    values.len(),
-                    rows * cols
-                ),
+                format!("{} values, expected rows × cols = {cells}", values.len()),
             ));
         }
         let elevations_m = values
