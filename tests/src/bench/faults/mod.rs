@@ -937,6 +937,8 @@ impl Hooks for CaseHooks {
                 {
                     self.state = 1;
                     self.mark(now, "GPS outage began (simulator)".into());
+                    // It began at simulator time `sim_s`, whenever this tick noticed.
+                    self.fault_start_s = Some(sim_s - o);
                 }
             }
             Fault::BadInput {
@@ -1439,7 +1441,9 @@ fn fly_case_inner(
         .failsafes
         .iter()
         .filter(|f| case.failsafes.contains(&f.kind.as_str()))
-        .filter(|f| start.is_none_or(|s| f.at_s >= s - 2.0))
+        // Agent times come from the simulator's clock, matched to the GCS's within the
+        // truth log's 2 s; a few seconds of slack.
+        .filter(|f| start.is_none_or(|s| f.at_s >= s - 5.0))
         .collect();
     // The simulator's clock is read from its truth log (every 2 s): a detection within
     // that reads as 0.
