@@ -83,7 +83,17 @@ impl MissionControl {
                     "heard again".into()
                 },
             );
-            if !self.recalled.contains(drone) {
+            if self.ended.is_some() {
+                // Back after the recall went out: it may have missed the command (cut off
+                // when it was sent), so it is sent again.
+                if !self.landed.contains(drone) {
+                    self.send(
+                        Some(drone),
+                        Channel::Commands,
+                        Message::MissionCommand(MissionCommand::ReturnHome),
+                    );
+                }
+            } else if !self.recalled.contains(drone) {
                 self.planner
                     .handle(PlannerInput::DroneOnline(drone.clone()), self.now);
             }

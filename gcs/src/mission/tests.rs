@@ -1178,3 +1178,49 @@ fn model_answers_are_taken_checked_and_replay_to_the_same_assessment() {
     assert_eq!(again.assessment(&hat.clue), Some(&a));
     assert!(again.reasoning().is_empty());
 }
+
+#[test]
+fn a_drone_heard_again_after_the_recall_is_sent_home_again() {
+    let mut mc = mission(UnattendedPolicy::ApproveAfter { after_s: 0.0 });
+    mc.handle(
+        from_drone(1, "uav-4", Message::ClueReport(person_sighting(1))),
+        t(10.0),
+    );
+    mc.tick(t(11.0));
+    assert!(mc.found().is_some());
+    drain(&mut mc);
+    // Every drone goes silent past the timeout (uav-2 missed the recall in a radio gap) and
+    // is marked lost; then uav-2 is heard again, still flying.
+    mc.tick(t(60.0));
+    drain(&mut mc);
+    let home = ctx().briefing.home;
+    mc.handle(
+        from_drone(500, "uav-2", telemetry("searching", true, home)),
+        t(90.0),
+    );
+    let out = drain(&mut mc);
+    let recalled = |d: &str| {
+        out.iter().any(|(topic, e)| {
+            topic == &format!("cairn/v1/lost-girl/{d}/commands")
+                && e.message == Message::MissionCommand(MissionCommand::ReturnHome)
+        })
+    };
+    assert!(recalled("uav-2"), "{out:#?}");
+    assert!(!recalled("uav-3"), "only the drone heard again");
+    // A landed drone heard again is not sent home again.
+    mc.handle(
+        from_drone(501, "uav-2", telemetry("landed", false, home)),
+        t(95.0),
+    );
+    mc.tick(t(200.0));
+    drain(&mut mc);
+    mc.handle(
+        from_drone(502, "uav-2", telemetry("landed", false, home)),
+        t(201.0),
+    );
+    let out = drain(&mut mc);
+    assert!(
+        !out.iter()
+            .any(|(_, e)| e.message == Message::MissionCommand(MissionCommand::ReturnHome))
+    );
+}
