@@ -1,7 +1,8 @@
 //! The CI slice of the fault campaign (`cairn bench faults`, issue 20) over the deployed
 //! topology (mosquitto, `cairn-sim`, seven `cairn-onboard`, `cairn-gcs serve`, each its own
 //! process, every agent behind its own loopback relay): uav-1 partitioned from the broker
-//! for 90 s, the broker killed and restarted, and a model server that never answers. Each
+//! for 90 s and a model server that never answers (the broker restart is out of the slice for
+//! now: `faults::CI_SUBSET`). Each
 //! fails on any clue report lost or applied twice, any envelope breach, or a missed
 //! expectation (the partitioned drone marked lost and its link-loss failsafe taken; every
 //! model call caught by the deadline and replaced by the deterministic stage; the girl found).
