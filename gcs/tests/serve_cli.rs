@@ -120,13 +120,13 @@ fn bad_mission_files_are_refused_at_start_with_file_field_and_reason() {
             &["truth", "ground truth"],
         ),
         (
-            "an LLM reasoner in the live loop",
+            "a reasoner that is none of the known kinds",
             Box::new(|t| {
                 let mut gcs = toml::Table::new();
-                gcs.insert("reasoner".into(), "openai:http://x".into());
+                gcs.insert("reasoner".into(), "gpt-4".into());
                 t.insert("gcs".into(), gcs.into());
             }),
-            &["gcs.reasoner"],
+            &["gcs.reasoner", "gpt-4", "openai:http(s)://HOST:PORT"],
         ),
     ];
     for (what, edit, want) in cases {
