@@ -33,11 +33,15 @@ const ENUM_KEYS: [&str; 8] = [
 pub fn repair(raw: &str) -> Result<(Value, Vec<Fix>), String> {
     let mut fixes = Vec::new();
     let mut text = raw.trim().to_owned();
-    if let Some(inner) = strip_fence(&text) {
+    // Well-formed JSON needs no unwrapping: a fence or brace inside one of its strings (a
+    // rationale quoting ```code```) is text, not a wrapper (fuzz target `repair`).
+    let well_formed = serde_json::from_str::<Value>(&text).is_ok();
+    if !well_formed && let Some(inner) = strip_fence(&text) {
         fixes.push(Fix::CodeFence);
         text = inner;
     }
-    if let (Some(a), Some(b)) = (text.find('{'), text.rfind('}'))
+    if !well_formed
+        && let (Some(a), Some(b)) = (text.find('{'), text.rfind('}'))
         && a < b
         && (a > 0 || b + 1 < text.len())
     {

@@ -264,7 +264,13 @@ impl Grammar {
             }
             "array" => {
                 let items = s.get("items").ok_or_else(|| err("array without `items`"))?;
-                let item = self.compile(items, defs, r, name, &format!("{path}[]"), depth + 1)?;
+                // No id may be cited: `cited` stays `[]` and its item is never reached (its
+                // enum of no ids did not compile; fuzz target `grammar`).
+                let item = if name == "cited" && r.cited.is_empty() {
+                    self.push(Shape::Null)?
+                } else {
+                    self.compile(items, defs, r, name, &format!("{path}[]"), depth + 1)?
+                };
                 let (mut min_items, mut max_items) = (
                     get_u8(s, "minItems").unwrap_or(0),
                     get_u8(s, "maxItems").unwrap_or(u8::MAX),

@@ -1,0 +1,53 @@
+//! Inputs the fuzz targets (`gcs/fuzz`, README "Fuzzing") crashed on, kept in
+//! `gcs/fuzz/regressions/<target>/`.
+
+use cairn_gcs::pipeline::repair::{Fix, repair};
+use cairn_gcs::pipeline::types::{self, SafetyOpinion};
+use cairn_gcs::reasoner::local::grammar::{Grammar, Matcher, Refine};
+
+fn regression(target: &str, name: &str) -> Vec<u8> {
+    let path = format!(
+        "{}/fuzz/regressions/{target}/{name}",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"))
+}
+
+/// A well-formed answer whose string held ``` was unwrapped as if fenced, and refused.
+#[test]
+fn a_json_answer_with_backticks_in_a_string_is_kept_as_it_is() {
+    let raw = String::from_utf8(regression(
+        "repair",
+        "json_object_with_backticks_in_a_string",
+    ))
+    .expect("UTF-8");
+    let plain: serde_json::Value = serde_json::from_str(raw.trim()).expect("the input is JSON");
+    let (v, fixes) = repair(&raw).expect("a JSON object is accepted");
+    // Only the enum spelling (`strategy`) may change.
+    assert_eq!(fixes, [Fix::EnumCase]);
+    let keys = |v: &serde_json::Value| v.as_object().map(|o| o.keys().cloned().collect::<Vec<_>>());
+    assert_eq!(keys(&v), keys(&plain));
+    assert_eq!(v["cited"], plain["cited"]);
+    let (v, fixes) = repair(r#"{"rationale":"run ```ls``` first","vote":"approve"}"#).unwrap();
+    assert!(fixes.is_empty(), "{fixes:?}");
+    assert_eq!(v["rationale"], "run ```ls``` first");
+}
+
+/// With no retrieved entry to cite, every stage schema with `cited` failed to compile
+/// ("no usable enum value") instead of allowing only `cited: []`.
+#[test]
+fn a_stage_schema_compiles_when_nothing_may_be_cited() {
+    let input = regression("grammar", "advocate_schema_with_no_cited_ids");
+    let r = Refine {
+        cited: Vec::new(),
+        ..Refine::default()
+    };
+    let g = Grammar::from_schema(&types::schema_of::<SafetyOpinion>(), &r)
+        .expect("compiles with no citable ids");
+    let m = Matcher::new(&g);
+    let doc = br#"{"rationale":"Safe.","vote":"approve","cited":[],"concerns":[]}"#;
+    assert!(m.accepts(doc), "{}", String::from_utf8_lossy(&input[4..]));
+    let mut done = m.clone();
+    assert!(done.feed_all(doc) && done.is_done());
+    assert!(!m.accepts(br#"{"rationale":"Safe.","vote":"approve","cited":["x"#));
+}
