@@ -385,6 +385,22 @@ fn a_person_answers_the_approvals_over_the_gcs_http_api() {
     assert_recalled(&o, &[]);
 }
 
+/// The model answers the GCS recorded as mission inputs.
+fn model_answers(
+    rec: &cairn_gcs::recording::RecordedMission,
+) -> Vec<&cairn_gcs::pipeline::job::ModelAnswer> {
+    rec.entries
+        .iter()
+        .filter_map(|e| match e {
+            cairn_gcs::recording::Entry::Input(i) => match &i.input {
+                cairn_gcs::mission::MissionInput::ModelAnswer(a) => Some(a),
+                _ => None,
+            },
+            _ => None,
+        })
+        .collect()
+}
+
 /// An OpenAI-compatible server that accepts connections and never answers.
 fn stalled_server() -> std::net::SocketAddr {
     let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
@@ -411,17 +427,7 @@ fn a_stalled_model_server_falls_back_within_the_deadline_and_the_girl_is_still_f
     // deadline: the decisions are the rules' (the doll relevant, the rest not).
     let rec = cairn_gcs::recording::read(o.gcs_recording.as_ref().unwrap()).unwrap();
     assert!(rec.header.setup.reasoner.starts_with("openai:"));
-    let answers: Vec<_> = rec
-        .entries
-        .iter()
-        .filter_map(|e| match e {
-            cairn_gcs::recording::Entry::Input(i) => match &i.input {
-                cairn_gcs::mission::MissionInput::ModelAnswer(a) => Some(a),
-                _ => None,
-            },
-            _ => None,
-        })
-        .collect();
+    let answers = model_answers(&rec);
     let assessed = o.clues.iter().filter(|c| c.decision.is_some()).count();
     assert!(
         answers.len() >= 6 * assessed && assessed >= 2,
@@ -467,32 +473,14 @@ fn a_local_model_reasons_in_the_live_mission_and_the_girl_is_found() {
     let o = fly(opts);
     assert!(o.found.is_some(), "not found: {}", o.timeline_markdown);
     let rec = cairn_gcs::recording::read(o.gcs_recording.as_ref().unwrap()).unwrap();
-    let answered = rec
-        .entries
-        .iter()
-        .filter(|e| {
-            matches!(e, cairn_gcs::recording::Entry::Input(i)
-                if matches!(&i.input, cairn_gcs::mission::MissionInput::ModelAnswer(a) if a.result.is_ok()))
-        })
-        .count();
-    let timeouts = rec
-        .entries
-        .iter()
-        .filter(|e| {
-            matches!(e, cairn_gcs::recording::Entry::Input(i)
-                if matches!(&i.input, cairn_gcs::mission::MissionInput::ModelAnswer(a) if a.result.is_err()))
-        })
-        .count();
+    let answers = model_answers(&rec);
+    let answered = answers.iter().filter(|a| a.result.is_ok()).count();
     let mut why: std::collections::BTreeMap<String, usize> = Default::default();
-    for e in &rec.entries {
-        if let cairn_gcs::recording::Entry::Input(i) = e
-            && let cairn_gcs::mission::MissionInput::ModelAnswer(a) = &i.input
-            && let Err(err) = &a.result
-        {
-            *why.entry(err.to_string().chars().take(60).collect())
-                .or_default() += 1;
-        }
+    for err in answers.iter().filter_map(|a| a.result.as_ref().err()) {
+        *why.entry(err.to_string().chars().take(60).collect())
+            .or_default() += 1;
     }
+    let timeouts = answers.len() - answered;
     eprintln!("fell back because: {why:?}");
     eprintln!(
         "{answered} model answers, {timeouts} calls fell back; found after {:.0} mission s, {:.0} s wall",
