@@ -261,7 +261,8 @@ impl Validate for TaskKind {
                 optional_speed("speed_m_s", *speed_m_s)
             }
             TaskKind::Hold { duration_s } => match duration_s {
-                Some(d) => non_negative("duration_s", *d),
+                // At most a day: the agent turns it into a `Duration` (1e300 panicked there).
+                Some(d) => in_range("duration_s", *d, 0.0, crate::time::MAX_PERIOD_S),
                 None => Ok(()),
             },
             TaskKind::ReturnHome => Ok(()),
@@ -336,5 +337,26 @@ impl Validate for MissionBriefing {
             polygon("geofence", g)?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 18: a hold of 1e300 s passed and the agent's `Duration::from_secs_f64` panicked.
+    #[test]
+    fn a_hold_longer_than_a_day_is_refused_naming_the_field_and_range() {
+        let hold = |d: f64| TaskKind::Hold {
+            duration_s: Some(d),
+        };
+        assert!(hold(0.0).validate().is_ok());
+        assert!(hold(crate::time::MAX_PERIOD_S).validate().is_ok());
+        for bad in [1e300, 86_401.0, -1.0, f64::NAN, f64::INFINITY] {
+            let e = hold(bad).validate().unwrap_err();
+            assert_eq!(e.field, "duration_s", "{bad}");
+            assert!(e.reason.contains("[0, 86400]"), "{e}");
+        }
+        assert!(TaskKind::Hold { duration_s: None }.validate().is_ok());
     }
 }
