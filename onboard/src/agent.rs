@@ -195,7 +195,7 @@ impl Agent {
         let link = AutopilotLink::new(cfg.autopilot.clone());
         let mission = Mission::new(cfg.flight.clone(), cfg.drone.clone());
         let planner = LocalPlanner::new(cfg.planner.clone(), cfg.drone.as_str());
-        let outbox = Outbox::new(Duration::from_secs_f64(cfg.gcs.resend_after_s));
+        let outbox = Outbox::new(cairn_proto::time::secs(cfg.gcs.resend_after_s));
         let gcs_loss = LinkLossMonitor::new(cfg.gcs.link_loss.clone());
         let start = AgentInput::Start {
             config: Box::new(cfg.clone()),
@@ -939,13 +939,26 @@ impl Agent {
                 self.refuse(&req, &refusal, now);
                 // A refused inspection ends at once: the clue goes to the GCS as not
                 // inspected and the drone returns to its task (never a loop of refusals).
-                if matches!(req, FlightRequest::Goto { .. })
-                    && self.mission.abandon_inspection(&refusal.to_string())
-                {
+                let is_goto = matches!(req, FlightRequest::Goto { .. });
+                if is_goto && self.mission.abandon_inspection(&refusal.to_string()) {
                     self.stats.inspections_abandoned += 1;
                     for d in self.planner.inspections_refused(&refusal.to_string()) {
                         self.carry_out(&d, now);
                     }
+                } else if is_goto
+                    && !matches!(
+                        refusal,
+                        Refusal::FailsafeActive { .. } | Refusal::NotReady { .. }
+                    )
+                {
+                    // A task leg refused from here: the autopilot must not fly on to the last
+                    // approved target (the vehicle may have drifted into the fence margin).
+                    self.mission.leg_refused(
+                        &refusal.to_string(),
+                        self.envelope.as_ref(),
+                        &self.state,
+                        now,
+                    );
                 }
                 // Flying home on a refused straight line: let the autopilot's RTL do it.
                 if self.mission.state() == MissionState::ReturningHome
@@ -1226,7 +1239,7 @@ impl Agent {
         }
         if now >= self.timers.telemetry {
             self.timers.telemetry =
-                now + Duration::from_secs_f64(1.0 / self.cfg.gcs.telemetry_rate_hz);
+                now + cairn_proto::time::period(self.cfg.gcs.telemetry_rate_hz);
             if self.mqtt_up
                 && let Some(t) = self.telemetry()
             {

@@ -21,23 +21,24 @@ use std::time::Duration;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FlightConfig {
-    /// Takeoff altitude above home, m.
+    /// Takeoff altitude above home, m, in [1, 1000].
     pub takeoff_alt_m: f64,
-    /// Default horizontal speed when a task gives none, m/s.
+    /// Default horizontal speed when a task gives none, m/s, in [0.1, 100].
     pub cruise_speed_m_s: f64,
-    /// A waypoint is reached within this horizontal distance, m.
+    /// A waypoint is reached within this horizontal distance, m, in [0.1, 1000].
     pub acceptance_radius_m: f64,
-    /// Width of ground the camera images, m (for area covered and sweep spacing checks).
+    /// Width of ground the camera images, m (for area covered and sweep spacing checks), in
+    /// [1, 1000].
     pub camera_swath_m: f64,
     /// Start (preflight, arm, take off) on the first task instead of waiting for `start`.
     pub auto_start: bool,
-    /// How long an `Inspect` request hovers over its point, s.
+    /// How long an `Inspect` request hovers over its point, s, in [0.1, 3600].
     pub inspect_hold_s: f64,
     /// Preflight waits for the flight controller to report ready (pre-arm checks, EKF
     /// position); still waiting after this long, the agent raises a critical alert with the
-    /// missing check and keeps waiting, s.
+    /// missing check and keeps waiting, s, in [1, 86400].
     pub preflight_timeout_s: f64,
-    /// Altitude for the flight home, m above home (clamped by the envelope).
+    /// Altitude for the flight home, m above home (clamped by the envelope), in [1, 1000].
     pub return_alt_m: f64,
 }
 
@@ -61,21 +62,19 @@ impl FlightConfig {
     /// offending field and why. (That the takeoff altitude is within the envelope's altitude
     /// band is checked by [`crate::agent::AgentConfig::validate`], which sees both sections.)
     pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
-        for (name, v) in [
-            ("takeoff_alt_m", self.takeoff_alt_m),
-            ("cruise_speed_m_s", self.cruise_speed_m_s),
-            ("acceptance_radius_m", self.acceptance_radius_m),
-            ("camera_swath_m", self.camera_swath_m),
-            ("inspect_hold_s", self.inspect_hold_s),
-            ("preflight_timeout_s", self.preflight_timeout_s),
-            ("return_alt_m", self.return_alt_m),
+        // Issue 18: any finite positive value passed (the periods become `Duration`s, and
+        // 1e300 s panicked there; a swath of 1e-300 m would make a sweep of countless legs).
+        for (name, v, lo, hi, unit) in [
+            ("takeoff_alt_m", self.takeoff_alt_m, 1.0, 1000.0, "m"),
+            ("cruise_speed_m_s", self.cruise_speed_m_s, 0.1, 100.0, "m/s"),
+            ("acceptance_radius_m", self.acceptance_radius_m, 0.1, 1000.0, "m"),
+            ("camera_swath_m", self.camera_swath_m, 1.0, 1000.0, "m"),
+            ("inspect_hold_s", self.inspect_hold_s, 0.1, 3600.0, "s"),
+            ("preflight_timeout_s", self.preflight_timeout_s, 1.0, 86_400.0, "s"),
+            ("return_alt_m", self.return_alt_m, 1.0, 1000.0, "m"),
         ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err((
-                    format!("{prefix}.{name}"),
-                    format!("{v} must be a positive number"),
-                ));
-            }
+            cairn_proto::time::check_range(v, lo, hi, unit)
+                .map_err(|r| (format!("{prefix}.{name}"), r))?;
         }
         Ok(())
     }
@@ -447,7 +446,7 @@ impl Mission {
                 Ok(route) => {
                     let speed = task_speed(&task.kind).unwrap_or(self.cfg.cruise_speed_m_s);
                     let hold_for = match task.kind {
-                        TaskKind::Hold { duration_s } => duration_s.map(Duration::from_secs_f64),
+                        TaskKind::Hold { duration_s } => duration_s.map(cairn_proto::time::secs),
                         _ => None,
                     };
                     let is_hold = matches!(task.kind, TaskKind::Hold { .. });
@@ -614,6 +613,36 @@ impl Mission {
         };
         self.transition(back, format!("inspection abandoned: {reason}"));
         if back == MissionState::AwaitingTask {
+            self.hold();
+        }
+        true
+    }
+
+    /// The envelope refused the next leg of the current task from where the vehicle is now
+    /// (it drifted into the fence margin, or the leg became unsafe): the task is aborted with
+    /// the reason, so the autopilot does not fly on towards the last approved target, and the
+    /// next queued task starts (re-vetted) or the drone holds. Returns whether one was aborted.
+    pub fn leg_refused(
+        &mut self,
+        reason: &str,
+        envelope: Option<&SafetyEnvelope>,
+        state: &VehicleState,
+        now: MissionTime,
+    ) -> bool {
+        if !matches!(
+            self.state,
+            MissionState::Transit | MissionState::ExecutingTask
+        ) || self.current.is_none()
+        {
+            return false;
+        }
+        self.abort_current(&format!("the envelope refuses the next leg: {reason}"));
+        self.last_goto = None;
+        self.start_next(envelope, state, now);
+        if self.current.is_none() && self.state != MissionState::AwaitingTask {
+            self.transition(MissionState::AwaitingTask, "task aborted: next leg refused");
+        }
+        if self.current.is_none() {
             self.hold();
         }
         true
@@ -848,7 +877,7 @@ impl Mission {
         match insp.hover_until {
             None => {
                 if p.latlon().distance_m(&insp.point) <= self.cfg.acceptance_radius_m {
-                    let until = now + Duration::from_secs_f64(self.cfg.inspect_hold_s);
+                    let until = now + cairn_proto::time::secs(self.cfg.inspect_hold_s);
                     if let Some(i) = self.inspection.as_mut() {
                         i.hover_until = Some(until);
                     }
@@ -1476,6 +1505,58 @@ mod tests {
         let n = log.len();
         fly(&mut m, &mut toy, &env, 5.0, &mut t, &mut log);
         assert_eq!(log.len(), n);
+    }
+
+    #[test]
+    fn a_refused_leg_aborts_the_task_and_the_next_one_starts_or_the_drone_holds() {
+        let env = env();
+        let mut m = Mission::new(FlightConfig::default(), drone());
+        let mut toy = Toy::new();
+        let mut log = Vec::new();
+        let mut t = 0;
+        for (id, n) in [("t1", 400.0), ("t2", -200.0)] {
+            m.assign(
+                task(
+                    id,
+                    TaskKind::WaypointPath {
+                        waypoints: vec![p(0.0, n, 30.0)],
+                        speed_m_s: None,
+                    },
+                ),
+                Some(&env),
+                &toy.s,
+                MissionTime::ZERO,
+            );
+        }
+        fly(&mut m, &mut toy, &env, 20.0, &mut t, &mut log);
+        assert_eq!(m.state(), MissionState::Transit);
+        let now = MissionTime::from_millis(t);
+        assert!(m.leg_refused("drifted into the margin", Some(&env), &toy.s, now));
+        let out: Vec<_> = std::iter::from_fn(|| m.poll_output()).collect();
+        let state_of = |id: &str| {
+            out.iter().find_map(|o| match o {
+                MissionOutput::TaskStatus(s) if s.task.as_str() == id => Some(s.state.clone()),
+                _ => None,
+            })
+        };
+        assert!(
+            matches!(state_of("t1"), Some(TaskState::Aborted { reason }) if reason.contains("drifted into the margin")),
+            "{out:?}"
+        );
+        assert_eq!(state_of("t2"), Some(TaskState::Active), "{out:?}");
+        assert_eq!(m.state(), MissionState::Transit);
+
+        // Nothing queued behind it: the drone holds where it is and waits for a task.
+        assert!(m.leg_refused("drifted again", Some(&env), &toy.s, now));
+        let out: Vec<_> = std::iter::from_fn(|| m.poll_output()).collect();
+        assert_eq!(m.state(), MissionState::AwaitingTask);
+        assert!(
+            out.iter()
+                .any(|o| matches!(o, MissionOutput::Request(FlightRequest::Hold))),
+            "{out:?}"
+        );
+        // Outside a task (here: awaiting one) a refusal changes nothing.
+        assert!(!m.leg_refused("again", Some(&env), &toy.s, now));
     }
 
     #[test]

@@ -318,11 +318,12 @@ fn serve_conn(
             "HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: keep-alive\r\n\r\n",
             resp.len()
         );
-        if out.write_all(head.as_bytes()).is_err() || out.write_all(resp.as_bytes()).is_err() {
-            break 'conn;
-        }
+        // Counted before the write: a client may read the answer before this thread runs on.
         if let Ok(mut m) = answers.lock() {
             *m.entry(stage).or_default() += 1;
+        }
+        if out.write_all(head.as_bytes()).is_err() || out.write_all(resp.as_bytes()).is_err() {
+            break 'conn;
         }
     }
 }
