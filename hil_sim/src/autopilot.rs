@@ -18,9 +18,11 @@ use mavlink::dialects::ardupilotmega::*;
 use mavlink::{MavHeader, Message};
 use serde::Serialize;
 
+use crate::codec::Frame;
 use crate::config::{Flavour, SimConfig, TelemetryRates};
 use crate::mission::{self, MissionItem, Upload, UploadStep};
 use crate::params::ParamStore;
+use crate::signing::{Refusal, SigningStats, VehicleSigning};
 use crate::vehicle::{Battery, Gps, Guidance, Multicopter, V3, Wind, wrap_2pi};
 
 /// Component id of the autopilot (MAV_COMP_ID_AUTOPILOT1).
@@ -125,6 +127,8 @@ pub struct AutopilotStats {
     pub sent: u64,
     /// Arm commands refused (each answered with a COMMAND_ACK that is not ACCEPTED).
     pub arm_refused: u64,
+    /// MAVLink 2 signing checks ([`Autopilot::handle_frame`]).
+    pub signing: SigningStats,
 }
 
 /// Ground truth for tests and harnesses.
@@ -251,6 +255,8 @@ pub struct Autopilot {
     prearm_reported: Option<MissionTime>,
     landed_since: Option<MissionTime>,
     armed_idle_since: Option<MissionTime>,
+    /// MAVLink 2 signing, when a key is set ([`Autopilot::set_signing_key`], SETUP_SIGNING).
+    signing: Option<VehicleSigning>,
     pub stats: AutopilotStats,
 }
 
@@ -317,6 +323,7 @@ impl Autopilot {
             prearm_reported: None,
             landed_since: None,
             armed_idle_since: None,
+            signing: None,
             stats: AutopilotStats::default(),
         };
         ap.set_rates(&cfg.telemetry);
@@ -431,6 +438,59 @@ impl Autopilot {
     /// All pending outgoing messages.
     pub fn drain_outgoing(&mut self) -> std::collections::vec_deque::Drain<'_, MavMessage> {
         self.outbox.drain(..)
+    }
+
+    /// Turns MAVLink 2 signing on with `key` (link id 0), or off with `None`: from then on
+    /// frames are given to [`Self::handle_frame`] and sent with [`Self::encode`].
+    pub fn set_signing_key(&mut self, key: Option<[u8; 32]>) {
+        self.signing = key.map(|k| VehicleSigning::new(k, 0, 0));
+    }
+
+    /// Whether a signing key is set.
+    pub fn signing(&self) -> bool {
+        self.signing.is_some()
+    }
+
+    /// A frame from the link at signing time `now_ts` (10 µs units since 2015,
+    /// [`crate::signing::timestamp_from_unix_us`]): with signing on, a frame that fails the
+    /// checks of [`crate::signing`] is counted and dropped without an answer, as the
+    /// firmwares do; the rest goes to [`Self::handle`].
+    pub fn handle_frame(&mut self, frame: &Frame, now: MissionTime, now_ts: u64) {
+        if let Some(s) = self.signing.as_mut() {
+            let st = &mut self.stats.signing;
+            match s.check(frame, now_ts) {
+                Ok(()) if frame.signature.is_some() => st.accepted += 1,
+                Ok(()) => st.accepted_unsigned += 1,
+                Err(r) => {
+                    match r {
+                        Refusal::Unsigned => st.refused_unsigned += 1,
+                        Refusal::BadSignature => st.refused_bad_signature += 1,
+                        Refusal::Replayed => st.refused_replayed += 1,
+                    }
+                    tracing::debug!(
+                        sysid = self.sysid,
+                        from = frame.header.system_id,
+                        msg = frame.msg.message_name(),
+                        refusal = ?r,
+                        "MAVLink frame refused by signing"
+                    );
+                    return;
+                }
+            }
+        }
+        self.handle(frame.header, &frame.msg, now);
+    }
+
+    /// Appends `msg` to `out` as the next frame with sequence `seq`: signed at signing time
+    /// `now_ts` when a key is set, else plain MAVLink 2.
+    pub fn encode(&mut self, out: &mut Vec<u8>, seq: u8, msg: &MavMessage, now_ts: u64) {
+        let h = self.header(seq);
+        match self.signing.as_mut() {
+            Some(s) => s.sign(out, h, msg, now_ts),
+            None => {
+                crate::codec::encode_v2(out, h, msg);
+            }
+        }
     }
 
     /// Same as [`Autopilot::handle`].
@@ -960,6 +1020,17 @@ impl Autopilot {
             }
             MavMessage::REQUEST_DATA_STREAM(r) if self.flavour == Flavour::ArduPilot => {
                 self.on_request_data_stream(r.req_stream_id, r.req_message_rate, r.start_stop);
+            }
+            // Both firmwares: a new key and start timestamp; all zeros turns signing off.
+            // With signing on this frame has passed the checks (signed with the current key).
+            MavMessage::SETUP_SIGNING(k) => {
+                if k.secret_key.iter().all(|b| *b == 0) {
+                    self.signing = None;
+                    self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Signing disabled");
+                } else {
+                    self.signing = Some(VehicleSigning::new(k.secret_key, 0, k.initial_timestamp));
+                    self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Signing key set");
+                }
             }
             _ => {
                 self.stats.handled -= 1;

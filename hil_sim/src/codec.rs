@@ -1,10 +1,11 @@
 //! Sans-IO MAVLink framing: [`FrameDecoder`] turns arbitrary bytes (UDP datagrams or a TCP
 //! stream) into `(header, message)` pairs and never panics; bad CRCs, unknown ids and
 //! undecodable payloads are counted and skipped. [`encode_v2`] serialises with the
-//! generated `mavlink` code.
+//! generated `mavlink` code. [`FrameDecoder::push_frames`] also keeps what a signed frame
+//! carries ([`FrameSignature`]), so [`crate::signing`] can check it.
 
 use mavlink::dialects::ardupilotmega::MavMessage;
-use mavlink::{MavHeader, MavlinkVersion, Message};
+use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
 use serde::Serialize;
 
 const STX_V1: u8 = 0xFE;
@@ -22,6 +23,38 @@ pub struct DecodeStats {
     pub malformed: u64,
     /// Bytes skipped while hunting for a start marker.
     pub garbage_bytes: u64,
+}
+
+/// One decoded frame with what signing needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    pub version: MavlinkVersion,
+    pub header: MavHeader,
+    pub msg: MavMessage,
+    /// The signature block of a signed MAVLink 2 frame; `None` for unsigned and MAVLink 1.
+    pub signature: Option<FrameSignature>,
+}
+
+/// A signed MAVLink 2 frame's link id and timestamp, and its bytes to check the signature.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FrameSignature {
+    pub link_id: u8,
+    /// 10 µs units since 2015-01-01 00:00 UTC (48 bits).
+    pub timestamp: u64,
+    raw: Vec<u8>,
+}
+
+impl FrameSignature {
+    /// Whether the frame's signature is the one `key` makes (rust-mavlink's SHA-256-48 of key,
+    /// header, payload, CRC, link id and timestamp).
+    pub fn verify(&self, key: &[u8; 32]) -> bool {
+        let mut m = MAVLinkV2MessageRaw::new();
+        let n = self.raw.len().min(m.as_slice().len());
+        m.as_mut_slice()[..n].copy_from_slice(&self.raw[..n]);
+        let mut expected = [0u8; 6];
+        m.calculate_signature(key, &mut expected);
+        m.signature_value() == expected
+    }
 }
 
 /// Incremental decoder for one byte stream.
@@ -54,6 +87,32 @@ impl FrameDecoder {
 
     /// Appends bytes and returns every complete frame now available.
     pub fn push(&mut self, bytes: &[u8]) -> Vec<(MavHeader, MavMessage)> {
+        self.push_frames(bytes)
+            .into_iter()
+            .map(|f| (f.header, f.msg))
+            .collect()
+    }
+
+    /// Decodes one datagram in isolation (UDP): leftovers are dropped.
+    pub fn push_datagram(&mut self, bytes: &[u8]) -> Vec<(MavHeader, MavMessage)> {
+        self.push_datagram_frames(bytes)
+            .into_iter()
+            .map(|f| (f.header, f.msg))
+            .collect()
+    }
+
+    /// [`Self::push_datagram`] with each frame's version and signature.
+    pub fn push_datagram_frames(&mut self, bytes: &[u8]) -> Vec<Frame> {
+        let out = self.push_frames(bytes);
+        if !self.buf.is_empty() {
+            self.stats.malformed += 1;
+            self.buf.clear();
+        }
+        out
+    }
+
+    /// [`Self::push`] with each frame's version and signature.
+    pub fn push_frames(&mut self, bytes: &[u8]) -> Vec<Frame> {
         self.buf.extend_from_slice(bytes);
         let mut out = Vec::new();
         let mut pos = 0usize;
@@ -94,16 +153,6 @@ impl FrameDecoder {
         out
     }
 
-    /// Decodes one datagram in isolation (UDP): leftovers are dropped.
-    pub fn push_datagram(&mut self, bytes: &[u8]) -> Vec<(MavHeader, MavMessage)> {
-        let out = self.push(bytes);
-        if !self.buf.is_empty() {
-            self.stats.malformed += 1;
-            self.buf.clear();
-        }
-        out
-    }
-
     fn frame_len(b: &[u8]) -> Option<usize> {
         let stx = *b.first()?;
         let plen = usize::from(*b.get(1)?);
@@ -117,10 +166,7 @@ impl FrameDecoder {
     }
 
     /// `Err` = CRC mismatch (resync); `Ok(None)` = valid frame we cannot use.
-    fn decode_frame(
-        stats: &mut DecodeStats,
-        f: &[u8],
-    ) -> Result<Option<(MavHeader, MavMessage)>, ()> {
+    fn decode_frame(stats: &mut DecodeStats, f: &[u8]) -> Result<Option<Frame>, ()> {
         let (version, seq, sys, comp, id, payload, crc_body, crc_rx) = if f[0] == STX_V1 {
             let plen = usize::from(f[1]);
             let body = &f[1..6 + plen];
@@ -170,16 +216,29 @@ impl FrameDecoder {
             return Err(());
         }
         match MavMessage::parse(version, id, payload) {
-            Ok(m) => {
+            Ok(msg) => {
                 stats.frames += 1;
-                Ok(Some((
-                    MavHeader {
+                let signature =
+                    (version == MavlinkVersion::V2 && f[2] & IFLAG_SIGNED != 0).then(|| {
+                        let s = 10 + usize::from(f[1]) + 2;
+                        let mut ts = [0u8; 8];
+                        ts[..6].copy_from_slice(&f[s + 1..s + 7]);
+                        FrameSignature {
+                            link_id: f[s],
+                            timestamp: u64::from_le_bytes(ts),
+                            raw: f.to_vec(),
+                        }
+                    });
+                Ok(Some(Frame {
+                    version,
+                    header: MavHeader {
                         system_id: u32::from(sys),
                         component_id: comp,
                         sequence: seq,
                     },
-                    m,
-                )))
+                    msg,
+                    signature,
+                }))
             }
             Err(_) => {
                 stats.malformed += 1;

@@ -320,6 +320,33 @@ pub struct VehicleOverride {
     pub home: Option<HomeConfig>,
 }
 
+/// `[signing]`: MAVLink 2 message signing ([`crate::signing`]). Without a key a vehicle
+/// accepts anything until a SETUP_SIGNING sets one.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SigningConfig {
+    /// Key files (32 bytes, or 64 hex digits; readable by their owner only, mode 0600):
+    /// none = signing off, one = every vehicle's key, or one per vehicle in index order.
+    pub key_files: Vec<std::path::PathBuf>,
+}
+
+impl SigningConfig {
+    /// Reads the key of each of `vehicles` vehicles (`None` = signing off); the error names
+    /// the field and the file.
+    pub fn load_keys(&self, vehicles: usize) -> Result<Vec<Option<[u8; 32]>>, SimError> {
+        let read = |i: usize, p: &Path| {
+            crate::signing::read_key_file(p)
+                .map(Some)
+                .map_err(|e| SimError::Config(format!("signing.key_files[{i}]: {e}")))
+        };
+        match self.key_files.as_slice() {
+            [] => Ok(vec![None; vehicles]),
+            [one] => Ok(vec![read(0, one)?; vehicles]),
+            many => many.iter().enumerate().map(|(i, p)| read(i, p)).collect(),
+        }
+    }
+}
+
 /// The whole simulator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -347,6 +374,7 @@ pub struct SimConfig {
     pub ports: PortsConfig,
     /// Per-vehicle overrides.
     pub overrides: Vec<VehicleOverride>,
+    pub signing: SigningConfig,
 }
 
 impl Default for SimConfig {
@@ -367,6 +395,7 @@ impl Default for SimConfig {
             telemetry: TelemetryRates::default(),
             ports: PortsConfig::default(),
             overrides: Vec::new(),
+            signing: SigningConfig::default(),
         }
     }
 }
@@ -508,6 +537,14 @@ impl SimConfig {
                     n - 1
                 )));
             }
+        }
+        let keys = self.signing.key_files.len();
+        if keys > 1 && keys != self.vehicles {
+            return Err(SimError::Config(format!(
+                "signing.key_files has {keys} files for {} vehicles (give one for all, or one \
+                 per vehicle)",
+                self.vehicles
+            )));
         }
         for (k, ov) in self.overrides.iter().enumerate() {
             if ov.index >= self.vehicles {

@@ -65,6 +65,7 @@ pub mod config;
 pub mod mission;
 pub mod params;
 pub mod runner;
+pub mod signing;
 mod sim_thread;
 pub mod swarm;
 pub mod vehicle;

@@ -52,6 +52,10 @@ struct SimOpts {
     /// Do not open the PX4 GCS link (UDP 18570+i -> 14550).
     #[arg(long, global = true)]
     no_gcs_link: bool,
+    /// MAVLink 2 signing key file (32 bytes or 64 hex digits, mode 0600): once for every
+    /// vehicle, or once per vehicle in order; replaces `[signing] key_files`.
+    #[arg(long = "signing-key", global = true, value_name = "FILE")]
+    signing_keys: Vec<PathBuf>,
 }
 
 /// A scenario world for the vehicles' cameras (`run --scenario`).
@@ -192,6 +196,9 @@ fn build_config(o: &SimOpts, default_vehicles: Option<usize>) -> Result<SimConfi
     }
     if o.no_gcs_link {
         cfg.ports.px4_gcs_link = false;
+    }
+    if !o.signing_keys.is_empty() {
+        cfg.signing.key_files = o.signing_keys.clone();
     }
     cfg.validate()?;
     Ok(cfg)

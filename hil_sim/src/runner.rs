@@ -15,8 +15,9 @@ use serde::Serialize;
 
 use crate::SimError;
 use crate::autopilot::{AutopilotStats, VehicleTruth};
-use crate::codec::{DecodeStats, FrameDecoder, encode_v2};
+use crate::codec::{DecodeStats, FrameDecoder};
 use crate::config::{Flavour, SimConfig};
+use crate::signing::timestamp_from_unix_us;
 use crate::swarm::Swarm;
 
 /// How a client reaches one vehicle.
@@ -103,7 +104,13 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 
 /// Opens every endpoint of `config` and starts the simulation thread.
 pub fn spawn(config: SimConfig) -> Result<SimHandle, SimError> {
-    let swarm = Swarm::new(config.clone())?;
+    let mut swarm = Swarm::new(config.clone())?;
+    let keys = config.signing.load_keys(config.vehicles)?;
+    for (i, key) in keys.into_iter().enumerate() {
+        if let Some(v) = swarm.vehicle_mut(i) {
+            v.set_signing_key(key);
+        }
+    }
     let p = &config.ports;
     let o = p.port_offset;
     let mut links = Vec::new();
@@ -205,6 +212,16 @@ pub fn spawn(config: SimConfig) -> Result<SimHandle, SimError> {
     })
 }
 
+/// The signing timestamp now (wall clock).
+fn signing_now() -> u64 {
+    timestamp_from_unix_us(
+        SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_micros() as u64)
+            .unwrap_or(0),
+    )
+}
+
 fn run_loop(shared: Arc<Shared>, mut links: Vec<VehicleLinks>, speedup: f64) {
     let start = Instant::now();
     let mut buf = vec![0u8; 65536];
@@ -231,9 +248,8 @@ fn run_loop(shared: Arc<Shared>, mut links: Vec<VehicleLinks>, speedup: f64) {
                         vl.stats.frames_dropped_out += 1;
                         continue;
                     }
-                    let h = v.header(vl.seq);
+                    v.encode(&mut out, vl.seq, &m, signing_now());
                     vl.seq = vl.seq.wrapping_add(1);
-                    encode_v2(&mut out, h, &m);
                     vl.stats.frames_out += 1;
                     // One frame per datagram, as PX4 and ArduPilot send.
                     transmit_udp(vl, &out);
@@ -281,8 +297,9 @@ fn receive(
                     vl.stats.bytes_in += n as u64;
                     // PX4 answers whoever talked to it last.
                     link.remote = from;
-                    for (h, m) in vl.decoder.push_datagram(&buf[..n]) {
-                        v.handle(h, &m, now);
+                    let ts = signing_now();
+                    for f in vl.decoder.push_datagram_frames(&buf[..n]) {
+                        v.handle_frame(&f, now, ts);
                     }
                 }
                 Err(e) if e.kind() == ErrorKind::WouldBlock => break,
@@ -315,8 +332,9 @@ fn receive(
                 Ok(n) if cut => vl.stats.bytes_dropped_in += n as u64,
                 Ok(n) => {
                     vl.stats.bytes_in += n as u64;
-                    for (h, m) in c.decoder.push(&buf[..n]) {
-                        v.handle(h, &m, now);
+                    let ts = signing_now();
+                    for f in c.decoder.push_frames(&buf[..n]) {
+                        v.handle_frame(&f, now, ts);
                     }
                 }
                 Err(e) if e.kind() == ErrorKind::WouldBlock => break,
