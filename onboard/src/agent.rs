@@ -1238,8 +1238,7 @@ impl Agent {
             }
         }
         if now >= self.timers.telemetry {
-            self.timers.telemetry =
-                now + cairn_proto::time::period(self.cfg.gcs.telemetry_rate_hz);
+            self.timers.telemetry = now + cairn_proto::time::period(self.cfg.gcs.telemetry_rate_hz);
             if self.mqtt_up
                 && let Some(t) = self.telemetry()
             {

@@ -49,30 +49,31 @@ pub struct AutopilotConfig {
     pub system_id: u8,
     /// Our component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
     pub component_id: u8,
-    /// The link is lost after this long without a vehicle HEARTBEAT, s.
+    /// The link is lost after this long without a vehicle HEARTBEAT, s, in [0.1, 3600].
     pub heartbeat_timeout_s: f64,
-    /// Requested rate for position, attitude, battery and GPS messages, Hz.
+    /// Requested rate for position, attitude, battery and GPS messages, Hz, in [0.1, 1000].
     pub telemetry_rate_hz: f64,
-    /// Time to wait for COMMAND_ACK before a retry, s (MAVSDK: 0.5 s).
+    /// Time to wait for COMMAND_ACK before a retry, s (MAVSDK: 0.5 s), in [0.01, 600].
     pub command_timeout_s: f64,
     /// Retries after the first try (MAVSDK: 3).
     pub command_retries: u32,
-    /// PX4 OFFBOARD setpoint stream rate, Hz (PX4 requires > 2 Hz).
+    /// PX4 OFFBOARD setpoint stream rate, Hz (PX4 requires > 2 Hz), at most 1000.
     pub setpoint_rate_hz: f64,
     /// What to command when the flight-controller link comes back after a loss.
     pub on_link_regained: FailsafeAction,
     /// An envelope approval older than this is refused (approve again), s; unset = one
     /// telemetry interval (`1 / telemetry_rate_hz`), the age of the state it was checked on.
+    /// In [0.01, 3600].
     pub approval_max_age_s: Option<f64>,
 }
 
 impl AutopilotConfig {
     /// [`AutopilotConfig::approval_max_age_s`], or one telemetry interval.
     pub fn approval_max_age(&self) -> std::time::Duration {
-        std::time::Duration::from_secs_f64(
-            self.approval_max_age_s
-                .unwrap_or(1.0 / self.telemetry_rate_hz),
-        )
+        match self.approval_max_age_s {
+            Some(s) => cairn_proto::time::secs(s),
+            None => cairn_proto::time::period(self.telemetry_rate_hz),
+        }
     }
 }
 
@@ -106,12 +107,6 @@ impl AutopilotConfig {
         if self.component_id == 0 {
             return Err((f("component_id"), "0 is the broadcast id".into()));
         }
-        positive(f("heartbeat_timeout_s"), self.heartbeat_timeout_s)?;
-        positive(f("telemetry_rate_hz"), self.telemetry_rate_hz)?;
-        positive(f("command_timeout_s"), self.command_timeout_s)?;
-        if let Some(age) = self.approval_max_age_s {
-            positive(f("approval_max_age_s"), age)?;
-        }
         if !(self.setpoint_rate_hz.is_finite() && self.setpoint_rate_hz > 2.0) {
             return Err((
                 f("setpoint_rate_hz"),
@@ -121,15 +116,38 @@ impl AutopilotConfig {
                 ),
             ));
         }
+        // Each of these becomes a `Duration` (issue 18: 1e300 s passed and panicked there).
+        let mut ranges = vec![
+            (
+                "heartbeat_timeout_s",
+                self.heartbeat_timeout_s,
+                0.1,
+                3600.0,
+                "s",
+            ),
+            (
+                "telemetry_rate_hz",
+                self.telemetry_rate_hz,
+                0.1,
+                1000.0,
+                "Hz",
+            ),
+            (
+                "command_timeout_s",
+                self.command_timeout_s,
+                0.01,
+                600.0,
+                "s",
+            ),
+            ("setpoint_rate_hz", self.setpoint_rate_hz, 2.0, 1000.0, "Hz"),
+        ];
+        if let Some(age) = self.approval_max_age_s {
+            ranges.push(("approval_max_age_s", age, 0.01, 3600.0, "s"));
+        }
+        for (name, v, lo, hi, unit) in ranges {
+            cairn_proto::time::check_range(v, lo, hi, unit).map_err(|r| (f(name), r))?;
+        }
         Ok(())
-    }
-}
-
-fn positive(field: String, v: f64) -> Result<(), (String, String)> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err((field, format!("{v} must be a positive number")))
     }
 }
 
@@ -350,8 +368,9 @@ pub struct AutopilotLink {
     events: VecDeque<AutopilotEvent>,
 }
 
+/// `d` seconds, never panicking (the config's ranges keep every `d` here small).
 fn ms(d: f64) -> Duration {
-    Duration::from_secs_f64(d.max(0.0))
+    cairn_proto::time::secs(d)
 }
 
 impl AutopilotLink {

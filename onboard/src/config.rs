@@ -2,6 +2,12 @@
 //! owner, and in `onboard/onboard.example.toml`; [`OnboardConfig::validate`] runs at start and
 //! names the offending field.
 //!
+//! Every period, timeout, rate and distance has a documented range (on its field), checked
+//! at load with an error that names `section.field`, the value and the range (issue 18: the
+//! fuzzer's `heartbeat_timeout_s = 1e300` passed and panicked later in
+//! `Duration::from_secs_f64`); the conversions themselves go through
+//! [`cairn_proto::time::secs`] / [`cairn_proto::time::period`], which never panic.
+//!
 //! This module only aggregates: each core owns and validates its section (`[autopilot]`:
 //! [`crate::autopilot::AutopilotConfig`], `[flight]`: [`crate::mission::FlightConfig`],
 //! `[gcs.link_loss]`: [`crate::gcs_link::LinkLossPolicy`], `[safety]`:
@@ -43,12 +49,11 @@ fn field((field, reason): (String, String)) -> ConfigError {
     ConfigError::Field { field, reason }
 }
 
-fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        field_err(field, format!("{v} must be a positive number"))
-    }
+/// The accepted `clock_speedup` range.
+pub const CLOCK_SPEEDUP_RANGE: (f64, f64) = (0.01, 1000.0);
+
+fn in_range(field: &str, v: f64, (lo, hi): (f64, f64), unit: &str) -> Result<(), ConfigError> {
+    cairn_proto::time::check_range(v, lo, hi, unit).or_else(|r| field_err(field, r))
 }
 
 /// The whole file.
@@ -79,7 +84,7 @@ pub struct OnboardConfig {
     /// Mission-clock speed relative to the monotonic clock (1.0 in flight) until the flight
     /// controller's clock is known: from its first SYSTEM_TIME on, the mission clock runs at
     /// the rate of the flight controller's `time_boot_ms` (`shell::FcClock`), so a sped-up
-    /// simulator need not be matched here.
+    /// simulator need not be matched here. In [0.01, 1000].
     #[serde(default = "one")]
     pub clock_speedup: f64,
 }
@@ -98,13 +103,13 @@ pub struct GcsConfig {
     pub host: String,
     /// MQTT broker port.
     pub port: u16,
-    /// MQTT keep-alive, s.
+    /// MQTT keep-alive, s, in [1, 65535] (MQTT carries it in 16 bits).
     pub keep_alive_s: u64,
     /// Directory of the store-and-forward journal (`outbox.journal`), kept across restarts.
     pub outbox_dir: PathBuf,
-    /// Unacknowledged records are re-sent after this long, s.
+    /// Unacknowledged records are re-sent after this long, s, in [0.1, 86400].
     pub resend_after_s: f64,
-    /// Telemetry publish rate, Hz.
+    /// Telemetry publish rate, Hz, in [0.01, 100].
     pub telemetry_rate_hz: f64,
     pub link_loss: LinkLossPolicy,
 }
@@ -198,7 +203,12 @@ impl OnboardConfig {
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
-        positive("clock_speedup", self.clock_speedup)?;
+        in_range(
+            "clock_speedup",
+            self.clock_speedup,
+            CLOCK_SPEEDUP_RANGE,
+            "times real time",
+        )?;
         let g = &self.gcs;
         if g.host.is_empty() {
             return field_err("gcs.host", "must not be empty");
@@ -206,8 +216,11 @@ impl OnboardConfig {
         if g.port == 0 {
             return field_err("gcs.port", "must not be 0");
         }
-        if g.keep_alive_s < 1 {
-            return field_err("gcs.keep_alive_s", "must be at least 1");
+        if !(1..=u64::from(u16::MAX)).contains(&g.keep_alive_s) {
+            return field_err(
+                "gcs.keep_alive_s",
+                format!("{} is outside [1, 65535] s", g.keep_alive_s),
+            );
         }
         self.agent().validate().map_err(field)?;
         self.detections.validate().map_err(field)?;
@@ -229,7 +242,7 @@ impl OnboardConfig {
     }
 
     pub fn heartbeat_timeout(&self) -> Duration {
-        Duration::from_secs_f64(self.autopilot.heartbeat_timeout_s)
+        cairn_proto::time::secs(self.autopilot.heartbeat_timeout_s)
     }
 }
 
@@ -273,6 +286,129 @@ mod tests {
         // may be a free-form map such as `planner.label_values`).
         let bad = format!("unknown_key = 1\n{EXAMPLE}");
         assert!(OnboardConfig::from_toml(&bad).is_err());
+    }
+
+    /// `drone`/`mission`, `[autopilot]` and `[gcs]` (and `[gcs.link_loss]`), with `key = value`
+    /// in `section` (`""`: the top level).
+    fn with(section: &str, key: &str, value: &str) -> String {
+        let line = |s: &str| {
+            if s == section {
+                format!("{key} = {value}\n")
+            } else {
+                String::new()
+            }
+        };
+        let mut t = format!("drone = \"uav-1\"\nmission = \"m\"\n{}", line(""));
+        for s in ["autopilot", "gcs", "gcs.link_loss"] {
+            t += &format!("[{s}]\n{}", line(s));
+        }
+        if !["", "autopilot", "gcs", "gcs.link_loss"].contains(&section) {
+            t += &format!("[{section}]\n{}", line(section));
+        }
+        t
+    }
+
+    /// Issue 18: every period, rate and distance the agent converts or flies has a range; a
+    /// value out of it (1e300 s passed before and panicked in `Duration::from_secs_f64`) is
+    /// refused at load naming `section.field`, the value and the range.
+    #[test]
+    fn every_period_rate_and_distance_is_range_checked_naming_field_value_and_range() {
+        assert!(OnboardConfig::from_toml(&with("", "clock_speedup", "1.0")).is_ok());
+        let cases: &[(&str, &str, &[&str])] = &[
+            ("", "clock_speedup", &["1e300", "1e-300", "nan"]),
+            (
+                "autopilot",
+                "heartbeat_timeout_s",
+                &["1e300", "1e-300", "nan", "inf"],
+            ),
+            (
+                "autopilot",
+                "telemetry_rate_hz",
+                &["1e300", "1e-300", "-1.0"],
+            ),
+            ("autopilot", "command_timeout_s", &["1e300", "0.0"]),
+            ("autopilot", "setpoint_rate_hz", &["1e300"]),
+            ("autopilot", "approval_max_age_s", &["1e300", "1e-300"]),
+            ("gcs", "resend_after_s", &["1e300", "1e-300", "nan"]),
+            ("gcs", "telemetry_rate_hz", &["1e300", "1e-300", "0.0"]),
+            ("gcs", "keep_alive_s", &["65536", "0"]),
+            ("gcs.link_loss", "continue_s", &["1e300", "-1.0"]),
+            ("gcs.link_loss", "hold_s", &["1e300", "inf"]),
+            ("flight", "takeoff_alt_m", &["1e300", "1e-300"]),
+            ("flight", "cruise_speed_m_s", &["1e300"]),
+            ("flight", "acceptance_radius_m", &["1e300", "1e-300"]),
+            ("flight", "camera_swath_m", &["1e300", "1e-300"]),
+            ("flight", "inspect_hold_s", &["1e300", "1e-300"]),
+            ("flight", "preflight_timeout_s", &["1e300"]),
+            ("flight", "return_alt_m", &["1e300"]),
+            ("safety", "max_range_m", &["1e300"]),
+            ("safety", "fence_margin_m", &["1e300"]),
+            ("safety", "reaction_time_s", &["1e300"]),
+            ("safety", "return_loiter_s", &["1e300"]),
+            ("safety", "return_climb_alt_m", &["1e300"]),
+            ("safety", "max_speed_m_s", &["1e300"]),
+            ("planner", "inspect_timeout_s", &["1e300", "1e-300"]),
+            ("planner", "human_timeout_s", &["1e300", "1e-300"]),
+            ("planner", "merge_radius_m", &["1e300"]),
+            ("planner", "max_autonomous_detour_min", &["1e300"]),
+            ("perception.source", "frame_hz", &["1e300", "1e-300"]),
+            ("perception", "max_pose_age_s", &["1e300"]),
+        ];
+        for (section, key, values) in cases {
+            let field = if section.is_empty() {
+                key.to_string()
+            } else {
+                format!("{section}.{key}")
+            };
+            for v in *values {
+                let text = with(section, key, v);
+                let e = OnboardConfig::from_toml(&text)
+                    .expect_err(&text)
+                    .to_string();
+                assert!(e.contains(&format!("`{field}`")), "{field} = {v}: {e}");
+                // The value and the range (a bound that only says "positive" for NaN or 0 in
+                // [safety] and [planner] is the older check, which runs first).
+                let said = v.replace("nan", "NaN");
+                let value_named = e.contains(&said)
+                    || e.contains(&format!("{}", v.parse::<f64>().unwrap_or(f64::NAN)));
+                assert!(value_named, "{field} = {v}: {e}");
+                assert!(
+                    e.contains("is outside [") || e.contains("positive") || e.contains("> 0"),
+                    "{field} = {v}: {e}"
+                );
+            }
+        }
+        // The two fuzz regressions (onboard/fuzz/regressions/onboard_config/).
+        let e = OnboardConfig::from_toml(&with("autopilot", "heartbeat_timeout_s", "1e300"))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "config field `autopilot.heartbeat_timeout_s`: 1e300 is outside [0.1, 3600] s"
+        );
+        let e = OnboardConfig::from_toml(&with("gcs", "telemetry_rate_hz", "1e-300"))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "config field `gcs.telemetry_rate_hz`: 1e-300 is outside [0.01, 100] Hz"
+        );
+    }
+
+    /// The second line: the conversions themselves never panic, even on a config that was
+    /// never validated.
+    #[test]
+    fn duration_conversions_of_an_unvalidated_config_do_not_panic() {
+        let mut c =
+            OnboardConfig::new(DroneId::new("uav-1").unwrap(), MissionId::new("m").unwrap());
+        c.autopilot.heartbeat_timeout_s = 1e300;
+        c.autopilot.telemetry_rate_hz = 1e-300;
+        assert_eq!(c.heartbeat_timeout(), Duration::MAX);
+        assert_eq!(c.autopilot.approval_max_age(), Duration::MAX);
+        c.autopilot.heartbeat_timeout_s = f64::NAN;
+        c.autopilot.approval_max_age_s = Some(f64::NAN);
+        assert_eq!(c.heartbeat_timeout(), Duration::ZERO);
+        assert_eq!(c.autopilot.approval_max_age(), Duration::ZERO);
     }
 
     #[test]

@@ -9,6 +9,7 @@
 //! message id, so at-least-once delivery becomes exactly-once processing.
 
 use crate::safety::FailsafeAction;
+use cairn_proto::time::{MAX_PERIOD_S, check_range, secs};
 use cairn_proto::{MessageId, MissionTime};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
@@ -18,9 +19,9 @@ use std::time::Duration;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LinkLossPolicy {
-    /// Keep flying the current task this long after the link drops, s.
+    /// Keep flying the current task this long after the link drops, s, in [0, 86400].
     pub continue_s: f64,
-    /// Then hold position this long, s.
+    /// Then hold position this long, s, in [0, 86400].
     pub hold_s: f64,
     /// Then do this (`rtl` or `land`; `hold` keeps holding).
     pub then: FailsafeAction,
@@ -40,9 +41,7 @@ impl LinkLossPolicy {
     /// Checks every field; `prefix` is prepended to field names (e.g. `gcs.link_loss`).
     pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
         for (name, v) in [("continue_s", self.continue_s), ("hold_s", self.hold_s)] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err((format!("{prefix}.{name}"), format!("{v} must be >= 0")));
-            }
+            check_range(v, 0.0, MAX_PERIOD_S, "s").map_err(|r| (format!("{prefix}.{name}"), r))?;
         }
         Ok(())
     }
@@ -54,9 +53,9 @@ impl LinkLossPolicy {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GcsLinkConfig {
-    /// Unacknowledged records are re-sent after this long, s.
+    /// Unacknowledged records are re-sent after this long, s, in [0.1, 86400].
     pub resend_after_s: f64,
-    /// Telemetry publish rate, Hz.
+    /// Telemetry publish rate, Hz, in [0.01, 100].
     pub telemetry_rate_hz: f64,
     pub link_loss: LinkLossPolicy,
 }
@@ -74,16 +73,23 @@ impl Default for GcsLinkConfig {
 impl GcsLinkConfig {
     /// Checks every field; `prefix` is prepended to field names (e.g. `gcs`).
     pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
-        for (name, v) in [
-            ("resend_after_s", self.resend_after_s),
-            ("telemetry_rate_hz", self.telemetry_rate_hz),
+        for (name, v, lo, hi, unit) in [
+            (
+                "resend_after_s",
+                self.resend_after_s,
+                0.1,
+                MAX_PERIOD_S,
+                "s",
+            ),
+            (
+                "telemetry_rate_hz",
+                self.telemetry_rate_hz,
+                0.01,
+                100.0,
+                "Hz",
+            ),
         ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err((
-                    format!("{prefix}.{name}"),
-                    format!("{v} must be a positive number"),
-                ));
-            }
+            check_range(v, lo, hi, unit).map_err(|r| (format!("{prefix}.{name}"), r))?;
         }
         self.link_loss.validate(&format!("{prefix}.link_loss"))
     }
@@ -350,7 +356,7 @@ impl LinkLossMonitor {
             LinkLossStage::Hold => self.policy.continue_s + self.policy.hold_s,
             LinkLossStage::Final { .. } => return None,
         };
-        Some(since + Duration::from_secs_f64(next))
+        Some(since + secs(next))
     }
 }
 

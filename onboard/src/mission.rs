@@ -67,10 +67,22 @@ impl FlightConfig {
         for (name, v, lo, hi, unit) in [
             ("takeoff_alt_m", self.takeoff_alt_m, 1.0, 1000.0, "m"),
             ("cruise_speed_m_s", self.cruise_speed_m_s, 0.1, 100.0, "m/s"),
-            ("acceptance_radius_m", self.acceptance_radius_m, 0.1, 1000.0, "m"),
+            (
+                "acceptance_radius_m",
+                self.acceptance_radius_m,
+                0.1,
+                1000.0,
+                "m",
+            ),
             ("camera_swath_m", self.camera_swath_m, 1.0, 1000.0, "m"),
             ("inspect_hold_s", self.inspect_hold_s, 0.1, 3600.0, "s"),
-            ("preflight_timeout_s", self.preflight_timeout_s, 1.0, 86_400.0, "s"),
+            (
+                "preflight_timeout_s",
+                self.preflight_timeout_s,
+                1.0,
+                86_400.0,
+                "s",
+            ),
             ("return_alt_m", self.return_alt_m, 1.0, 1000.0, "m"),
         ] {
             cairn_proto::time::check_range(v, lo, hi, unit)

@@ -22,7 +22,6 @@
 use cairn_proto::{ApprovalId, ClueReport, LatLon, MissionTime};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::time::Duration;
 
 /// `[planner]`: the Local Planner's thresholds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,7 +45,7 @@ pub struct LocalPlannerConfig {
     /// appears in the subject's description from the briefing.
     pub attribute_match_bonus: f64,
     /// Longest detour the drone takes on its own to inspect, minutes (paper: "approximately
-    /// a 2 minute detour" proceeds autonomously).
+    /// a 2 minute detour" proceeds autonomously), in (0, 1440].
     pub max_autonomous_detour_min: f64,
     /// Least expected value per minute of mission cost for an autonomous inspection.
     pub min_value_per_minute: f64,
@@ -60,11 +59,13 @@ pub struct LocalPlannerConfig {
     /// human; below it the clue is only reported.
     pub defer_min_value: f64,
     /// Detections of one label closer than this (or than their combined 95 % error radii)
-    /// are the same object, m.
+    /// are the same object, m, in (0, 10000].
     pub merge_radius_m: f64,
-    /// After commanding an inspection, report anyway after this long without a closer look, s.
+    /// After commanding an inspection, report anyway after this long without a closer look,
+    /// s, in [0.1, 86400].
     pub inspect_timeout_s: f64,
-    /// Answer for a deferred inspection awaited this long before it is dropped, s.
+    /// Answer for a deferred inspection awaited this long before it is dropped, s, in
+    /// [0.1, 86400].
     pub human_timeout_s: f64,
     /// Most tracks kept for merging (oldest are forgotten first).
     pub max_tracks: usize,
@@ -179,6 +180,27 @@ impl LocalPlannerConfig {
         pos("human_timeout_s", self.human_timeout_s)?;
         if self.max_tracks == 0 {
             return Err(err("max_tracks", "must be at least 1".into()));
+        }
+        // Upper bounds: the timeouts become `Duration`s (1e300 panicked there).
+        for (f, v, lo, hi, unit) in [
+            (
+                "max_autonomous_detour_min",
+                self.max_autonomous_detour_min,
+                0.0,
+                1440.0,
+                "min",
+            ),
+            ("merge_radius_m", self.merge_radius_m, 0.0, 10_000.0, "m"),
+            (
+                "inspect_timeout_s",
+                self.inspect_timeout_s,
+                0.1,
+                86_400.0,
+                "s",
+            ),
+            ("human_timeout_s", self.human_timeout_s, 0.1, 86_400.0, "s"),
+        ] {
+            cairn_proto::time::check_range(v, lo, hi, unit).map_err(|r| err(f, r))?;
         }
         Ok(())
     }
@@ -354,7 +376,7 @@ impl LocalPlanner {
         let human = self
             .awaiting
             .values()
-            .map(|(_, _, at)| *at + Duration::from_secs_f64(self.cfg.human_timeout_s));
+            .map(|(_, _, at)| *at + cairn_proto::time::secs(self.cfg.human_timeout_s));
         insp.chain(human).min()
     }
 
@@ -607,7 +629,7 @@ impl LocalPlanner {
         let (state, report) = match &action {
             LocalAction::Inspect { .. } => (
                 TrackState::Inspecting {
-                    deadline: now + Duration::from_secs_f64(cfg.inspect_timeout_s),
+                    deadline: now + cairn_proto::time::secs(cfg.inspect_timeout_s),
                 },
                 None,
             ),
@@ -754,7 +776,7 @@ impl LocalPlanner {
     /// Deadlines: inspections without a closer look are reported; unanswered deferrals are
     /// dropped (the clue is already with the GCS).
     pub fn handle_timeout(&mut self, now: MissionTime) -> Vec<LocalDecision> {
-        let limit = Duration::from_secs_f64(self.cfg.human_timeout_s);
+        let limit = cairn_proto::time::secs(self.cfg.human_timeout_s);
         self.awaiting.retain(|_, (_, _, at)| *at + limit > now);
         self.finish_inspections(|d| d <= now, "no closer look before the deadline")
     }

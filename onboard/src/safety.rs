@@ -82,6 +82,12 @@ impl Default for BreachActions {
 }
 
 /// Safety envelope configuration (`[safety]` in the TOML file).
+///
+/// Accepted ranges ([`SafetyConfig::validate`]): altitudes `max_alt_rel_m` (0, 10000] m and
+/// `min_alt_rel_m` [0, max_alt_rel_m), `return_climb_alt_m` [0, 10000] m; `max_range_m`
+/// (0, 100000] m; `fence_margin_m` [0, 10000] m; speeds (0, 100] m/s; `max_decel_m_s2`
+/// (0, 100] m/s²; `reaction_time_s` [0, 60] s; `return_loiter_s` [0, 3600] s; percentages
+/// [0, 100); `battery_drain_pct_per_min` (0, 100].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SafetyConfig {
@@ -234,6 +240,44 @@ impl SafetyConfig {
             );
         }
         pos("descent_speed_m_s", self.descent_speed_m_s)?;
+        // Upper bounds (issue 18: any finite value passed, e.g. a range of 1e300 m), each in
+        // its unit; the lower bounds are the checks above.
+        for (f, v, lo, hi, unit) in [
+            ("max_alt_rel_m", self.max_alt_rel_m, 0.0, 10_000.0, "m"),
+            ("max_range_m", self.max_range_m, 0.0, 100_000.0, "m"),
+            ("fence_margin_m", self.fence_margin_m, 0.0, 10_000.0, "m"),
+            ("max_speed_m_s", self.max_speed_m_s, 0.0, 100.0, "m/s"),
+            ("max_decel_m_s2", self.max_decel_m_s2, 0.0, 100.0, "m/s²"),
+            ("reaction_time_s", self.reaction_time_s, 0.0, 60.0, "s"),
+            (
+                "battery_drain_pct_per_min",
+                self.battery_drain_pct_per_min,
+                0.0,
+                100.0,
+                "%/min",
+            ),
+            (
+                "return_climb_alt_m",
+                self.return_climb_alt_m,
+                0.0,
+                10_000.0,
+                "m",
+            ),
+            ("climb_speed_m_s", self.climb_speed_m_s, 0.0, 100.0, "m/s"),
+            ("return_speed_m_s", self.return_speed_m_s, 0.0, 100.0, "m/s"),
+            ("return_loiter_s", self.return_loiter_s, 0.0, 3600.0, "s"),
+            (
+                "descent_speed_m_s",
+                self.descent_speed_m_s,
+                0.0,
+                100.0,
+                "m/s",
+            ),
+        ] {
+            if let Err(r) = cairn_proto::time::check_range(v, lo, hi, unit) {
+                return err(f, r);
+            }
+        }
         for (name, list) in [
             ("inclusion", &self.inclusion),
             ("exclusion", &self.exclusion),

@@ -91,7 +91,7 @@ fn main() -> anyhow::Result<()> {
         }
     });
     let clock = cairn_proto::MissionClock::new(cfg.clock_speedup, cairn_proto::MissionTime::ZERO);
-    let every = std::time::Duration::from_secs_f64(1.0 / p.source.frame_hz);
+    let every = cairn_proto::time::period(p.source.frame_hz);
     let mut next = std::time::Instant::now();
     let mut n = 0;
     while !stop.load(Ordering::Relaxed) && (cli.frames == 0 || n < cli.frames) {

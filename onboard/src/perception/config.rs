@@ -101,7 +101,7 @@ pub struct SourceConfig {
     pub path: Option<String>,
     /// Start a folder or video again at its end.
     pub looping: bool,
-    /// Frames read per second from a folder, video or device, in (0, 120] (a camera
+    /// Frames read per second from a folder, video or device, in [0.01, 120] (a camera
     /// delivers at its own rate; reading slower skips none, it paces the reads).
     pub frame_hz: f64,
 }
@@ -292,11 +292,9 @@ impl PerceptionConfig {
             ));
         }
         let src = &self.source;
-        if !(src.frame_hz.is_finite() && src.frame_hz > 0.0 && src.frame_hz <= 120.0) {
-            return Err(format!(
-                "perception.source.frame_hz: {} is outside (0, 120]",
-                src.frame_hz
-            ));
+        // At least 0.01 Hz: `1 / frame_hz` becomes a `Duration` (1e-300 Hz panicked there).
+        if let Err(r) = cairn_proto::time::check_range(src.frame_hz, 0.01, 120.0, "Hz") {
+            return Err(format!("perception.source.frame_hz: {r}"));
         }
         if src.kind != SourceKind::Iceoryx2
             && src.path.as_deref().is_none_or(|p| p.trim().is_empty())

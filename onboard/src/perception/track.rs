@@ -151,7 +151,7 @@ pub struct ClueTracker {
 }
 
 fn secs(d: f64) -> Duration {
-    Duration::from_secs_f64(d.max(0.0))
+    cairn_proto::time::secs(d)
 }
 
 impl ClueTracker {

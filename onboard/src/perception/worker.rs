@@ -292,7 +292,7 @@ fn fetch(l: &mut Loop, last_read: &mut Option<Instant>) -> Result<Poll, Percepti
             })
         }
         Input::Local(src) => {
-            let every = Duration::from_secs_f64(1.0 / l.cfg.source.frame_hz);
+            let every = cairn_proto::time::period(l.cfg.source.frame_hz);
             let idle = Poll {
                 frame: None,
                 received: 0,
@@ -376,7 +376,7 @@ fn process(l: &mut Loop, image: &Image, header_pose: Option<CameraState>, now: M
     let pose = match (l.cfg.pose_source, header_pose) {
         (PoseSource::Frame, Some(c)) => Some(c),
         _ => {
-            let max_age = Duration::from_secs_f64(l.cfg.max_pose_age_s);
+            let max_age = cairn_proto::time::secs(l.cfg.max_pose_age_s);
             l.poses
                 .lock()
                 .ok()
