@@ -454,8 +454,8 @@ impl Autopilot {
     /// A frame from the link at signing time `now_ts` (10 µs units since 2015,
     /// [`crate::signing::timestamp_from_unix_us`]): with signing on, a frame that fails the
     /// checks of [`crate::signing`] is counted and dropped without an answer, as the
-    /// firmwares do; the rest goes to [`Self::handle`].
-    pub fn handle_frame(&mut self, frame: &Frame, now: MissionTime, now_ts: u64) {
+    /// firmwares do; the rest goes to [`Self::handle`]. Returns whether it was taken.
+    pub fn handle_frame(&mut self, frame: &Frame, now: MissionTime, now_ts: u64) -> bool {
         if let Some(s) = self.signing.as_mut() {
             let st = &mut self.stats.signing;
             match s.check(frame, now_ts) {
@@ -474,11 +474,12 @@ impl Autopilot {
                         refusal = ?r,
                         "MAVLink frame refused by signing"
                     );
-                    return;
+                    return false;
                 }
             }
         }
         self.handle(frame.header, &frame.msg, now);
+        true
     }
 
     /// Appends `msg` to `out` as the next frame with sequence `seq`: signed at signing time

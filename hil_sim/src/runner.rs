@@ -295,11 +295,16 @@ fn receive(
                         continue;
                     }
                     vl.stats.bytes_in += n as u64;
-                    // PX4 answers whoever talked to it last.
-                    link.remote = from;
                     let ts = signing_now();
+                    let mut accepted = false;
                     for f in vl.decoder.push_datagram_frames(&buf[..n]) {
-                        v.handle_frame(&f, now, ts);
+                        accepted |= v.handle_frame(&f, now, ts);
+                    }
+                    // PX4 answers whoever talked to it last; with signing on, only a
+                    // sender whose frames passed the checks (an unsigned injector cannot
+                    // take the link over).
+                    if accepted || !v.signing() {
+                        link.remote = from;
                     }
                 }
                 Err(e) if e.kind() == ErrorKind::WouldBlock => break,

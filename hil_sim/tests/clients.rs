@@ -252,3 +252,57 @@ fn pymavlink_through_mavproxy_router() {
     assert_eq!(v["reached"], serde_json::json!([1, 2, 3, 4, 5]));
     assert_landed_home(&sim);
 }
+
+/// pymavlink's own signing implementation against the simulator's (an independent check of
+/// both sides' signatures): the vehicle's frames verify, a signed command is answered, the
+/// same command with an old timestamp (a replay) and an unsigned one are dropped.
+fn pymavlink_signing(flavour: Flavour, offset: u16) {
+    let Some(py) = python_with("pymavlink") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let key_file = dir.path().join("fc.key");
+    let key_hex = "c41f".repeat(16);
+    std::fs::write(&key_file, &key_hex).expect("write key");
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).expect("chmod");
+    }
+    let mut cfg = config(flavour, offset, 5.0);
+    cfg.signing.key_files = vec![key_file];
+    let sim = runner::spawn(cfg).expect("sim");
+    let ep = &sim.endpoints()[0];
+    let url = match flavour {
+        Flavour::Px4 => format!("udpin:{}", ep.udp_remote.expect("PX4 remote")),
+        Flavour::ArduPilot => format!("tcp:{}", ep.tcp.expect("tcp")),
+    };
+    let v = run_client(
+        &py,
+        &[
+            script("pymavlink_signing.py").display().to_string(),
+            "--url".into(),
+            url,
+            "--key-hex".into(),
+            key_hex,
+        ],
+        Duration::from_secs(40),
+    );
+    assert!(v["goodsig"].as_u64().unwrap_or(0) >= 5, "{v}");
+    // The stats are refreshed every 100 ms.
+    std::thread::sleep(Duration::from_millis(300));
+    let s = sim.link_stats()[0].autopilot.signing;
+    assert!(s.accepted >= 2, "{s:?}");
+    assert!(s.refused_replayed >= 1, "{s:?}");
+    assert!(s.refused_unsigned >= 1, "{s:?}");
+    assert_eq!(s.refused_bad_signature, 0, "{s:?}");
+}
+
+#[test]
+fn pymavlink_signing_px4_over_udp() {
+    pymavlink_signing(Flavour::Px4, 3040);
+}
+
+#[test]
+fn pymavlink_signing_ardupilot_over_tcp() {
+    pymavlink_signing(Flavour::ArduPilot, 3050);
+}
