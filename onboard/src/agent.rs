@@ -170,6 +170,9 @@ pub struct Agent {
     id_counter: u64,
     seq: u64,
     mqtt_up: bool,
+    /// The failsafe in force is the link-loss policy's hold (not an envelope breach, not its
+    /// final action): the GCS link coming back clears it.
+    link_loss_hold: bool,
     fc_link_lost: bool,
     /// The last refusal the GCS was alerted about, and when (refusals repeat at the
     /// setpoint rate; the operator needs each new reason once, not a flood).
@@ -215,6 +218,7 @@ impl Agent {
             id_counter: 0,
             seq: 0,
             mqtt_up: false,
+            link_loss_hold: false,
             fc_link_lost: false,
             last_refusal_alert: None,
             timers: OwnTimers {
@@ -989,6 +993,7 @@ impl Agent {
         );
         if up {
             self.gcs_loss.link_up();
+            self.link_regained(now);
             let (topic, payload) = self.presence(true, "agent connected");
             self.mqtt.push_back(MqttPublish {
                 topic,
@@ -1127,9 +1132,49 @@ impl Agent {
         }
     }
 
+    /// The GCS link is back after a link-loss hold: the hold was only for the silence, so it
+    /// clears (when no envelope breach remains) and the drone takes tasks again; the GCS
+    /// re-plans the tasks the hold aborted. A link-loss RTL or land goes on.
+    fn link_regained(&mut self, now: MissionTime) {
+        if !std::mem::take(&mut self.link_loss_hold) {
+            return;
+        }
+        let envelope_latched = self
+            .envelope
+            .as_ref()
+            .is_some_and(|e| e.failsafe().is_some());
+        if self.mission.state() == MissionState::Failsafe
+            && self.mission.failsafe_active() == Some(FailsafeAction::Hold)
+            && !envelope_latched
+            && self.clear_failsafe("GCS link regained", "resume after the link loss", now)
+        {
+            self.drain_mission(now);
+        }
+    }
+
     fn handle_command(&mut self, cmd: MissionCommand, now: MissionTime) {
+        let recall = matches!(cmd, MissionCommand::ReturnHome | MissionCommand::Abort);
         if cmd == MissionCommand::Resume && self.mission.state() == MissionState::Failsafe {
             self.clear_failsafe("operator resume", "resume", now);
+        } else if recall
+            && self.mission.state() == MissionState::Failsafe
+            && self.mission.failsafe_active() == Some(FailsafeAction::Hold)
+            && self.state.airborne()
+        {
+            // A recall while a failsafe holds escalates it to RTL (the envelope always
+            // approves going home); a hold that waits for nobody is how drones got stranded.
+            let reason = format!("{cmd:?} command while in a failsafe hold");
+            tracing::warn!(reason, "failsafe hold escalated to RTL");
+            self.log(
+                now,
+                AgentEvent::FailsafeEscalated {
+                    action: FailsafeAction::Rtl,
+                    reason: reason.clone(),
+                },
+            );
+            self.mission.command(cmd, now); // aborts the queue
+            self.mission.failsafe(FailsafeAction::Rtl, &reason);
+            self.command_failsafe(FailsafeAction::Rtl, now);
         } else if cmd == MissionCommand::Start
             && !self.state.airborne()
             && self
@@ -1232,6 +1277,11 @@ impl Agent {
                     format!("failsafe {action}: {reason}"),
                     now,
                 );
+                self.link_loss_hold = action == FailsafeAction::Hold
+                    && self
+                        .envelope
+                        .as_ref()
+                        .is_none_or(|e| e.failsafe().is_none());
                 self.mission.failsafe(action, &reason);
                 self.drain_mission(now);
                 self.command_failsafe(action, now);

@@ -3,6 +3,7 @@
 
 use cairn::{Lockstep, task};
 use cairn_onboard::mission::MissionState;
+use cairn_onboard::safety::FailsafeAction;
 use cairn_proto::{Message, MissionCommand, TaskKind, TaskState};
 use cairn_sim::config::Flavour;
 
@@ -352,6 +353,102 @@ fn gcs_link_loss_continues_then_holds_then_returns_home() {
     let a = alerts(&h, "GCS link lost");
     assert_eq!(a.len(), 2, "{a:?}");
     assert!(a[0].starts_with("failsafe hold"), "{a:?}");
+}
+
+#[test]
+fn a_link_loss_hold_clears_when_the_gcs_link_is_back_and_the_drone_takes_tasks_again() {
+    let mut h = Lockstep::new(Flavour::ArduPilot, |_| {}, |_, _| {});
+    h.send(task(
+        "t1",
+        TaskKind::WaypointPath {
+            waypoints: vec![h.geo.at(0.0, 350.0, 25.0)],
+            speed_m_s: Some(5.0),
+        },
+        false,
+    ));
+    assert!(h.run_until(120.0, |h| h.agent.mission_state() == MissionState::Transit));
+    let now = h.now();
+    h.agent.handle_mqtt_connected(false, now);
+    // The hold starts at 10 s; the link is back at 15 s, before the final action at 20 s.
+    assert!(h.run_until(12.0, |h| h.agent.mission_state() == MissionState::Failsafe));
+    h.run_until(5.0, |_| false);
+    assert_eq!(h.agent.mission_state(), MissionState::Failsafe);
+    let now = h.now();
+    h.agent.handle_mqtt_connected(true, now);
+    h.run_until(1.0, |_| false);
+    assert_eq!(h.agent.mission_state(), MissionState::AwaitingTask);
+    assert!(
+        h.logs.iter().any(|r| r.topic == "/envelope/failsafe"
+            && r.data["event"] == "cleared"
+            && r.data["by"] == "GCS link regained"),
+        "{:?}",
+        h.logs
+    );
+    // The GCS re-plans: a new task is flown, and the policy's RTL never comes.
+    h.send(task(
+        "t2",
+        TaskKind::WaypointPath {
+            waypoints: vec![h.geo.at(-100.0, 100.0, 25.0)],
+            speed_m_s: Some(8.0),
+        },
+        false,
+    ));
+    assert!(h.run_until(60.0, |h| {
+        let t = h.truth();
+        (t.enu.e + 100.0).hypot(t.enu.n - 100.0) < 10.0
+    }));
+    assert_ne!(h.truth().mode_name, "RTL");
+}
+
+#[test]
+fn a_recall_during_a_failsafe_hold_flies_home() {
+    // A crew that configured the battery reserve to hold (not RTL) and set it high: the
+    // envelope latches a hold mid-task, and only the GCS's recall can bring the drone back.
+    let mut h = Lockstep::new(
+        Flavour::Px4,
+        |_| {},
+        |_, c| {
+            c.safety.actions.battery_reserve = FailsafeAction::Hold;
+            c.safety.battery_reserve_pct = 85.0;
+        },
+    );
+    h.send(task(
+        "long",
+        TaskKind::WaypointPath {
+            waypoints: vec![h.geo.at(0.0, 300.0, 30.0), h.geo.at(-300.0, 300.0, 30.0)],
+            speed_m_s: Some(3.0),
+        },
+        false,
+    ));
+    assert!(
+        h.run_until(900.0, |h| h.agent.mission_state() == MissionState::Failsafe),
+        "no failsafe hold: battery {:.0} %",
+        h.truth().battery_pct
+    );
+    let held = h.truth().enu;
+    h.run_until(20.0, |_| false);
+    // It waits where it is: the latched hold does not clear by itself.
+    assert_eq!(h.agent.mission_state(), MissionState::Failsafe);
+    assert!((h.truth().enu.n - held.n).abs() < 15.0);
+    h.send(Message::MissionCommand(MissionCommand::ReturnHome));
+    assert!(
+        h.run_until(5.0, |h| h.truth().mode_name == "RTL"),
+        "mode {}",
+        h.truth().mode_name
+    );
+    assert!(
+        h.logs.iter().any(|r| r.topic == "/envelope/failsafe"
+            && r.data["event"] == "escalated"
+            && r.data["action"] == "rtl"),
+        "{:?}",
+        h.logs
+    );
+    assert!(h.run_until(240.0, |h| h.truth().landed));
+    assert!(
+        dist_home(&h) < 10.0,
+        "landed {:.0} m from home",
+        dist_home(&h)
+    );
 }
 
 /// Alert texts the agent published that contain `text`.

@@ -267,6 +267,12 @@ pub enum AgentEvent {
         action: FailsafeAction,
         reason: String,
     },
+    /// A failsafe hold escalated at the GCS's request, e.g. a recall flies RTL
+    /// (`/envelope/failsafe`).
+    FailsafeEscalated {
+        action: FailsafeAction,
+        reason: String,
+    },
     /// A latched failsafe cleared (`/envelope/failsafe`).
     FailsafeCleared { by: String },
     /// Clearing a latched failsafe refused (`/envelope/failsafe`).
@@ -307,6 +313,7 @@ impl AgentEvent {
             }
             Failsafe { .. }
             | LinkLossFailsafe { .. }
+            | FailsafeEscalated { .. }
             | FailsafeCleared { .. }
             | FailsafeClearRefused { .. } => "/envelope/failsafe",
             VehicleState { .. } => "/vehicle_state",
@@ -416,6 +423,9 @@ impl AgentEvent {
             } => json!({ "action": action, "reason": reason, "breaches": breaches }),
             LinkLossFailsafe { action, reason } => {
                 json!({ "action": action, "reason": reason, "source": "gcs_link_loss" })
+            }
+            FailsafeEscalated { action, reason } => {
+                json!({ "event": "escalated", "action": action, "reason": reason })
             }
             FailsafeCleared { by } => json!({ "event": "cleared", "by": by }),
             FailsafeClearRefused { reason, by } => {
