@@ -65,6 +65,8 @@ pub struct AutopilotConfig {
     /// telemetry interval (`1 / telemetry_rate_hz`), the age of the state it was checked on.
     /// In [0.01, 3600].
     pub approval_max_age_s: Option<f64>,
+    /// `[autopilot.signing]`: MAVLink 2 signing of this link (off unless `key_file` is set).
+    pub signing: crate::signing::SigningConfig,
 }
 
 impl AutopilotConfig {
@@ -91,6 +93,7 @@ impl Default for AutopilotConfig {
             setpoint_rate_hz: 5.0,
             on_link_regained: FailsafeAction::Hold,
             approval_max_age_s: None,
+            signing: Default::default(),
         }
     }
 }
@@ -107,6 +110,7 @@ impl AutopilotConfig {
         if self.component_id == 0 {
             return Err((f("component_id"), "0 is the broadcast id".into()));
         }
+        self.signing.validate(&f("signing"))?;
         if !(self.setpoint_rate_hz.is_finite() && self.setpoint_rate_hz > 2.0) {
             return Err((
                 f("setpoint_rate_hz"),

@@ -15,6 +15,8 @@
 //! - [`fc_clock`]: the mission clock, following the flight controller's clock (SYSTEM_TIME).
 //! - [`detections`]: simulated detections over UDP (the SITL camera shortcut), validated.
 //! - [`perception`]: camera frames → detector → geolocated, merged clue reports (stage 1).
+//! - [`signing`]: MAVLink 2 signing of the flight-controller link (signer with the
+//!   persisted timestamp, verifier with the replay rule; key and timestamp files).
 //!
 //! Thin shells: [`shell`] (tokio: MAVLink over UDP/TCP/serial, MQTT via rumqttc, the journal
 //! file and the flight log), [`flight_log`] (MCAP), [`config`] (TOML).
@@ -31,4 +33,5 @@ pub mod perception;
 pub mod planner;
 pub mod safety;
 pub mod shell;
+pub mod signing;
 pub mod vehicle_state;

@@ -39,6 +39,9 @@ pub enum ShellError {
     FlightLog(#[from] crate::flight_log::FlightLogError),
     #[error("MAVLink: {0}")]
     Mavlink(String),
+    /// `[autopilot.signing]`: the key or timestamp file.
+    #[error("autopilot.signing: {0}")]
+    Signing(#[from] crate::signing::SigningError),
     #[error("detections.sim_feed `{addr}`: {reason}")]
     Detections { addr: String, reason: String },
     /// `[perception]` is enabled but cannot start (model, class map, ONNX Runtime, source).
@@ -286,12 +289,34 @@ enum MavIn {
 
 type SharedConn = Arc<Mutex<Option<Arc<mavlink::Connection<MavMessage>>>>>;
 
+/// One frame from the link: decoded, or with signing on, checked by `verifier` first (a
+/// refusal is forwarded as a decode error with its reason).
+fn recv_frame(
+    c: &mavlink::Connection<MavMessage>,
+    verifier: Option<&mut crate::signing::Verifier>,
+) -> Result<Result<(MavHeader, MavMessage), String>, MessageReadError> {
+    let Some(v) = verifier else {
+        return c.recv().map(Ok);
+    };
+    let raw = c.recv_raw()?;
+    Ok(v.accept(&raw, crate::signing::timestamp_now())
+        .map_err(|r| {
+            format!(
+                "signing: {r}: message id {} from {}:{}",
+                raw.message_id(),
+                raw.system_id(),
+                raw.component_id()
+            )
+        }))
+}
+
 /// Reader thread: (re)connects and forwards every decoded frame. Blocking IO stays here.
 fn spawn_mavlink_reader(
     address: String,
     conn: SharedConn,
     tx: mpsc::UnboundedSender<MavIn>,
     stop: Arc<std::sync::atomic::AtomicBool>,
+    mut verifier: Option<crate::signing::Verifier>,
 ) {
     std::thread::spawn(move || {
         use std::sync::atomic::Ordering;
@@ -312,9 +337,14 @@ fn spawn_mavlink_reader(
                 if stop.load(Ordering::Relaxed) {
                     return;
                 }
-                match c.recv() {
-                    Ok((h, m)) => {
+                match recv_frame(&c, verifier.as_mut()) {
+                    Ok(Ok((h, m))) => {
                         if tx.send(MavIn::Msg(h, Box::new(m))).is_err() {
+                            return;
+                        }
+                    }
+                    Ok(Err(refused)) => {
+                        if tx.send(MavIn::DecodeError(refused)).is_err() {
                             return;
                         }
                     }
@@ -475,6 +505,7 @@ pub fn spawn(
     );
     let flight_log = FlightLog::create(&cfg.log.dir, cfg.drone.as_str(), &stamp)?;
     let boot = next_boot(&cfg.gcs.outbox_dir)?;
+    let signing = crate::signing::open(&cfg.autopilot.signing, crate::signing::timestamp_now())?;
     let perception = start_perception(&cfg, clock.clone(), boot)?;
     let mut agent = Agent::new(cfg.agent(), random_nonce());
     agent.start_seq_epoch(boot);
@@ -488,6 +519,7 @@ pub fn spawn(
     };
     let task = tokio::spawn(run_loop(
         agent, cfg, address, clock, journal, flight_log, ctl_rx, status, detections, perception,
+        signing,
     ));
     Ok((handle, task))
 }
@@ -504,6 +536,7 @@ async fn run_loop(
     status: Arc<Mutex<Option<AgentStatus>>>,
     detections: Option<std::net::UdpSocket>,
     mut perception: Option<PerceptionLink>,
+    signing: Option<crate::signing::LinkKeys>,
 ) -> Result<(), ShellError> {
     let det_sock = match detections.map(tokio::net::UdpSocket::from_std) {
         Some(Ok(s)) => Some(s),
@@ -521,7 +554,11 @@ async fn run_loop(
     let conn: SharedConn = Arc::new(Mutex::new(None));
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let (mav_tx, mut mav_rx) = mpsc::unbounded_channel();
-    spawn_mavlink_reader(address, conn.clone(), mav_tx, stop.clone());
+    let (mut signer, verifier, ts_file) = match signing {
+        Some(k) => (Some(k.signer), Some(k.verifier), Some(k.timestamp_file)),
+        None => (None, None, None),
+    };
+    spawn_mavlink_reader(address, conn.clone(), mav_tx, stop.clone(), verifier);
 
     // MQTT client with last will.
     let client_id = format!("cairn-{}-{}", cfg.drone, std::process::id());
@@ -705,7 +742,20 @@ async fn run_loop(
                     sequence: mav_seq,
                 };
                 mav_seq = mav_seq.wrapping_add(1);
-                if let Err(e) = c.send(&header, &msg) {
+                let sent = match (signer.as_mut(), ts_file.as_deref()) {
+                    (Some(s), Some(f)) => {
+                        let raw = s.sign(header, &msg, crate::signing::timestamp_now());
+                        // The high-water mark is on disk before a timestamp beyond it leaves.
+                        if let Some(mark) = s.poll_persist()
+                            && let Err(e) = crate::signing::write_timestamp(f, mark)
+                        {
+                            tracing::error!(error = %e, "signing timestamp not persisted");
+                        }
+                        c.send_raw(&mavlink::MAVLinkMessageRaw::V2(raw))
+                    }
+                    _ => c.send(&header, &msg),
+                };
+                if let Err(e) = sent {
                     tracing::debug!(error = %e, "MAVLink send failed");
                 }
             }
@@ -775,6 +825,11 @@ async fn run_loop(
         }
     };
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    if let (Some(s), Some(f)) = (&signer, &ts_file)
+        && let Err(e) = crate::signing::write_timestamp(f, s.current())
+    {
+        tracing::error!(error = %e, "signing timestamp not persisted at stop");
+    }
     // A clean disconnect suppresses the last will, so say goodbye explicitly.
     let (topic, payload) = agent.presence(false, "agent stopped");
     let _ = client.try_publish(topic, QoS::AtLeastOnce, true, payload);

@@ -1,0 +1,235 @@
+//! MAVLink 2 signing end to end (issue 18): the agent's real shell and `cairn-sim` with the
+//! same key over real sockets; an injector on the same link without the key; key files
+//! others may read are refused by both.
+
+use cairn::{GcsClient, Geo, agent_config, free_port, spawn_broker, task, test_safety};
+use cairn_onboard::mission::MissionState;
+use cairn_onboard::shell::{self, AgentHandle, AgentStatus};
+use cairn_onboard::signing;
+use cairn_proto::TaskKind;
+use cairn_sim::config::Flavour;
+use cairn_sim::{SimConfig, runner};
+use mavlink::MavHeader;
+use mavlink::dialects::ardupilotmega::{COMMAND_LONG_DATA, MavCmd, MavMessage};
+use std::time::{Duration, Instant};
+
+const SPEEDUP: f64 = 10.0;
+
+async fn wait_for(
+    handle: &AgentHandle,
+    real_s: f64,
+    mut f: impl FnMut(&AgentStatus) -> bool,
+) -> Option<AgentStatus> {
+    let end = Instant::now() + Duration::from_secs_f64(real_s);
+    while Instant::now() < end {
+        if let Some(s) = handle.status()
+            && f(&s)
+        {
+            return Some(s);
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    handle.status()
+}
+
+fn sim_config(off: u16, key: Option<&std::path::Path>) -> SimConfig {
+    let mut c = SimConfig {
+        vehicles: 1,
+        flavour: Flavour::Px4,
+        speedup: SPEEDUP,
+        ..SimConfig::default()
+    };
+    c.ports.port_offset = off;
+    c.ports.px4_gcs_link = false;
+    c.signing.key_files = key.map(|k| vec![k.to_path_buf()]).unwrap_or_default();
+    c
+}
+
+fn command(cmd: MavCmd, params: [f32; 7]) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        target_system: 1,
+        target_component: 1,
+        command: cmd,
+        param1: params[0],
+        param2: params[1],
+        param3: params[2],
+        param4: params[3],
+        param5: params[4],
+        param6: params[5],
+        param7: params[6],
+        confirmation: 0,
+    })
+}
+
+/// A forced disarm and a switch to PX4 AUTO.LAND, as a rogue GCS on the link would send.
+fn hostile_commands() -> [MavMessage; 2] {
+    [
+        command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [0.0, 21196.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+        command(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 4.0, 6.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+    ]
+}
+
+#[test]
+fn a_signed_mission_flies_and_unsigned_commands_injected_on_the_link_are_ignored() {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    rt.block_on(signed_mission());
+}
+
+async fn signed_mission() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let key_file = dir.path().join("uav-1.key");
+    signing::generate_key_file(&key_file).expect("key");
+    let off = (free_port() % 2000) + 4000;
+    let sim = runner::spawn(sim_config(off, Some(&key_file))).expect("sim starts");
+    let ep = sim.endpoints()[0].clone();
+    let home = sim.truth(0).expect("vehicle").home;
+    let geo = Geo::new(home);
+    let mqtt_port = free_port();
+    spawn_broker(mqtt_port);
+    let mut gcs = GcsClient::connect(mqtt_port, "gcs-signing", false);
+    let mut cfg = agent_config(dir.path());
+    test_safety(&geo, &mut cfg);
+    cfg.clock_speedup = SPEEDUP;
+    cfg.gcs.port = mqtt_port;
+    cfg.autopilot.url = format!("udpin:127.0.0.1:{}", 14540 + off);
+    cfg.autopilot.signing.key_file = Some(key_file.clone());
+    let (handle, task_handle) = shell::spawn(cfg).expect("agent starts");
+    let s = wait_for(&handle, 20.0, |s| {
+        s.mqtt_connected && s.mavlink_link_up && s.vehicle.home.is_some()
+    })
+    .await;
+    assert!(
+        s.as_ref().is_some_and(|s| s.mavlink_link_up),
+        "the signed link never came up: {s:?}"
+    );
+
+    gcs.send(task(
+        "out-and-back",
+        TaskKind::WaypointPath {
+            waypoints: vec![geo.at(60.0, 40.0, 20.0), geo.at(0.0, 60.0, 20.0)],
+            speed_m_s: Some(8.0),
+        },
+        false,
+    ))
+    .await;
+    gcs.send(task("home", TaskKind::ReturnHome, false)).await;
+
+    // Airborne: a second client on the same link, without the key, sends a forced disarm
+    // and a switch to LAND, unsigned and then signed with another key.
+    let t0 = Instant::now();
+    while !sim
+        .truth(0)
+        .is_some_and(|t| t.armed && t.enu.u > 10.0 && t.mode_name != "TAKEOFF")
+    {
+        assert!(t0.elapsed() < Duration::from_secs(30), "never took off");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let before = sim.link_stats()[0].autopilot.signing;
+    let injector = std::net::UdpSocket::bind("127.0.0.1:0").expect("injector socket");
+    let sim_addr = ep.udp_local.expect("PX4 UDP port");
+    let header = |sequence| MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence,
+    };
+    let mut sent = 0u8;
+    for msg in hostile_commands() {
+        let mut plain = Vec::new();
+        cairn_sim::codec::encode_v2(&mut plain, header(sent), &msg);
+        let forged = signing::sign_frame(
+            &[0x5a; 32],
+            0,
+            signing::timestamp_now(),
+            header(sent + 1),
+            &msg,
+        );
+        for _ in 0..3 {
+            injector.send_to(&plain, sim_addr).expect("inject");
+            injector
+                .send_to(forged.raw_bytes(), sim_addr)
+                .expect("inject");
+        }
+        sent += 2;
+    }
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let t = sim.truth(0).expect("vehicle");
+    assert!(
+        t.armed && t.mode_name != "LAND" && t.enu.u > 5.0,
+        "an injected command was obeyed: {t:?}"
+    );
+    let after = sim.link_stats()[0].autopilot.signing;
+    assert!(
+        after.refused_unsigned >= before.refused_unsigned + 6
+            && after.refused_bad_signature >= before.refused_bad_signature + 6,
+        "{before:?} -> {after:?}"
+    );
+
+    // The mission goes on, signed, to the landing at home.
+    let s = wait_for(&handle, 60.0, |s| s.mission_state == MissionState::Landed).await;
+    assert!(
+        s.as_ref()
+            .is_some_and(|s| s.mission_state == MissionState::Landed),
+        "{s:?}"
+    );
+    let t = sim.truth(0).expect("vehicle");
+    assert!(t.enu.e.hypot(t.enu.n) < 5.0, "landed at {:?}", t.enu);
+    // And everything the agent sent was: the simulator accepted it all signed.
+    let st = sim.link_stats()[0].autopilot.signing;
+    assert!(st.accepted > 100, "{st:?}");
+    assert_eq!(st.refused_replayed, 0, "{st:?}");
+
+    // The signing timestamp is on disk at the stop, ahead of every one used.
+    handle.shutdown();
+    let _ = tokio::time::timeout(Duration::from_secs(5), task_handle).await;
+    let mut ts_path = key_file.as_os_str().to_owned();
+    ts_path.push(".timestamp");
+    let persisted = signing::read_timestamp(std::path::Path::new(&ts_path))
+        .expect("timestamp file")
+        .expect("a timestamp");
+    assert!(
+        persisted > signing::timestamp_now() - 60 * 100_000,
+        "{persisted}"
+    );
+    sim.shutdown();
+}
+
+#[test]
+fn a_key_file_others_can_read_is_refused_by_the_agent_and_the_simulator() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let key_file = dir.path().join("uav-1.key");
+    signing::generate_key_file(&key_file).expect("key");
+    std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let mut cfg = agent_config(dir.path());
+    cfg.autopilot.signing.key_file = Some(key_file.clone());
+    let e = rt
+        .block_on(async { shell::spawn(cfg).map(|_| ()) })
+        .expect_err("a 0644 key file must be refused");
+    let e = e.to_string();
+    assert!(
+        e.contains("autopilot.signing") && e.contains("uav-1.key") && e.contains("mode 0644"),
+        "{e}"
+    );
+    let e = runner::spawn(sim_config(4990, Some(&key_file)))
+        .err()
+        .expect("the simulator refuses it too")
+        .to_string();
+    assert!(
+        e.contains("signing.key_files[0]") && e.contains("mode 0644"),
+        "{e}"
+    );
+}
