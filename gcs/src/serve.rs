@@ -86,6 +86,18 @@ pub enum ServeError {
     StateMismatch(String),
 }
 
+/// Where a resumed mission's clock starts: `start` plus the wall time since the journal's
+/// epoch at its speed-up, never behind `last_input`. Saturating: the speed-up is read from
+/// the journal on disk, and `Duration::from_secs_f64` panicked on 1e300 or NaN (issue 18).
+pub fn resume_offset(
+    start: MissionTime,
+    elapsed_s: f64,
+    speedup: f64,
+    last_input: MissionTime,
+) -> MissionTime {
+    (start + cairn_proto::time::secs(elapsed_s * speedup)).max(last_input)
+}
+
 /// Parses `approve-after:SECS` or `wait`.
 pub fn parse_policy(s: &str) -> Result<UnattendedPolicy, String> {
     if s == "wait" {
@@ -95,9 +107,8 @@ pub fn parse_policy(s: &str) -> Result<UnattendedPolicy, String> {
         .strip_prefix("approve-after:")
         .ok_or_else(|| format!("`{s}`: expected approve-after:SECS or wait"))?;
     let after_s: f64 = secs.parse().map_err(|e| format!("`{s}`: {e}"))?;
-    if !(after_s.is_finite() && after_s >= 0.0) {
-        return Err(format!("`{s}`: seconds must be >= 0"));
-    }
+    cairn_proto::time::check_range(after_s, 0.0, cairn_proto::time::MAX_PERIOD_S, "s")
+        .map_err(|r| format!("`{s}`: seconds: {r}"))?;
     Ok(UnattendedPolicy::ApproveAfter { after_s })
 }
 
@@ -396,7 +407,7 @@ pub async fn start(
         .map_or(header.start, |i| i.at);
     let offset = if contents.is_some() {
         let elapsed_s = unix_ms().saturating_sub(header.epoch_unix_ms) as f64 / 1000.0;
-        (header.start + Duration::from_secs_f64(elapsed_s * header.speedup)).max(last_input)
+        resume_offset(header.start, elapsed_s, header.speedup, last_input)
     } else {
         header.start
     };
@@ -579,5 +590,29 @@ impl Serving {
         self.shell.shutdown().await;
         let recording = self.service.close_logs();
         Stopped { shell, recording }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 18: a journal whose speed-up is 1e300 (or NaN) panicked the resume.
+    #[test]
+    fn a_journal_with_an_absurd_speedup_resumes_without_panicking() {
+        let (start, last) = (
+            MissionTime::from_millis(1_000),
+            MissionTime::from_millis(9_000),
+        );
+        assert_eq!(
+            resume_offset(start, 10.0, 2.0, last),
+            MissionTime::from_millis(21_000)
+        );
+        assert_eq!(
+            resume_offset(start, 10.0, 1e300, last),
+            MissionTime::from_millis(u64::MAX)
+        );
+        assert_eq!(resume_offset(start, 10.0, f64::NAN, last), last);
+        assert_eq!(resume_offset(start, 10.0, -5.0, last), last);
     }
 }

@@ -38,7 +38,7 @@ pub struct MqttConfig {
     /// Username and password, when the broker asks for them (both or neither).
     pub username: Option<String>,
     pub password: Option<String>,
-    /// MQTT keep-alive, seconds.
+    /// MQTT keep-alive, seconds, in [1, 65535].
     pub keep_alive_s: u64,
     /// Reconnect backoff: the first retry after this many milliseconds, doubling up to
     /// `reconnect_max_ms`; back to the first after a successful connection.
@@ -87,8 +87,12 @@ impl MqttConfig {
         if self.username.is_some() != self.password.is_some() {
             return bad("username", "username and password go together".into());
         }
-        if self.keep_alive_s == 0 {
-            return bad("keep_alive_s", "must be at least 1".into());
+        if !(1..=u64::from(u16::MAX)).contains(&self.keep_alive_s) {
+            // MQTT carries it in 16 bits: 65536 would wrap to 0 (no keep-alive at all).
+            return bad(
+                "keep_alive_s",
+                format!("{} is outside [1, 65535] s", self.keep_alive_s),
+            );
         }
         if self.reconnect_min_ms == 0 || self.reconnect_min_ms > self.reconnect_max_ms {
             return bad(
@@ -436,5 +440,15 @@ mod tests {
         let e = c.validate().unwrap_err();
         assert_eq!(e.field, "tick_ms");
         assert!(e.to_string().starts_with("mqtt.tick_ms:"), "{e}");
+        // Issue 18: 65536 passed and wrapped to 0 (no keep-alive) in MQTT's 16 bits.
+        let mut c = MqttConfig::default();
+        for bad in [0, 65_536, u64::MAX] {
+            c.keep_alive_s = bad;
+            let e = c.validate().unwrap_err();
+            assert_eq!(e.field, "keep_alive_s");
+            assert!(e.to_string().contains("[1, 65535] s"), "{e}");
+        }
+        c.keep_alive_s = 65_535;
+        assert!(c.validate().is_ok());
     }
 }

@@ -51,3 +51,42 @@ fn a_stage_schema_compiles_when_nothing_may_be_cited() {
     assert!(done.feed_all(doc) && done.is_done());
     assert!(!m.accepts(br#"{"rationale":"Safe.","vote":"approve","cited":["x"#));
 }
+
+/// The sections `gcs/fuzz/fuzz_targets/gcs_config.rs` reads (main.rs's `GcsConfig`).
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+#[allow(dead_code)]
+struct GcsConfig {
+    belief: cairn_gcs::belief::BeliefConfig,
+    pipeline: cairn_gcs::pipeline::PipelineConfig,
+    openai: cairn_gcs::reasoner::openai::OpenAiConfig,
+    oversight: cairn_gcs::oversight::OversightConfig,
+    local: cairn_gcs::reasoner::local::LocalConfig,
+    mqtt: cairn_gcs::shell::MqttConfig,
+    mission: cairn_gcs::mission::MissionConfig,
+    planner: cairn_gcs::planner::PlannerConfig,
+    reasoning: cairn_gcs::reasoner::runner::ReasoningConfig,
+}
+
+/// Issue 18 (found by review, the `gcs_config` target's property): `[reasoning]
+/// stage_deadline_s = 1e300` passed `validate()` and `deadline()` panicked in
+/// `Duration::from_secs_f64`; `[mission] unattended.after_s = 1e300` passed and the approval
+/// deadline overflowed. Both are refused naming the field and the range; what the target
+/// then derives does not panic.
+#[test]
+fn gcs_config_out_of_range_periods_are_refused_naming_field_and_range() {
+    let text = |name: &str| String::from_utf8(regression("gcs_config", name)).expect("UTF-8");
+    let cfg: GcsConfig = toml::from_str(&text("stage_deadline_too_long.toml")).unwrap();
+    let e = cfg.reasoning.validate().unwrap_err();
+    assert!(
+        e.contains("`reasoning.stage_deadline_s`: 1e300 is outside [0.01, 3600] s"),
+        "{e}"
+    );
+    let _ = cfg.reasoning.deadline();
+    let cfg: GcsConfig = toml::from_str(&text("unattended_after_too_long.toml")).unwrap();
+    let e = cfg.mission.validate().unwrap_err().to_string();
+    assert!(
+        e.contains("mission.unattended.after_s: 1e300 is outside [0, 86400] s"),
+        "{e}"
+    );
+}

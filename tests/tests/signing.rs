@@ -32,10 +32,10 @@ async fn wait_for(
     handle.status()
 }
 
-fn sim_config(off: u16, key: Option<&std::path::Path>) -> SimConfig {
+fn sim_config(flavour: Flavour, off: u16, key: Option<&std::path::Path>) -> SimConfig {
     let mut c = SimConfig {
         vehicles: 1,
-        flavour: Flavour::Px4,
+        flavour,
         speedup: SPEEDUP,
         ..SimConfig::default()
     };
@@ -61,36 +61,81 @@ fn command(cmd: MavCmd, params: [f32; 7]) -> MavMessage {
     })
 }
 
-/// A forced disarm and a switch to PX4 AUTO.LAND, as a rogue GCS on the link would send.
-fn hostile_commands() -> [MavMessage; 2] {
+/// A forced disarm and a switch to LAND, as a rogue GCS on the link would send.
+fn hostile_commands(flavour: Flavour) -> [MavMessage; 2] {
+    let land = match flavour {
+        // PX4 AUTO (4) . LAND (6); ArduPilot Copter mode 9.
+        Flavour::Px4 => [1.0, 4.0, 6.0, 0.0, 0.0, 0.0, 0.0],
+        Flavour::ArduPilot => [1.0, 9.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    };
     [
         command(
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             [0.0, 21196.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         ),
-        command(
-            MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, 4.0, 6.0, 0.0, 0.0, 0.0, 0.0],
-        ),
+        command(MavCmd::MAV_CMD_DO_SET_MODE, land),
     ]
 }
 
-#[test]
-fn a_signed_mission_flies_and_unsigned_commands_injected_on_the_link_are_ignored() {
+fn serial<F: std::future::Future<Output = ()>>(f: F) {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .expect("runtime");
-    rt.block_on(signed_mission());
+    rt.block_on(f);
 }
 
-async fn signed_mission() {
+#[test]
+fn a_signed_px4_mission_flies_and_commands_injected_on_its_udp_link_are_ignored() {
+    serial(signed_mission(Flavour::Px4));
+}
+
+#[test]
+fn a_signed_ardupilot_mission_flies_and_commands_injected_on_its_tcp_link_are_ignored() {
+    serial(signed_mission(Flavour::ArduPilot));
+}
+
+/// A second client on the vehicle's link: a UDP socket sending to PX4's port, or another TCP
+/// client of ArduPilot's server.
+enum Injector {
+    Udp(std::net::UdpSocket, std::net::SocketAddr),
+    Tcp(std::net::TcpStream),
+}
+
+impl Injector {
+    fn open(ep: &cairn_sim::VehicleEndpoint) -> Injector {
+        match (ep.udp_local, ep.tcp) {
+            (Some(addr), _) => Injector::Udp(
+                std::net::UdpSocket::bind("127.0.0.1:0").expect("injector socket"),
+                addr,
+            ),
+            (None, Some(addr)) => {
+                Injector::Tcp(std::net::TcpStream::connect(addr).expect("injector client"))
+            }
+            _ => panic!("no endpoint: {ep:?}"),
+        }
+    }
+
+    fn send(&mut self, frame: &[u8]) {
+        use std::io::Write;
+        match self {
+            Injector::Udp(s, to) => {
+                s.send_to(frame, *to).expect("inject");
+            }
+            Injector::Tcp(s) => s.write_all(frame).expect("inject"),
+        }
+    }
+}
+
+async fn signed_mission(flavour: Flavour) {
     let dir = tempfile::tempdir().expect("tempdir");
     let key_file = dir.path().join("uav-1.key");
     signing::generate_key_file(&key_file).expect("key");
     let off = (free_port() % 2000) + 4000;
-    let sim = runner::spawn(sim_config(off, Some(&key_file))).expect("sim starts");
+    let sim = runner::spawn(sim_config(flavour, off, Some(&key_file))).expect("sim starts");
     let ep = sim.endpoints()[0].clone();
     let home = sim.truth(0).expect("vehicle").home;
     let geo = Geo::new(home);
@@ -101,7 +146,10 @@ async fn signed_mission() {
     test_safety(&geo, &mut cfg);
     cfg.clock_speedup = SPEEDUP;
     cfg.gcs.port = mqtt_port;
-    cfg.autopilot.url = format!("udpin:127.0.0.1:{}", 14540 + off);
+    cfg.autopilot.url = match flavour {
+        Flavour::Px4 => format!("udpin:127.0.0.1:{}", 14540 + off),
+        Flavour::ArduPilot => format!("tcp:127.0.0.1:{}", 5760 + off),
+    };
     cfg.autopilot.signing.key_file = Some(key_file.clone());
     let (handle, task_handle) = shell::spawn(cfg).expect("agent starts");
     let s = wait_for(&handle, 20.0, |s| {
@@ -110,7 +158,7 @@ async fn signed_mission() {
     .await;
     assert!(
         s.as_ref().is_some_and(|s| s.mavlink_link_up),
-        "the signed link never came up: {s:?}"
+        "{flavour:?}: the signed link never came up: {s:?}"
     );
 
     gcs.send(task(
@@ -135,15 +183,14 @@ async fn signed_mission() {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let before = sim.link_stats()[0].autopilot.signing;
-    let injector = std::net::UdpSocket::bind("127.0.0.1:0").expect("injector socket");
-    let sim_addr = ep.udp_local.expect("PX4 UDP port");
+    let mut injector = Injector::open(&ep);
     let header = |sequence| MavHeader {
         system_id: 255,
         component_id: 190,
         sequence,
     };
     let mut sent = 0u8;
-    for msg in hostile_commands() {
+    for msg in hostile_commands(flavour) {
         let mut plain = Vec::new();
         cairn_sim::codec::encode_v2(&mut plain, header(sent), &msg);
         let forged = signing::sign_frame(
@@ -154,10 +201,8 @@ async fn signed_mission() {
             &msg,
         );
         for _ in 0..3 {
-            injector.send_to(&plain, sim_addr).expect("inject");
-            injector
-                .send_to(forged.raw_bytes(), sim_addr)
-                .expect("inject");
+            injector.send(&plain);
+            injector.send(forged.raw_bytes());
         }
         sent += 2;
     }
@@ -165,7 +210,7 @@ async fn signed_mission() {
     let t = sim.truth(0).expect("vehicle");
     assert!(
         t.armed && t.mode_name != "LAND" && t.enu.u > 5.0,
-        "an injected command was obeyed: {t:?}"
+        "{flavour:?}: an injected command was obeyed: {t:?}"
     );
     let after = sim.link_stats()[0].autopilot.signing;
     assert!(
@@ -224,7 +269,7 @@ fn a_key_file_others_can_read_is_refused_by_the_agent_and_the_simulator() {
         e.contains("autopilot.signing") && e.contains("uav-1.key") && e.contains("mode 0644"),
         "{e}"
     );
-    let e = runner::spawn(sim_config(4990, Some(&key_file)))
+    let e = runner::spawn(sim_config(Flavour::Px4, 4990, Some(&key_file)))
         .err()
         .expect("the simulator refuses it too")
         .to_string();

@@ -179,9 +179,10 @@ impl MissionControl {
 
     pub(super) fn deadline(&self, at: MissionTime) -> Option<MissionTime> {
         match self.cfg.unattended {
-            UnattendedPolicy::ApproveAfter { after_s } => Some(MissionTime::from_millis(
-                at.as_millis() + (after_s * 1000.0).round() as u64,
-            )),
+            // Saturating (`after_s` is validated to a day; 1e300 overflowed the addition).
+            UnattendedPolicy::ApproveAfter { after_s } => {
+                Some(at + cairn_proto::time::secs(after_s))
+            }
             UnattendedPolicy::AlwaysWait => None,
         }
     }

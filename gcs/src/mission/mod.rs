@@ -53,7 +53,8 @@ use crate::planner::{GlobalPlanner, PlannerInput};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "policy", rename_all = "snake_case", deny_unknown_fields)]
 pub enum UnattendedPolicy {
-    /// Approve a pending request `after_s` seconds of mission time after it was raised.
+    /// Approve a pending request `after_s` seconds of mission time after it was raised, in
+    /// [0, 86400].
     ApproveAfter { after_s: f64 },
     /// Never decide for the human: requests wait until [`MissionControl::decide`].
     AlwaysWait,
@@ -140,12 +141,10 @@ impl MissionConfig {
                 )))
             }
         };
-        if let UnattendedPolicy::ApproveAfter { after_s } = self.unattended
-            && !(after_s.is_finite() && after_s >= 0.0)
-        {
-            return Err(MissionError::Config(format!(
-                "mission.unattended.after_s: {after_s} must be >= 0"
-            )));
+        // At most a day (issue 18: 1e300 passed, and the approval deadline overflowed).
+        if let UnattendedPolicy::ApproveAfter { after_s } = self.unattended {
+            cairn_proto::time::check_range(after_s, 0.0, cairn_proto::time::MAX_PERIOD_S, "s")
+                .map_err(|r| MissionError::Config(format!("mission.unattended.after_s: {r}")))?;
         }
         if self.unattended_operator.trim().is_empty() {
             return Err(MissionError::Config(

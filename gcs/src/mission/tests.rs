@@ -1224,3 +1224,33 @@ fn a_drone_heard_again_after_the_recall_is_sent_home_again() {
             .any(|(_, e)| e.message == Message::MissionCommand(MissionCommand::ReturnHome))
     );
 }
+
+/// Issue 18: `after_s = 1e300` passed validation, and the approval deadline
+/// (`at + after_s * 1000` in u64 milliseconds) overflowed. Now refused at load naming the
+/// field and the range (config and `--policy approve-after:SECS`), and the deadline saturates.
+#[test]
+fn an_unattended_wait_beyond_a_day_is_refused_and_its_deadline_never_overflows() {
+    for after_s in [1e300, 86_401.0, f64::INFINITY, f64::NAN, -1.0] {
+        let c = MissionConfig {
+            unattended: UnattendedPolicy::ApproveAfter { after_s },
+            ..MissionConfig::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("mission.unattended.after_s") && e.contains("[0, 86400] s"),
+            "{after_s}: {e}"
+        );
+    }
+    let e = crate::serve::parse_policy("approve-after:1e300").unwrap_err();
+    assert!(e.contains("[0, 86400] s"), "{e}");
+    assert_eq!(
+        crate::serve::parse_policy("approve-after:86400"),
+        Ok(UnattendedPolicy::ApproveAfter { after_s: 86_400.0 })
+    );
+    // The second line: an unvalidated value saturates instead of overflowing.
+    let mut mc = mission(UnattendedPolicy::ApproveAfter { after_s: 30.0 });
+    let at = MissionTime::from_millis(5_000);
+    assert_eq!(mc.deadline(at), Some(MissionTime::from_millis(35_000)));
+    mc.cfg.unattended = UnattendedPolicy::ApproveAfter { after_s: 1e300 };
+    assert_eq!(mc.deadline(at), Some(MissionTime::from_millis(u64::MAX)));
+}

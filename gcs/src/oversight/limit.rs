@@ -17,6 +17,10 @@ use std::time::{Duration, Instant};
 /// Counters untouched this long are dropped.
 pub const FORGET: Duration = Duration::from_secs(3600);
 
+/// The longest wait, whatever the settings (`[oversight] sign_in_backoff_max_s` is validated
+/// to at most this too): a day.
+pub const MAX_WAIT: Duration = Duration::from_secs(86_400);
+
 /// At most this many counters; beyond it the stalest go first.
 const MAX_ENTRIES: usize = 65_536;
 
@@ -77,11 +81,19 @@ impl Throttle {
         self.entries.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// The wait after `failures` failed attempts (none before `free`).
+    /// The wait after `failures` failed attempts (none before `free`), at most [`MAX_WAIT`].
+    /// Never panics, whatever `new` was given (issue 18: `Duration::from_secs_f64` panicked on
+    /// a backoff of 1e300 s or NaN, and `Instant + wait` on a wait beyond the clock).
     pub fn wait_after(&self, failures: u32) -> Option<Duration> {
         let n = failures.checked_sub(self.free)?;
         let s = (self.backoff * 2f64.powi(n.min(40) as i32)).min(self.backoff_max);
-        Some(Duration::from_secs_f64(s))
+        // NaN (a NaN backoff) waits the longest rather than not at all.
+        let wait = if s.is_nan() {
+            MAX_WAIT
+        } else {
+            cairn_proto::time::secs(s)
+        };
+        Some(wait.min(MAX_WAIT))
     }
 
     /// Counts an attempt against every key, or refuses it with the time left to wait when
@@ -116,7 +128,7 @@ impl Throttle {
             e.failures = e.failures.saturating_add(1);
             e.last = now;
             if let Some(w) = self.wait_after(e.failures) {
-                e.until = Some(now + w);
+                e.until = Some(now.checked_add(w).unwrap_or(now));
                 started = started.max(Some(w));
             }
         }
@@ -180,6 +192,27 @@ mod tests {
         t.attempt(std::slice::from_ref(&ana), t2).unwrap();
         assert!(t.attempt(std::slice::from_ref(&ana), t2).is_err());
         assert_eq!(t.attempt(&[ana], t2 + FORGET), Ok(None));
+    }
+
+    /// Issue 18: a throttle made with an out-of-range backoff (1e300 s, infinity, NaN)
+    /// panicked in `Duration::from_secs_f64` at the first counted failure; now the wait is
+    /// at most a day.
+    #[test]
+    fn an_out_of_range_backoff_waits_at_most_a_day_and_never_panics() {
+        for (b, max) in [
+            (1e300, 1e300),
+            (f64::INFINITY, f64::INFINITY),
+            (f64::NAN, f64::NAN),
+        ] {
+            let t = Throttle::new(1, b, max);
+            let ana = Key::Operator("ana".into());
+            let got = t.attempt(std::slice::from_ref(&ana), Instant::now());
+            assert_eq!(got, Ok(Some(MAX_WAIT)), "{b} {max}");
+            assert!(t.attempt(&[ana], Instant::now()).is_err());
+            assert_eq!(t.wait_after(u32::MAX), Some(MAX_WAIT));
+        }
+        let t = Throttle::new(1, -5.0, -1.0);
+        assert_eq!(t.wait_after(3), Some(Duration::ZERO));
     }
 
     #[test]

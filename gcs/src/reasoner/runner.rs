@@ -18,9 +18,10 @@ use crate::pipeline::job::{ModelAnswer, ModelCall};
 #[serde(deny_unknown_fields, default)]
 pub struct ReasoningConfig {
     /// Seconds a model may take on one call (one stage's attempt) before the stage falls
-    /// back to the deterministic reasoner, wall time, > 0.
+    /// back to the deterministic reasoner, wall time, in [0.01, 3600].
     pub stage_deadline_s: f64,
-    /// Calls run at once (the advocates' three personas ask together), >= 1.
+    /// Calls run at once (the advocates' three personas ask together), in [1, 64] (one
+    /// thread each).
     pub max_concurrent_calls: usize,
 }
 
@@ -35,20 +36,22 @@ impl Default for ReasoningConfig {
 
 impl ReasoningConfig {
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.stage_deadline_s.is_finite() && self.stage_deadline_s > 0.0) {
+        // Issue 18: any finite positive value passed, and `deadline()` panicked on 1e300.
+        cairn_proto::time::check_range(self.stage_deadline_s, 0.01, 3600.0, "s")
+            .map_err(|r| format!("reasoning config: field `reasoning.stage_deadline_s`: {r}"))?;
+        if !(1..=64).contains(&self.max_concurrent_calls) {
             return Err(format!(
-                "reasoning config: field `stage_deadline_s`: {} must be > 0",
-                self.stage_deadline_s
+                "reasoning config: field `reasoning.max_concurrent_calls`: {} is outside [1, 64]",
+                self.max_concurrent_calls
             ));
-        }
-        if self.max_concurrent_calls == 0 {
-            return Err("reasoning config: field `max_concurrent_calls`: must be >= 1".into());
         }
         Ok(())
     }
 
+    /// [`Self::stage_deadline_s`] as a `Duration`; never panics, validated or not (an
+    /// out-of-range value saturates).
     pub fn deadline(&self) -> Duration {
-        Duration::from_secs_f64(self.stage_deadline_s)
+        cairn_proto::time::secs(self.stage_deadline_s)
     }
 }
 
@@ -297,5 +300,33 @@ mod tests {
             ..ReasoningConfig::default()
         };
         assert!(bad.validate().unwrap_err().contains("max_concurrent_calls"));
+    }
+
+    /// Issue 18: `stage_deadline_s = 1e300` passed `validate()` and `deadline()` panicked in
+    /// `Duration::from_secs_f64`.
+    #[test]
+    fn an_out_of_range_deadline_is_refused_and_never_panics() {
+        for v in [1e300, 1e-300, 3601.0, f64::NAN, f64::INFINITY, -1.0] {
+            let cfg = ReasoningConfig {
+                stage_deadline_s: v,
+                ..ReasoningConfig::default()
+            };
+            let e = cfg.validate().unwrap_err();
+            assert!(
+                e.contains("`reasoning.stage_deadline_s`") && e.contains("[0.01, 3600] s"),
+                "{v}: {e}"
+            );
+            let _ = cfg.deadline();
+        }
+        let huge = ReasoningConfig {
+            stage_deadline_s: 1e300,
+            ..ReasoningConfig::default()
+        };
+        assert_eq!(huge.deadline(), Duration::MAX);
+        let many = ReasoningConfig {
+            max_concurrent_calls: 1_000_000,
+            ..ReasoningConfig::default()
+        };
+        assert!(many.validate().unwrap_err().contains("[1, 64]"));
     }
 }
