@@ -73,6 +73,24 @@ pub fn spawn(listen: SocketAddr, wait: std::time::Duration) -> bool {
 /// (A bare TCP connect-and-drop would make rumqttd log "Error while handling MQTT connect
 /// packet" at ERROR on every healthy start.)
 pub fn wait_ready(addr: SocketAddr, wait: std::time::Duration) -> bool {
+    wait_ready_with(addr, wait, None)
+}
+
+/// [`wait_ready`] over TLS with a node's mission certificates (a broker that requires
+/// client certificates answers nothing else).
+pub fn wait_ready_with(
+    addr: SocketAddr,
+    wait: std::time::Duration,
+    tls: Option<&cairn_proto::mqtt_tls::MqttTlsConfig>,
+) -> bool {
+    let transport = match tls.map(|t| t.client_config("tls")) {
+        None => rumqttc::Transport::Tcp,
+        Some(Ok(c)) => rumqttc::Transport::tls_with_config(c.into()),
+        Some(Err(e)) => {
+            tracing::warn!(error = %e, "broker probe: cannot use the TLS files");
+            return false;
+        }
+    };
     let end = std::time::Instant::now() + wait;
     let probe = if addr.ip().is_unspecified() {
         SocketAddr::from(([127, 0, 0, 1], addr.port()))
@@ -81,8 +99,9 @@ pub fn wait_ready(addr: SocketAddr, wait: std::time::Duration) -> bool {
     };
     while std::time::Instant::now() < end {
         // Its own thread: rumqttc's blocking client runs a runtime, and callers may be async.
+        let t = transport.clone();
         let ready =
-            std::thread::spawn(move || mqtt_ready(probe, std::time::Duration::from_millis(500)))
+            std::thread::spawn(move || mqtt_ready(probe, std::time::Duration::from_millis(500), t))
                 .join()
                 .unwrap_or(false);
         if ready {
@@ -96,11 +115,16 @@ pub fn wait_ready(addr: SocketAddr, wait: std::time::Duration) -> bool {
 /// One MQTT session: CONNECT, then CONNACK within `timeout`, then the socket closes. (No
 /// DISCONNECT packet: rumqttd 0.20 then reports the connection's end twice, the second time
 /// at ERROR as "already gone"; a closed socket after CONNACK is logged at INFO.)
-fn mqtt_ready(addr: SocketAddr, timeout: std::time::Duration) -> bool {
+fn mqtt_ready(
+    addr: SocketAddr,
+    timeout: std::time::Duration,
+    transport: rumqttc::Transport,
+) -> bool {
     use rumqttc::{Event, Incoming, MqttOptions};
     let id = format!("cairn-broker-probe-{}", std::process::id());
     let mut opts = MqttOptions::new(id, addr.ip().to_string(), addr.port());
     opts.set_clean_session(true);
+    opts.set_transport(transport);
     let (_client, mut conn) = rumqttc::Client::new(opts, 4);
     let end = std::time::Instant::now() + timeout;
     while let Some(left) = end.checked_duration_since(std::time::Instant::now()) {

@@ -19,6 +19,7 @@
 //! | [`setup`] | Sec. 2.1 | a mission from a scenario file's briefing and map |
 //! | [`shell`] | — | the MQTT shell (rumqttc) around the service |
 //! | [`broker`] | — | the embedded MQTT broker (rumqttd) |
+//! | [`provision`] | — | `cairn-gcs provision`: mission CA, per-node certificates, broker ACL |
 //!
 //! Every core here is a value without IO: the belief takes updates with their time, the
 //! pipeline takes a mission, a clue and a belief and returns an assessment. Only model
@@ -35,6 +36,7 @@ pub mod mission;
 pub mod oversight;
 pub mod pipeline;
 pub mod planner;
+pub mod provision;
 pub mod reasoner;
 pub mod recording;
 pub mod replay;

@@ -12,6 +12,9 @@
 //! - `cairn-gcs serve --mission FILE [--state-dir DIR] [--embedded-broker ADDR]` runs a live
 //!   mission against the drones over MQTT; `cairn-gcs status --url URL` asks it how it goes;
 //!   `cairn-gcs replay REC.mcap` checks a recording replays to the same decisions.
+//! - `cairn-gcs provision --mission M --drones N --out DIR` makes the mission's MQTT
+//!   identities: a CA, a certificate per drone and for the GCS and the broker, the broker's
+//!   mosquitto config and ACL, and each node's config snippet.
 
 mod cli_serve;
 
@@ -118,6 +121,34 @@ enum Cmd {
     /// Feed a recording's inputs into a fresh mission core and check that every message,
     /// decision and belief value comes out the same (exit 1 on any difference).
     Replay { recording: PathBuf },
+    /// Make the mission's MQTT identities in DIR: a mission CA, a certificate and key per
+    /// drone (CN = its node id, `uav-1`..) and for the GCS (`gcs`), the broker's server
+    /// certificate, a mosquitto config with TLS, client certificates and an ACL file, and
+    /// each node's config snippet (`gcs/mqtt.toml`, `uav-i/onboard-gcs.toml`).
+    Provision {
+        /// The mission id on the wire (`[briefing] mission`).
+        #[arg(long)]
+        mission: String,
+        /// Number of drones, `uav-1..uav-N`.
+        #[arg(long)]
+        drones: usize,
+        /// Output folder; one that already holds keys is refused without --force.
+        #[arg(long)]
+        out: PathBuf,
+        /// A name (DNS or IP) the drones reach the broker by, besides 127.0.0.1 and
+        /// localhost (repeatable); the first is the host in the snippets.
+        #[arg(long = "broker-host")]
+        broker_hosts: Vec<String>,
+        /// The broker's TLS port.
+        #[arg(long, default_value_t = 8883)]
+        broker_port: u16,
+        /// Validity of the certificates, days.
+        #[arg(long, default_value_t = 365)]
+        valid_days: u32,
+        /// Replace the keys of an existing folder.
+        #[arg(long)]
+        force: bool,
+    },
     /// Print a stage-1 clue report for a library clue placed on the mission's map.
     Clue {
         #[arg(long)]
@@ -354,6 +385,49 @@ fn main() -> Result<()> {
                 cfg.oversight,
                 reasoning,
             )?;
+        }
+        Cmd::Provision {
+            mission,
+            drones,
+            out,
+            broker_hosts,
+            broker_port,
+            valid_days,
+            force,
+        } => {
+            use cairn_gcs::provision::{ProvisionOptions, provision};
+            let mission = cairn_proto::MissionId::new(&mission)
+                .map_err(|e| anyhow::anyhow!("--mission: {e}"))?;
+            let mut o = ProvisionOptions::new(mission, drones, out)?;
+            o.broker_hosts = broker_hosts;
+            o.broker_port = broker_port;
+            o.valid_days = valid_days;
+            o.force = force;
+            let p = provision(&o)?;
+            println!(
+                "mission {}: CA, broker, gcs and {} drones ({}..{}) in {}",
+                p.mission,
+                p.drones.len(),
+                p.drones.first().map_or("", |d| d.as_str()),
+                p.drones.last().map_or("", |d| d.as_str()),
+                p.dir.display()
+            );
+            println!(
+                "broker:  mosquitto -c {}",
+                p.broker_dir().join("mosquitto.conf").display()
+            );
+            println!(
+                "gcs:     merge {} into the cairn-gcs --config file",
+                p.dir.join("gcs/mqtt.toml").display()
+            );
+            println!(
+                "drones:  copy {}/uav-i/ to each Jetson, merge its onboard-gcs.toml into onboard.toml",
+                p.dir.display()
+            );
+            println!(
+                "keep {} offline: it signs any new identity",
+                p.dir.join("ca.key").display()
+            );
         }
         Cmd::Status { url, json } => std::process::exit(cli_serve::status(&url, json)?),
         Cmd::Replay { recording } => {

@@ -12,9 +12,10 @@ use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use cairn_proto::mqtt_tls::MqttTlsConfig;
 use cairn_proto::topics::{self, Channel};
 use cairn_proto::{Envelope, Message, MessageId, MissionId, NodeId};
-use rumqttc::{AsyncClient, Event, MqttOptions, Packet, QoS};
+use rumqttc::{AsyncClient, Event, MqttOptions, Packet, QoS, Transport};
 use serde::{Deserialize, Serialize};
 use tokio::sync::{mpsc, watch};
 
@@ -25,9 +26,8 @@ use crate::service::MissionService;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MqttConfig {
-    /// The broker as `mqtt://HOST:PORT`; when set, it overrides `host` and `port`.
-    /// (`mqtts://` with the mission's CA and client certificates comes with the security
-    /// work; it is refused until then.)
+    /// The broker as `mqtt://HOST:PORT`, or `mqtts://HOST:PORT` (TLS: needs `[mqtt.tls]`);
+    /// when set, it overrides `host` and `port`.
     pub url: Option<String>,
     /// Broker host (the embedded broker listens on loopback).
     pub host: String,
@@ -47,6 +47,13 @@ pub struct MqttConfig {
     /// Real-time period of the core's tick (unattended approvals, silent drones, coverage,
     /// allocation), milliseconds.
     pub tick_ms: u64,
+    /// `[mqtt.tls]`: TLS to the broker with the mission's certificates (`cairn-gcs
+    /// provision` writes them and this section: `gcs/mqtt.toml`): the broker's certificate
+    /// is checked against `ca_file`, the GCS presents `cert_file` (CN `gcs`, its identity in
+    /// the broker's ACL). Unset: plaintext MQTT, for a laptop-only demo. A missing or bad
+    /// file is refused at start, naming the field and the file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls: Option<MqttTlsConfig>,
 }
 
 impl Default for MqttConfig {
@@ -62,6 +69,7 @@ impl Default for MqttConfig {
             reconnect_min_ms: 300,
             reconnect_max_ms: 10_000,
             tick_ms: 100,
+            tls: None,
         }
     }
 }
@@ -70,10 +78,27 @@ impl MqttConfig {
     /// Checks every field; the error names it.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |field: &'static str, message: String| Err(ConfigError { field, message });
-        if let Some(url) = &self.url
-            && let Err(message) = parse_url(url)
-        {
-            return bad("url", message);
+        if let Some(url) = &self.url {
+            if let Err(message) = parse_url(url) {
+                return bad("url", message);
+            }
+            match (is_tls_url(url), self.tls.is_some()) {
+                (true, false) => {
+                    return bad(
+                        "url",
+                        format!(
+                            "`{url}`: mqtts:// needs [mqtt.tls] (ca_file, cert_file, key_file)"
+                        ),
+                    );
+                }
+                (false, true) => {
+                    return bad(
+                        "url",
+                        format!("`{url}`: [mqtt.tls] is set, so the broker is mqtts://"),
+                    );
+                }
+                _ => {}
+            }
         }
         if self.host.trim().is_empty() {
             return bad("host", "must not be empty".into());
@@ -106,7 +131,25 @@ impl MqttConfig {
         if !(10..=5000).contains(&self.tick_ms) {
             return bad("tick_ms", format!("{} must be in 10..=5000", self.tick_ms));
         }
+        self.transport()?;
         Ok(())
+    }
+
+    /// TCP, or TLS with the mission's certificates when `[mqtt.tls]` is set (the files are
+    /// read here: a bad one is an error naming its field and path).
+    pub fn transport(&self) -> Result<Transport, ConfigError> {
+        let Some(tls) = &self.tls else {
+            return Ok(Transport::Tcp);
+        };
+        let cfg = tls.client_config("mqtt.tls").map_err(|e| ConfigError {
+            field: match e.field.as_str() {
+                "mqtt.tls.ca_file" => "tls.ca_file",
+                "mqtt.tls.cert_file" => "tls.cert_file",
+                _ => "tls.key_file",
+            },
+            message: format!("`{}`: {}", e.path, e.reason),
+        })?;
+        Ok(Transport::tls_with_config(cfg.into()))
     }
 
     /// The broker's host and port (`url` if set, else `host`/`port`).
@@ -118,15 +161,18 @@ impl MqttConfig {
     }
 }
 
-/// Parses `mqtt://HOST:PORT`.
+/// Whether `url` asks for TLS (`mqtts://`).
+pub fn is_tls_url(url: &str) -> bool {
+    url.starts_with("mqtts://")
+}
+
+/// Parses `mqtt://HOST:PORT` or `mqtts://HOST:PORT`.
 pub fn parse_url(url: &str) -> Result<(String, u16), String> {
-    if url.starts_with("mqtts://") {
-        return Err(format!(
-            "`{url}`: TLS (mqtts://) is not supported yet; use mqtt://"
-        ));
-    }
-    let expected = || format!("`{url}`: expected mqtt://HOST:PORT");
-    let rest = url.strip_prefix("mqtt://").ok_or_else(expected)?;
+    let expected = || format!("`{url}`: expected mqtt://HOST:PORT or mqtts://HOST:PORT");
+    let rest = url
+        .strip_prefix("mqtt://")
+        .or_else(|| url.strip_prefix("mqtts://"))
+        .ok_or_else(expected)?;
     let (host, port) = rest.rsplit_once(':').ok_or_else(expected)?;
     let port: u16 = port.parse().map_err(|e| format!("`{url}`: port: {e}"))?;
     if host.is_empty() || port == 0 {
@@ -215,6 +261,7 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
     });
     let (host, port) = cfg.broker();
     let mut opts = MqttOptions::new(cfg.client_id.clone(), host, port);
+    opts.set_transport(cfg.transport()?);
     opts.set_keep_alive(Duration::from_secs(cfg.keep_alive_s));
     if let (Some(u), Some(p)) = (&cfg.username, &cfg.password) {
         opts.set_credentials(u.clone(), p.clone());
@@ -450,5 +497,46 @@ mod tests {
         }
         c.keep_alive_s = 65_535;
         assert!(c.validate().is_ok());
+    }
+
+    #[test]
+    fn tls_needs_mqtts_and_readable_files_named_in_the_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = crate::provision::provision(
+            &crate::provision::ProvisionOptions::new(
+                MissionId::new("m").unwrap(),
+                1,
+                dir.path().join("pki"),
+            )
+            .unwrap(),
+        )
+        .unwrap();
+        let mut c = MqttConfig {
+            url: Some("mqtts://127.0.0.1:8883".into()),
+            ..Default::default()
+        };
+        let e = c.validate().unwrap_err();
+        assert!(e.to_string().contains("needs [mqtt.tls]"), "{e}");
+        c.tls = Some(p.tls(&NodeId::Gcs));
+        c.validate().unwrap();
+        assert!(matches!(c.transport().unwrap(), Transport::Tls(_)));
+        c.url = Some("mqtt://127.0.0.1:1883".into());
+        assert!(c.validate().unwrap_err().to_string().contains("mqtts://"));
+        c.url = Some("mqtts://127.0.0.1:8883".into());
+        let missing = dir.path().join("nowhere/gcs.pem");
+        c.tls.as_mut().unwrap().cert_file = missing.clone();
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.field, "tls.cert_file");
+        let text = e.to_string();
+        assert!(
+            text.starts_with("mqtt.tls.cert_file: `")
+                && text.contains(&missing.display().to_string()),
+            "{text}"
+        );
+        // Without TLS: plaintext, as before.
+        assert!(matches!(
+            MqttConfig::default().transport().unwrap(),
+            Transport::Tcp
+        ));
     }
 }

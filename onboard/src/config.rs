@@ -112,6 +112,14 @@ pub struct GcsConfig {
     /// Telemetry publish rate, Hz, in [0.01, 100].
     pub telemetry_rate_hz: f64,
     pub link_loss: LinkLossPolicy,
+    /// `[gcs.tls]`: TLS to the broker with the mission's certificates (`cairn-gcs
+    /// provision` writes them and this section: `uav-i/onboard-gcs.toml`): `ca_file` (the
+    /// mission CA the broker's certificate is checked against), `cert_file` and `key_file`
+    /// (this drone's identity, CN = its id, presented to the broker; its ACL applies).
+    /// Unset: plaintext MQTT, for a laptop-only demo. Missing or bad files are refused at
+    /// start naming the field and the file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls: Option<cairn_proto::mqtt_tls::MqttTlsConfig>,
 }
 
 impl GcsConfig {
@@ -147,6 +155,7 @@ impl Default for GcsConfig {
             resend_after_s: 5.0,
             telemetry_rate_hz: 2.0,
             link_loss: LinkLossPolicy::default(),
+            tls: None,
         }
     }
 }
@@ -221,6 +230,13 @@ impl OnboardConfig {
                 "gcs.keep_alive_s",
                 format!("{} is outside [1, 65535] s", g.keep_alive_s),
             );
+        }
+        if let Some(tls) = &g.tls {
+            tls.client_config("gcs.tls")
+                .map_err(|e| ConfigError::Field {
+                    field: e.field,
+                    reason: format!("`{}`: {}", e.path, e.reason),
+                })?;
         }
         self.agent().validate().map_err(field)?;
         self.detections.validate().map_err(field)?;

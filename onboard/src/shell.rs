@@ -481,6 +481,21 @@ async fn next_report(link: Option<&mut PerceptionLink>) -> Option<ClueReport> {
     }
 }
 
+/// TCP to the broker, or TLS with the mission's certificates when `[gcs.tls]` is set (the
+/// broker checked against the mission CA, this drone's certificate presented).
+fn mqtt_transport(cfg: &OnboardConfig) -> Result<rumqttc::Transport, ShellError> {
+    let Some(tls) = &cfg.gcs.tls else {
+        return Ok(rumqttc::Transport::Tcp);
+    };
+    let client = tls.client_config("gcs.tls").map_err(|e| {
+        ShellError::Config(crate::config::ConfigError::Field {
+            field: e.field,
+            reason: format!("`{}`: {}", e.path, e.reason),
+        })
+    })?;
+    Ok(rumqttc::Transport::tls_with_config(client.into()))
+}
+
 /// Starts the agent on the current tokio runtime. Returns once the journal and log are open
 /// (and, with `[perception]` enabled, the detector is loaded and its frame source open).
 pub fn spawn(
@@ -563,6 +578,7 @@ async fn run_loop(
     // MQTT client with last will.
     let client_id = format!("cairn-{}-{}", cfg.drone, std::process::id());
     let mut opts = MqttOptions::new(client_id, cfg.gcs.host.clone(), cfg.gcs.port);
+    opts.set_transport(mqtt_transport(&cfg)?);
     opts.set_keep_alive(Duration::from_secs(cfg.gcs.keep_alive_s));
     opts.set_clean_session(true);
     opts.set_max_packet_size(

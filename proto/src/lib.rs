@@ -12,6 +12,8 @@
 //! - [`validate`]: range and consistency checks applied on decode.
 //! - [`frames`]: the camera frame header; with the `frames` feature the iceoryx2 shared-memory
 //!   frame publisher and subscriber (the only IO here, opt-in).
+//! - [`mqtt_tls`] (feature `mqtt-tls`): reads a node's mission certificates and builds the
+//!   rustls client configuration for the broker (opt-in file IO).
 
 pub mod codec;
 pub mod envelope;
@@ -19,6 +21,8 @@ pub mod frames;
 pub mod geometry;
 pub mod ids;
 pub mod messages;
+#[cfg(feature = "mqtt-tls")]
+pub mod mqtt_tls;
 pub mod strategy;
 pub mod sweep;
 pub mod time;

@@ -33,6 +33,7 @@ fn options(dir: &std::path::Path) -> MissionOptions {
         console: None,
         reasoner: None,
         reasoning: Default::default(),
+        secure: None,
     }
 }
 

@@ -2,7 +2,9 @@
 //! `cairn-sim run --scenario`, seven `cairn-onboard` processes and `cairn-gcs serve`, each
 //! its own OS process. The GCS is killed with SIGKILL at mission minute 3 and started again
 //! with the same command; the lost girl must still be found, through the Region→Waterways
-//! approval, with every clue report applied exactly once and every drone landed.
+//! approval, with every clue report applied exactly once and every drone landed. As
+//! `cairn mission --processes` does by default, it flies secured: TLS on every MQTT
+//! connection, one certificate per node, the broker's ACL (`mission::secure`).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -58,6 +60,8 @@ fn lost_girl_found_by_separate_processes_through_a_gcs_kill_9() {
         console: None,
         reasoner: None,
         reasoning: Default::default(),
+        // As `cairn mission --processes` by default: TLS, per-node certificates, ACLs.
+        secure: Some(mission::secure::Secure::default()),
     };
     let (o, restarts) =
         mission::processes::fly(opts, Some(MissionTime::from_secs_f64(180.0)), |p| {
@@ -122,4 +126,26 @@ fn lost_girl_found_by_separate_processes_through_a_gcs_kill_9() {
     let replayed =
         cairn_gcs::replay::replay(&cairn_gcs::recording::read(rec).unwrap(), &kb).unwrap();
     assert!(replayed.identical(), "{replayed}");
+
+    // It flew with TLS and the ACL on: the broker took client certificates only, and every
+    // agent and the GCS were given their own (the mission could not have flown otherwise).
+    let conf = std::fs::read_to_string(dir.path().join("broker/mosquitto.conf")).unwrap();
+    for line in [
+        "require_certificate true",
+        "use_identity_as_username true",
+        "allow_anonymous false",
+        "acl_file ",
+    ] {
+        assert!(conf.contains(line), "{line} not in\n{conf}");
+    }
+    for d in &o.drones {
+        let agent =
+            std::fs::read_to_string(dir.path().join(format!("agents/{d}/onboard.toml"))).unwrap();
+        assert!(agent.contains(&format!("{d}/{d}.pem")), "{d}: {agent}");
+    }
+    let gcs = std::fs::read_to_string(dir.path().join("gcs.toml")).unwrap();
+    assert!(
+        gcs.contains("[mqtt.tls]") && gcs.contains("gcs/gcs.pem"),
+        "{gcs}"
+    );
 }

@@ -19,6 +19,7 @@
 
 pub mod processes;
 pub mod report;
+pub mod secure;
 pub mod svg;
 
 use std::collections::BTreeMap;
@@ -175,6 +176,9 @@ pub struct MissionOptions {
     pub reasoner: Option<String>,
     /// The model backends' settings and each model call's deadline.
     pub reasoning: cairn_gcs::serve::ReasonerOptions,
+    /// `--secure`: TLS, per-node certificates and broker ACLs on MQTT (the broker is then
+    /// mosquitto, in both modes); `None` = plaintext ([`secure`]).
+    pub secure: Option<secure::Secure>,
 }
 
 impl MissionOptions {
@@ -525,8 +529,38 @@ pub async fn fly(
         setup.scenario, n, opts.speedup, opts.seed
     )));
 
-    // 1. Broker.
+    // 0. --secure: the mission's identities in work/pki.
+    let secure = match &opts.secure {
+        Some(s) => Some(s.provision(
+            &setup.ctx.briefing.mission,
+            &drones,
+            &opts.work_dir.join("pki"),
+        )?),
+        None => None,
+    };
+    // 1. Broker: rumqttd in this process, or with --secure mosquitto with TLS, client
+    // certificates and the ACL (rumqttd has no ACLs).
+    let mut _mosquitto = None;
     let (mqtt_host, mqtt_port) = match &opts.broker {
+        BrokerChoice::Embedded if secure.as_ref().is_some_and(|s| s.pki.is_some()) => {
+            let m = secure
+                .as_ref()
+                .map(|s| s.start_mosquitto(&opts.work_dir.join("broker")))
+                .transpose()?
+                .ok_or_else(|| anyhow::anyhow!("no secure run"))?;
+            progress(Progress::Starting(format!(
+                "mosquitto on {} (TLS, client certificates, ACL)",
+                m.addr
+            )));
+            let port = m.addr.port();
+            _mosquitto = Some(m);
+            ("127.0.0.1".to_string(), port)
+        }
+        BrokerChoice::External { .. } if secure.is_some() => {
+            anyhow::bail!(
+                "--secure starts its own broker; with --broker, provision that broker (cairn-gcs provision) and configure the nodes instead"
+            )
+        }
         BrokerChoice::Embedded => {
             let port = crate::free_port();
             let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
@@ -612,6 +646,9 @@ pub async fn fly(
             &dir,
         )?;
         cfg.autopilot.system_id = endpoints.get(i).map_or(1, |e| e.system_id);
+        cfg.gcs.tls = secure
+            .as_ref()
+            .and_then(|s| s.tls(&cairn_proto::NodeId::Drone(d.clone())));
         let (handle, task) = agent_shell::spawn(cfg)?;
         agents.push(RunningAgent {
             drone: d.clone(),
@@ -670,6 +707,9 @@ pub async fn fly(
                 host: mqtt_host.clone(),
                 port: mqtt_port,
                 client_id: format!("cairn-gcs-{}", std::process::id()),
+                tls: secure
+                    .as_ref()
+                    .and_then(|s| s.tls(&cairn_proto::NodeId::Gcs)),
                 ..Default::default()
             },
             console: opts.console.clone(),

@@ -1336,6 +1336,8 @@ fn fly_case_inner(
         console: None,
         reasoner: server.as_ref().map(|s| format!("openai:{}", s.url())),
         reasoning,
+        // Plaintext: the rogue client and the relays' cases predate the MQTT identities.
+        secure: None,
     };
     let setup_mission = {
         let kb = cairn_kb::KnowledgeBase::embedded()?;

@@ -65,6 +65,15 @@ pub struct MissionArgs {
     /// $CAIRN_BIN_DIR). Their logs go under `<report>/work/`.
     #[arg(long, conflicts_with_all = ["broker", "console", "console_config"])]
     processes: bool,
+    /// TLS on every MQTT connection, one certificate per node and broker ACLs: the run
+    /// provisions the mission's identities into `<report>/work/pki` and uses Debian's
+    /// mosquitto as the broker (a drone may publish only under its own node). The default
+    /// with --processes.
+    #[arg(long, conflicts_with_all = ["broker", "insecure"])]
+    secure: bool,
+    /// With --processes: plaintext MQTT, anonymous, no ACLs (as without --processes).
+    #[arg(long, requires = "processes")]
+    insecure: bool,
     /// With --processes: kill the GCS with SIGKILL at this mission minute and start it again
     /// (it resumes from its journal).
     #[arg(long, requires = "processes")]
@@ -180,6 +189,7 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
             },
             ..Default::default()
         },
+        secure: (a.secure || (a.processes && !a.insecure)).then(mission::secure::Secure::default),
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

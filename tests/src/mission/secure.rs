@@ -1,0 +1,166 @@
+//! `cairn mission --secure` (issue 18): what a secured run turns on, in one place.
+//!
+//! Today: MQTT with TLS on every connection and one identity per node. The run provisions
+//! the mission's identities into `<work>/pki` (`cairn-gcs provision`'s library,
+//! [`cairn_gcs::provision`]): a mission CA, a certificate per drone (CN = `uav-i`) and for
+//! the GCS (`gcs`), the broker's server certificate and its ACL. The broker is Debian's
+//! mosquitto with TLS, `require_certificate`, `use_identity_as_username` and the ACL file
+//! (rumqttd, the laptop demo's embedded broker, stays plaintext: it has no ACLs); every
+//! agent gets `[gcs.tls]` and the GCS `[mqtt.tls]` with its own files.
+//!
+//! MAVLink 2 signing (the other half of issue 18's `--secure`) is to be added here: a field
+//! of [`Secure`] for it, its keys provisioned by [`Secure::provision`] beside the
+//! certificates, and what the simulator and each agent then need in [`SecureRun`].
+
+use std::path::Path;
+
+use cairn_gcs::provision::{ProvisionOptions, Provisioned, provision};
+use cairn_proto::mqtt_tls::MqttTlsConfig;
+use cairn_proto::{DroneId, MissionId, NodeId};
+
+/// What `--secure` turns on.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Secure {
+    /// MQTT: TLS with the mission CA, client certificates per node, broker ACLs.
+    pub mqtt: bool,
+    // MAVLink 2 signing: to be added (see the module's documentation).
+}
+
+impl Default for Secure {
+    /// Everything on.
+    fn default() -> Self {
+        Secure { mqtt: true }
+    }
+}
+
+/// A provisioned run: where every node's files are.
+#[derive(Debug, Clone)]
+pub struct SecureRun {
+    pub secure: Secure,
+    /// The MQTT identities (`None` when `mqtt` is off).
+    pub pki: Option<Provisioned>,
+}
+
+impl Secure {
+    /// Provisions the run's identities into `dir` (replacing an earlier run's).
+    pub fn provision(
+        &self,
+        mission: &MissionId,
+        drones: &[DroneId],
+        dir: &Path,
+    ) -> anyhow::Result<SecureRun> {
+        let pki = if self.mqtt {
+            let mut o = ProvisionOptions::new(mission.clone(), drones.len(), dir.to_path_buf())?;
+            o.drones = drones.to_vec();
+            o.force = true;
+            o.valid_days = 2;
+            Some(provision(&o)?)
+        } else {
+            None
+        };
+        Ok(SecureRun {
+            secure: self.clone(),
+            pki,
+        })
+    }
+}
+
+impl SecureRun {
+    /// A node's TLS files, when MQTT is secured.
+    pub fn tls(&self, node: &NodeId) -> Option<MqttTlsConfig> {
+        self.pki.as_ref().map(|p| p.tls(node))
+    }
+
+    /// The mosquitto listener on `127.0.0.1:port`: TLS with client certificates and the
+    /// ACL when MQTT is secured, else plain and anonymous (the laptop demo).
+    pub fn mosquitto_listener(&self, port: u16) -> String {
+        match &self.pki {
+            Some(p) => format!(
+                "# TLS, a client certificate of the mission CA required, its CN the user name\n\
+                 # for the ACL. `user root`: run by root (CI), mosquitto would otherwise drop\n\
+                 # to the `mosquitto` user, who cannot read the 0600 server key (ignored when\n\
+                 # not run by root).\nuser root\n{}",
+                p.mosquitto_listener(port, Some("127.0.0.1"))
+            ),
+            None => format!("listener {port} 127.0.0.1\nallow_anonymous true\n"),
+        }
+    }
+
+    /// The broker URL for the GCS.
+    pub fn broker_url(&self, port: u16) -> String {
+        let scheme = if self.pki.is_some() { "mqtts" } else { "mqtt" };
+        format!("{scheme}://127.0.0.1:{port}")
+    }
+
+    /// Waits for the broker to answer a CONNECT (as the GCS when secured).
+    pub fn wait_broker(&self, addr: std::net::SocketAddr, wait: std::time::Duration) -> bool {
+        let gcs = self.tls(&NodeId::Gcs);
+        cairn_gcs::broker::wait_ready_with(addr, wait, gcs.as_ref())
+    }
+}
+
+/// A mosquitto of this run on a free loopback port, stopped when dropped (the one-process
+/// `--secure` run and the MQTT security tests; `--processes` starts its own with hooks).
+pub struct Mosquitto {
+    child: std::process::Child,
+    pub addr: std::net::SocketAddr,
+    /// Its config and log, in the folder it was started in.
+    pub conf: std::path::PathBuf,
+    pub log: std::path::PathBuf,
+}
+
+impl SecureRun {
+    /// Starts mosquitto with [`SecureRun::mosquitto_listener`] in `dir` and waits until it
+    /// answers (as the GCS when secured).
+    pub fn start_mosquitto(&self, dir: &Path) -> anyhow::Result<Mosquitto> {
+        use anyhow::Context as _;
+        let bin = ["/usr/sbin/mosquitto", "/usr/bin/mosquitto"]
+            .into_iter()
+            .find(|p| Path::new(p).is_file())
+            .context(
+                "mosquitto not found (Debian: apt-get install mosquitto); --secure needs it",
+            )?;
+        std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+        let port = crate::free_port();
+        let conf = dir.join("mosquitto.conf");
+        let log = dir.join("mosquitto.log");
+        std::fs::write(
+            &conf,
+            format!(
+                "# Generated by cairn mission --secure.\n{}persistence false\nlog_dest stdout\nmax_packet_size {}\n",
+                self.mosquitto_listener(port),
+                cairn_proto::MAX_MESSAGE_BYTES + 1024
+            ),
+        )
+        .with_context(|| conf.display().to_string())?;
+        let out = std::fs::File::create(&log).with_context(|| log.display().to_string())?;
+        let child = std::process::Command::new(bin)
+            .arg("-c")
+            .arg(&conf)
+            .stdout(out.try_clone()?)
+            .stderr(out)
+            .spawn()
+            .context("starting mosquitto")?;
+        let m = Mosquitto {
+            child,
+            addr: std::net::SocketAddr::from(([127, 0, 0, 1], port)),
+            conf,
+            log,
+        };
+        if !self.wait_broker(m.addr, std::time::Duration::from_secs(10)) {
+            anyhow::bail!(
+                "mosquitto did not answer on {} (see {})",
+                m.addr,
+                m.log.display()
+            );
+        }
+        Ok(m)
+    }
+}
+
+impl Drop for Mosquitto {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
