@@ -317,9 +317,7 @@ impl Autopilot {
             fence_breached: false,
             gps_lost_since: None,
             gps_fix_since: None,
-            gps_align: std::time::Duration::from_secs_f64(
-                cfg.estimator.gps_align_s(flavour).max(0.0),
-            ),
+            gps_align: cairn_proto::time::secs(cfg.estimator.gps_align_s(flavour)),
             prearm_reported: None,
             landed_since: None,
             armed_idle_since: None,
@@ -2040,12 +2038,10 @@ impl Autopilot {
                         };
                         return;
                     }
+                    // `param1` is whatever the link sent (f32::MAX s panicked
+                    // `Duration::from_secs_f64`): saturating, a hold that never ends.
                     let until = self.now
-                        + std::time::Duration::from_secs_f64(if hold_s.is_finite() {
-                            hold_s
-                        } else {
-                            0.0
-                        });
+                        + cairn_proto::time::secs(if hold_s.is_finite() { hold_s } else { 0.0 });
                     self.item_state = ItemState::Active {
                         reached: true,
                         hold_until: Some(until),

@@ -1116,3 +1116,44 @@ fn zero_alignment_time_is_ready_at_boot() {
         MavResult::MAV_RESULT_ACCEPTED
     );
 }
+
+/// Issue 18: a mission item's hold (`param1`, any f32 the link sends) of f32::MAX seconds
+/// panicked `Duration::from_secs_f64` once the vehicle was on the item; now it holds there.
+#[test]
+fn a_mission_item_with_an_endless_hold_is_held_without_panicking() {
+    let mut sw = swarm(Flavour::Px4);
+    sw.step(Duration::from_secs(1));
+    let mut first = wp(0, &sw, 0.0, 20.0, 10.0);
+    first.param1 = f32::MAX;
+    let items = vec![first, wp(1, &sw, 20.0, 20.0, 10.0)];
+    assert_eq!(
+        upload(&mut sw, items),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    for c in [
+        (
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 4.0, 4.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+        (
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+    ] {
+        assert_eq!(cmd(&mut sw, c.0, c.1), MavResult::MAV_RESULT_ACCEPTED);
+    }
+    let out = run(&mut sw, 90.0);
+    // The item is reported reached when its hold ends (never): the vehicle stays on it.
+    assert!(
+        !out.iter()
+            .any(|m| matches!(m, MavMessage::MISSION_ITEM_REACHED(_))),
+        "the endless hold ended"
+    );
+    let t = sw.truth(0).unwrap();
+    assert_eq!(
+        (t.mode, t.mission_current),
+        (FlightMode::Mission, 0),
+        "{t:?}"
+    );
+    assert!(t.enu.e.abs() < 2.5 && (t.enu.n - 20.0).abs() < 2.5, "{t:?}");
+}

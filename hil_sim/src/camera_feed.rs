@@ -25,7 +25,7 @@ use crate::world::{CameraModel, CameraPose, CameraSpec, DetectionSource, World, 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraFeedConfig {
-    /// Frames per second of mission time, per vehicle.
+    /// Frames per second of mission time, per vehicle, in [0.01, 30].
     pub frame_hz: f64,
     /// Gimbal pitch, degrees (-90 = straight down, as the planner's sweep spacing assumes).
     pub gimbal_pitch_deg: f64,
@@ -52,12 +52,9 @@ impl Default for CameraFeedConfig {
 impl CameraFeedConfig {
     /// Checks every field; the error names it.
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.frame_hz.is_finite() && self.frame_hz > 0.0 && self.frame_hz <= 30.0) {
-            return Err(format!(
-                "camera_feed.frame_hz: {} must be in (0, 30]",
-                self.frame_hz
-            ));
-        }
+        // At least 0.01 Hz: `1 / frame_hz` becomes a `Duration` (1e-300 panicked there).
+        cairn_proto::time::check_range(self.frame_hz, 0.01, 30.0, "Hz")
+            .map_err(|r| format!("camera_feed.frame_hz: {r}"))?;
         if !(-90.0..=0.0).contains(&self.gimbal_pitch_deg) {
             return Err(format!(
                 "camera_feed.gimbal_pitch_deg: {} must be in [-90, 0]",
@@ -155,7 +152,7 @@ impl CameraFeed {
         if now < self.next_frame {
             return out;
         }
-        self.next_frame = now + Duration::from_secs_f64(1.0 / self.cfg.frame_hz);
+        self.next_frame = now + cairn_proto::time::period(self.cfg.frame_hz);
         for (target, cam, n) in &mut self.targets {
             let Some(t) = truths.get(target.vehicle) else {
                 continue;
@@ -261,4 +258,27 @@ pub fn spawn(
         }
     })?;
     Ok(CameraFeedHandle { records, thread })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 18: a rate of 1e-300 Hz passed `validate()` and `1 / frame_hz` panicked in
+    /// `Duration::from_secs_f64`.
+    #[test]
+    fn a_frame_rate_below_the_range_is_refused_naming_field_and_range() {
+        assert!(CameraFeedConfig::default().validate().is_ok());
+        for hz in [1e-300, 0.0, 31.0, f64::NAN] {
+            let c = CameraFeedConfig {
+                frame_hz: hz,
+                ..CameraFeedConfig::default()
+            };
+            let e = c.validate().unwrap_err();
+            assert!(
+                e.starts_with("camera_feed.frame_hz:") && e.contains("[0.01, 30] Hz"),
+                "{hz}: {e}"
+            );
+        }
+    }
 }

@@ -29,7 +29,7 @@ pub struct CameraFramesConfig {
     /// Render and publish frames at all. Off by default: only runs that exercise the onboard
     /// detector pay for rendering.
     pub enabled: bool,
-    /// Frames per second of simulation time, per vehicle, in (0, 10].
+    /// Frames per second of simulation time, per vehicle, in [0.01, 10].
     pub frame_hz: f64,
     /// Gimbal pitch, degrees (0 at the horizon, -90 straight down), in [-90, 0].
     pub gimbal_pitch_deg: f64,
@@ -72,12 +72,9 @@ impl Default for CameraFramesConfig {
 impl CameraFramesConfig {
     /// Checks every field; the error names it.
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.frame_hz.is_finite() && self.frame_hz > 0.0 && self.frame_hz <= 10.0) {
-            return Err(format!(
-                "camera_frames.frame_hz: {} must be in (0, 10]",
-                self.frame_hz
-            ));
-        }
+        // At least 0.01 Hz: `1 / frame_hz` becomes a `Duration` (1e-300 panicked there).
+        cairn_proto::time::check_range(self.frame_hz, 0.01, 10.0, "Hz")
+            .map_err(|r| format!("camera_frames.frame_hz: {r}"))?;
         if !(-90.0..=0.0).contains(&self.gimbal_pitch_deg) {
             return Err(format!(
                 "camera_frames.gimbal_pitch_deg: {} must be in [-90, 0]",
@@ -163,7 +160,7 @@ impl CameraFrames {
         if now < self.next_frame {
             return Vec::new();
         }
-        self.next_frame = now + Duration::from_secs_f64(1.0 / self.cfg.frame_hz);
+        self.next_frame = now + cairn_proto::time::period(self.cfg.frame_hz);
         self.targets
             .iter()
             .enumerate()
@@ -359,6 +356,16 @@ mod tests {
             ..c.clone()
         };
         assert!(bad.validate().unwrap_err().contains("frame_hz"));
+        // Issue 18: 1e-300 Hz passed and `1 / frame_hz` panicked `Duration::from_secs_f64`.
+        let bad = CameraFramesConfig {
+            frame_hz: 1e-300,
+            ..CameraFramesConfig::default()
+        };
+        let e = bad.validate().unwrap_err();
+        assert!(
+            e.contains("camera_frames.frame_hz: 1e-300 is outside [0.01, 10] Hz"),
+            "{e}"
+        );
         let text = toml::to_string(&c).unwrap();
         assert_eq!(toml::from_str::<CameraFramesConfig>(&text).unwrap(), c);
     }

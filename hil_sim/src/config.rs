@@ -199,9 +199,10 @@ impl Default for GpsConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EstimatorConfig {
-    /// PX4 (EKF2 wants about 10 s of good GPS data before it uses it), seconds.
+    /// PX4 (EKF2 wants about 10 s of good GPS data before it uses it), seconds, in
+    /// [0, 3600].
     pub px4_gps_align_s: f64,
-    /// ArduPilot Copter (EKF3, about 20 s in SITL), seconds.
+    /// ArduPilot Copter (EKF3, about 20 s in SITL), seconds, in [0, 3600].
     pub ardupilot_gps_align_s: f64,
 }
 
@@ -359,7 +360,7 @@ pub struct SimConfig {
     pub home: HomeConfig,
     /// East spacing of vehicle homes, m.
     pub spacing_m: f64,
-    /// Real-time speed-up factor for the socket runner (1 = real time).
+    /// Real-time speed-up factor for the socket runner (1 = real time), in [0.01, 1000].
     pub speedup: f64,
     /// Physics rate, Hz (the step is rounded to whole milliseconds).
     pub physics_hz: f64,
@@ -493,6 +494,28 @@ impl SimConfig {
             "estimator.ardupilot_gps_align_s",
             self.estimator.ardupilot_gps_align_s,
         )?;
+        // Upper bounds (issue 18): the alignment times become `Duration`s (1e300 s panicked
+        // there); a speed-up of 1e300 stepped the physics towards the end of time.
+        for (field, v, lo, hi, unit) in [
+            (
+                "estimator.px4_gps_align_s",
+                self.estimator.px4_gps_align_s,
+                0.0,
+                3600.0,
+                "s",
+            ),
+            (
+                "estimator.ardupilot_gps_align_s",
+                self.estimator.ardupilot_gps_align_s,
+                0.0,
+                3600.0,
+                "s",
+            ),
+            ("speedup", self.speedup, 0.01, 1000.0, "times real time"),
+        ] {
+            cairn_proto::time::check_range(v, lo, hi, unit)
+                .map_err(|r| SimError::Config(format!("{field}: {r}")))?;
+        }
         let t = &self.telemetry;
         for (name, v) in [
             ("heartbeat_hz", t.heartbeat_hz),
@@ -657,5 +680,29 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("port_offset"), "{e}");
+    }
+
+    /// Issue 18: `estimator.*_gps_align_s = 1e300` passed and the vehicle's
+    /// `Duration::from_secs_f64` panicked; a speed-up of 1e300 passed too.
+    #[test]
+    fn periods_and_speedup_out_of_range_are_refused_naming_field_and_range() {
+        for (text, want) in [
+            (
+                "[estimator]\npx4_gps_align_s = 1e300",
+                "estimator.px4_gps_align_s: 1e300 is outside [0, 3600] s",
+            ),
+            (
+                "[estimator]\nardupilot_gps_align_s = 3601.0",
+                "estimator.ardupilot_gps_align_s: 3601.0 is outside [0, 3600] s",
+            ),
+            (
+                "speedup = 1e300",
+                "speedup: 1e300 is outside [0.01, 1000] times real time",
+            ),
+        ] {
+            let e = SimConfig::from_toml_str(text).unwrap_err().to_string();
+            assert!(e.contains(want), "{text}: {e}");
+        }
+        assert!(SimConfig::from_toml_str("speedup = 20.0").is_ok());
     }
 }
