@@ -4,7 +4,8 @@
 //! with the same command; the lost girl must still be found, through the Region→Waterways
 //! approval, with every clue report applied exactly once and every drone landed. As
 //! `cairn mission --processes` does by default, it flies secured: TLS on every MQTT
-//! connection, one certificate per node, the broker's ACL (`mission::secure`).
+//! connection, one certificate per node, the broker's ACL, and MAVLink 2 signing with a key
+//! per drone between each agent and the simulator (`mission::secure`).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -148,4 +149,29 @@ fn lost_girl_found_by_separate_processes_through_a_gcs_kill_9() {
         gcs.contains("[mqtt.tls]") && gcs.contains("gcs/gcs.pem"),
         "{gcs}"
     );
+
+    // And MAVLink-signed: the simulator was given one key per drone, each agent its own, and
+    // every agent kept its signing timestamp (written at start and at its stop).
+    let sim = std::fs::read_to_string(dir.path().join("sim/sim.toml")).unwrap();
+    for d in &o.drones {
+        let key = dir
+            .path()
+            .canonicalize()
+            .unwrap()
+            .join(format!("pki/mavlink/{d}.key"));
+        assert!(sim.contains(&key.display().to_string()), "{d}: {sim}");
+        let agent =
+            std::fs::read_to_string(dir.path().join(format!("agents/{d}/onboard.toml"))).unwrap();
+        assert!(
+            agent.contains("[autopilot.signing]") && agent.contains(&format!("{d}.key")),
+            "{d}: {agent}"
+        );
+        let ts = dir.path().join(format!("pki/mavlink/{d}.key.timestamp"));
+        assert!(
+            cairn_onboard::signing::read_timestamp(&ts)
+                .unwrap()
+                .is_some(),
+            "{d}: no signing timestamp"
+        );
+    }
 }

@@ -576,7 +576,10 @@ pub async fn fly(
     };
 
     // 2. Simulator at the scenario's home, and the camera feed.
-    let sc = sim_config(&opts, &setup);
+    let mut sc = sim_config(&opts, &setup);
+    if let Some(s) = &secure {
+        s.sign_sim(&mut sc);
+    }
     let sim = Arc::new(runner::spawn(sc)?);
     // Timeouts are mission time; sped up, a scheduling hiccup of a loaded machine would look
     // like a lost link. Scale them so they stay at least this long in wall time (the
@@ -649,6 +652,9 @@ pub async fn fly(
         cfg.gcs.tls = secure
             .as_ref()
             .and_then(|s| s.tls(&cairn_proto::NodeId::Drone(d.clone())));
+        if let Some(s) = &secure {
+            s.sign_agent(i, &mut cfg);
+        }
         let (handle, task) = agent_shell::spawn(cfg)?;
         agents.push(RunningAgent {
             drone: d.clone(),

@@ -422,6 +422,9 @@ pub fn fly_with(
 
     // 2. The simulator with the scenario's cameras.
     let mut sc = super::sim_config(&opts, &setup);
+    if let Some(s) = &secure {
+        s.sign_sim(&mut sc);
+    }
     hooks.sim_config(&mut sc);
     let sim_toml = work.join("sim/sim.toml");
     std::fs::write(&sim_toml, toml::to_string(&sc)?)?;
@@ -469,6 +472,7 @@ pub fn fly_with(
         )?;
         if let Some(s) = &secure {
             cfg.gcs.tls = s.tls(&cairn_proto::NodeId::Drone(d.clone()));
+            s.sign_agent(i, &mut cfg);
         }
         hooks.agent_config(i, &mut cfg)?;
         cfg.validate()?;

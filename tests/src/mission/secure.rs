@@ -8,9 +8,11 @@
 //! (rumqttd, the laptop demo's embedded broker, stays plaintext: it has no ACLs); every
 //! agent gets `[gcs.tls]` and the GCS `[mqtt.tls]` with its own files.
 //!
-//! MAVLink 2 signing (the other half of issue 18's `--secure`) is to be added here: a field
-//! of [`Secure`] for it, its keys provisioned by [`Secure::provision`] beside the
-//! certificates, and what the simulator and each agent then need in [`SecureRun`].
+//! MAVLink 2 signing of every drone's flight-controller link: a new random key per drone in
+//! `<work>/pki/mavlink/<drone>.key` (mode 0600), given to the simulator's vehicle
+//! ([`SecureRun::sign_sim`]: `[signing] key_files`, one per vehicle) and to that drone's
+//! agent ([`SecureRun::sign_agent`]: `[autopilot.signing] key_file`, the timestamp beside
+//! it), so each link is signed with its own key and the simulator drops unsigned commands.
 
 use std::path::Path;
 
@@ -23,13 +25,17 @@ use cairn_proto::{DroneId, MissionId, NodeId};
 pub struct Secure {
     /// MQTT: TLS with the mission CA, client certificates per node, broker ACLs.
     pub mqtt: bool,
-    // MAVLink 2 signing: to be added (see the module's documentation).
+    /// MAVLink 2 signing with a key per drone between each agent and its flight controller.
+    pub mavlink: bool,
 }
 
 impl Default for Secure {
     /// Everything on.
     fn default() -> Self {
-        Secure { mqtt: true }
+        Secure {
+            mqtt: true,
+            mavlink: true,
+        }
     }
 }
 
@@ -39,6 +45,8 @@ pub struct SecureRun {
     pub secure: Secure,
     /// The MQTT identities (`None` when `mqtt` is off).
     pub pki: Option<Provisioned>,
+    /// Each drone's MAVLink signing key file, in drone order (`None` when `mavlink` is off).
+    pub mavlink_keys: Option<Vec<std::path::PathBuf>>,
 }
 
 impl Secure {
@@ -58,14 +66,54 @@ impl Secure {
         } else {
             None
         };
+        let mavlink_keys = if self.mavlink {
+            Some(mavlink_keys(drones, &dir.join("mavlink"))?)
+        } else {
+            None
+        };
         Ok(SecureRun {
             secure: self.clone(),
             pki,
+            mavlink_keys,
         })
     }
 }
 
+/// A new key per drone in `dir/<drone>.key` (0600; an earlier run's keys and timestamps are
+/// replaced), as absolute paths: the simulator and the agents may run elsewhere.
+fn mavlink_keys(drones: &[DroneId], dir: &Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    use anyhow::Context as _;
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| dir.display().to_string())?;
+    }
+    std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+    let dir = std::fs::canonicalize(dir).with_context(|| dir.display().to_string())?;
+    drones
+        .iter()
+        .map(|d| {
+            let path = dir.join(format!("{d}.key"));
+            cairn_onboard::signing::generate_key_file(&path)?;
+            Ok(path)
+        })
+        .collect()
+}
+
 impl SecureRun {
+    /// With MAVLink signing on: each vehicle of `sc` gets its drone's key (vehicle i flies
+    /// drone i).
+    pub fn sign_sim(&self, sc: &mut cairn_sim::SimConfig) {
+        if let Some(keys) = &self.mavlink_keys {
+            sc.signing.key_files = keys.clone();
+        }
+    }
+
+    /// With MAVLink signing on: drone `i`'s agent signs its link with that drone's key.
+    pub fn sign_agent(&self, i: usize, cfg: &mut cairn_onboard::config::OnboardConfig) {
+        if let Some(key) = self.mavlink_keys.as_ref().and_then(|k| k.get(i)) {
+            cfg.autopilot.signing.key_file = Some(key.clone());
+        }
+    }
+
     /// A node's TLS files, when MQTT is secured.
     pub fn tls(&self, node: &NodeId) -> Option<MqttTlsConfig> {
         self.pki.as_ref().map(|p| p.tls(node))

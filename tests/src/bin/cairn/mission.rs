@@ -67,8 +67,10 @@ pub struct MissionArgs {
     processes: bool,
     /// TLS on every MQTT connection, one certificate per node and broker ACLs: the run
     /// provisions the mission's identities into `<report>/work/pki` and uses Debian's
-    /// mosquitto as the broker (a drone may publish only under its own node). The default
-    /// with --processes.
+    /// mosquitto as the broker (a drone may publish only under its own node); and MAVLink 2
+    /// signing with a key per drone (`<report>/work/pki/mavlink/`) between each agent and its
+    /// simulated flight controller, which then drops unsigned commands. The default with
+    /// --processes.
     #[arg(long, conflicts_with_all = ["broker", "insecure"])]
     secure: bool,
     /// With --processes: plaintext MQTT, anonymous, no ACLs (as without --processes).
