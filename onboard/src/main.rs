@@ -96,8 +96,16 @@ fn main() -> anyhow::Result<()> {
     match cli.command.unwrap_or(Cmd::Run) {
         Cmd::CheckConfig => {
             let cfg = load(cli.config.as_ref())?;
+            // The signing key is checked as the agent will at start (mode 0600, 32 bytes).
+            let signing = match &cfg.autopilot.signing.key_file {
+                Some(k) => {
+                    cairn_onboard::signing::read_key_file(k)?;
+                    format!("signed with {}", k.display())
+                }
+                None => "unsigned".to_string(),
+            };
             println!(
-                "config OK: drone {} in mission {}, autopilot {}",
+                "config OK: drone {} in mission {}, autopilot {} ({signing})",
                 cfg.drone, cfg.mission, cfg.autopilot.url
             );
             Ok(())

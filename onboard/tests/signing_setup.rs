@@ -82,3 +82,52 @@ fn signing_setup_generates_a_private_key_and_the_flight_controller_signs_with_it
     );
     sim.shutdown();
 }
+
+#[test]
+fn check_config_checks_the_signing_key_file_as_the_agent_will() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let key = dir.path().join("fc.key");
+    cairn_onboard::signing::generate_key_file(&key).expect("key");
+    let example =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/onboard.example.toml"))
+            .expect("example");
+    let with_signing = example.replacen(
+        "\n[gcs]\n",
+        &format!(
+            "\n[autopilot.signing]\nkey_file = \"{}\"\n\n[gcs]\n",
+            key.display()
+        ),
+        1,
+    );
+    assert_ne!(with_signing, example);
+    let cfg = dir.path().join("onboard.toml");
+    std::fs::write(&cfg, with_signing).expect("write");
+    let check = || {
+        Command::new(env!("CARGO_BIN_EXE_cairn-onboard"))
+            .arg("--config")
+            .arg(&cfg)
+            .arg("check-config")
+            .output()
+            .expect("run cairn-onboard")
+    };
+    let out = check();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("signed with"),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+    let out = check();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("fc.key") && stderr.contains("mode 0644") && stderr.contains("chmod 600"),
+        "{stderr}"
+    );
+}
