@@ -113,6 +113,8 @@ pub struct AgentStats {
     /// Inspections ended because the envelope refused to fly them.
     pub inspections_abandoned: u64,
     pub failsafes: u64,
+    /// Journal ops the shell could not make durable (a full disk under the outbox).
+    pub journal_failures: u64,
 }
 
 /// Mission ticks run at least this often.
@@ -170,6 +172,9 @@ pub struct Agent {
     id_counter: u64,
     seq: u64,
     mqtt_up: bool,
+    /// The outbox journal failed and has not been rewritten since: records made meanwhile
+    /// are kept and sent, but would not survive a restart.
+    journal_down: bool,
     /// The failsafe in force is the link-loss policy's hold (not an envelope breach, not its
     /// final action): the GCS link coming back clears it.
     link_loss_hold: bool,
@@ -218,6 +223,7 @@ impl Agent {
             id_counter: 0,
             seq: 0,
             mqtt_up: false,
+            journal_down: false,
             link_loss_hold: false,
             fc_link_lost: false,
             last_refusal_alert: None,
@@ -1327,6 +1333,56 @@ impl Agent {
             gps_fix: self.state.gps_fix,
             failsafe_active: self.mission.state() == MissionState::Failsafe,
         })
+    }
+
+    /// The shell could not make a journal op durable (`error`: what the OS said). The
+    /// record stays in the outbox and is still sent, but a restart would lose it, so the
+    /// GCS is told at once (critical alert; once per outage) and the log says why. Call
+    /// [`Self::journal_recovered`] once the pending records are on disk again.
+    pub fn journal_failed(&mut self, error: String, now: MissionTime) {
+        self.input(
+            now,
+            AgentInput::JournalFailed {
+                error: error.clone(),
+            },
+        );
+        self.stats.journal_failures += 1;
+        if std::mem::replace(&mut self.journal_down, true) {
+            return;
+        }
+        tracing::error!(
+            error,
+            "outbox journal write failed: new records are not durable"
+        );
+        self.alert(
+            Severity::Critical,
+            "outbox_journal",
+            format!(
+                "outbox journal write failed ({error}): clue reports are still sent, but one \
+                 not acknowledged before a restart would be lost"
+            ),
+            now,
+        );
+    }
+
+    /// The journal was rewritten with every pending record (`records`) after a failure.
+    pub fn journal_recovered(&mut self, records: usize, now: MissionTime) {
+        self.input(now, AgentInput::JournalRecovered { records });
+        if !std::mem::replace(&mut self.journal_down, false) {
+            return;
+        }
+        tracing::warn!(records, "outbox journal writable again");
+        self.alert(
+            Severity::Warning,
+            "outbox_journal",
+            format!("outbox journal writable again: {records} pending record(s) on disk"),
+            now,
+        );
+    }
+
+    /// Whether the journal failed and has not been rewritten since.
+    pub fn journal_down(&self) -> bool {
+        self.journal_down
     }
 
     // ---- outputs ----

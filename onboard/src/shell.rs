@@ -190,8 +190,14 @@ impl Journal {
             source,
         };
         let line = serde_json::to_string(op).map_err(|e| err(std::io::Error::other(e)))?;
-        writeln!(self.file, "{line}").map_err(err)?;
-        self.file.sync_data().map_err(err)?;
+        let before = self.file.metadata().map_err(err)?.len();
+        let written = writeln!(self.file, "{line}").and_then(|()| self.file.sync_data());
+        if let Err(e) = written {
+            // A full disk can take half a line: cut it off, or the next op appended after
+            // it would share its line and be unreadable on replay.
+            let _ = self.file.set_len(before);
+            return Err(err(e));
+        }
         if matches!(op, JournalOp::Ack { .. }) {
             self.acks_since_compact += 1;
         }
@@ -206,11 +212,32 @@ impl Journal {
         if self.acks_since_compact < 500 {
             return Ok(());
         }
+        self.rewrite_pending(&pending())
+    }
+
+    /// Whether the journal's disk takes a page of data now (a probe file written, synced and
+    /// removed): an empty rewrite succeeds on a full disk, so recovery asks this first.
+    pub fn has_space(&self) -> bool {
+        let probe = self.path.with_extension("journal.probe");
+        let ok = File::create(&probe)
+            .and_then(|mut f| f.write_all(&[0u8; 4096]).and_then(|()| f.sync_data()))
+            .is_ok();
+        let _ = std::fs::remove_file(&probe);
+        ok
+    }
+
+    /// Rewrites the file with exactly `pending` (write a new file, fsync, rename: the old one
+    /// stays whole if this fails).
+    pub fn rewrite_pending(&mut self, pending: &[OutboxRecord]) -> Result<(), ShellError> {
         let err = |source| ShellError::Journal {
             path: self.path.display().to_string(),
             source,
         };
-        Self::rewrite(&self.path, &pending()).map_err(err)?;
+        let tmp = self.path.with_extension("journal.tmp");
+        if let Err(e) = Self::rewrite(&self.path, pending) {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(err(e));
+        }
         self.file = OpenOptions::new()
             .append(true)
             .open(&self.path)
@@ -629,6 +656,7 @@ async fn run_loop(
 
     let mut flight_log = Some(flight_log);
     let mut mav_seq: u8 = 0;
+    let mut last_journal_retry = std::time::Instant::now();
     let mut mqtt_connected = false;
     // systemd (Type=notify, WatchdogSec): ready once wired; the watchdog is pinged from this
     // loop, so a hung loop gets the process restarted. Both are no-ops outside systemd.
@@ -737,16 +765,35 @@ async fn run_loop(
             _ = tokio::time::sleep(clock.until(deadline)) => agent.handle_timeout(clock.now()),
         }
         let now = clock.now();
-        // 1. Durable first: journal appends are fsynced before anything is published.
-        let mut journal_error = None;
+        // 1. Durable first: journal appends are fsynced before anything is published. A
+        // failed append (a full disk) does not stop the agent mid-flight: the core alerts the
+        // GCS and keeps the record in memory, and the journal is rewritten with every pending
+        // record once it can be (tried once a second).
         while let Some(op) = agent.poll_journal() {
             if let Err(e) = journal.append(&op) {
-                journal_error = Some(e);
-                break;
+                agent.journal_failed(e.to_string(), now);
             }
         }
-        if let Some(e) = journal_error {
-            break Err(e);
+        if agent.journal_down() && last_journal_retry.elapsed() >= Duration::from_secs(1) {
+            last_journal_retry = std::time::Instant::now();
+            let pending = agent.pending_records();
+            let rewritten = if journal.has_space() {
+                journal.rewrite_pending(&pending)
+            } else {
+                Err(ShellError::Journal {
+                    path: "outbox journal".into(),
+                    source: std::io::Error::other("no space for a probe page"),
+                })
+            };
+            match rewritten {
+                Ok(()) => agent.journal_recovered(pending.len(), now),
+                Err(e) => tracing::debug!(error = %e, "outbox journal still not writable"),
+            }
+            while let Some(op) = agent.poll_journal() {
+                if let Err(e) = journal.append(&op) {
+                    agent.journal_failed(e.to_string(), now);
+                }
+            }
         }
         // 2. MAVLink out.
         let current = conn.lock().ok().and_then(|g| g.clone());
@@ -812,7 +859,7 @@ async fn run_loop(
             flight_log = FlightLog::create(&cfg.log.dir, cfg.drone.as_str(), &stamp).ok();
         }
         if let Err(e) = journal.maybe_compact(|| agent.pending_records()) {
-            break Err(e);
+            agent.journal_failed(e.to_string(), now);
         }
         if let Ok(mut s) = status.lock() {
             *s = Some(AgentStatus {

@@ -451,6 +451,28 @@ fn a_recall_during_a_failsafe_hold_flies_home() {
     );
 }
 
+#[test]
+fn a_failed_journal_alerts_the_gcs_once_per_outage_and_its_recovery_too() {
+    let mut h = Lockstep::new(Flavour::Px4, |_| {}, |_, _| {});
+    h.run_until(2.0, |_| false);
+    let now = h.now();
+    for _ in 0..3 {
+        h.agent
+            .journal_failed("No space left on device (os error 28)".into(), now);
+    }
+    assert!(h.agent.journal_down());
+    h.run_until(1.0, |_| false);
+    let down = alerts(&h, "outbox journal write failed");
+    assert_eq!(down.len(), 1, "{down:?}");
+    assert!(down[0].contains("No space left on device"), "{down:?}");
+    assert_eq!(h.agent.stats().journal_failures, 3);
+    let now = h.now();
+    h.agent.journal_recovered(4, now);
+    h.run_until(1.0, |_| false);
+    assert!(!h.agent.journal_down());
+    assert_eq!(alerts(&h, "outbox journal writable again").len(), 1);
+}
+
 /// Alert texts the agent published that contain `text`.
 fn alerts(h: &Lockstep, text: &str) -> Vec<String> {
     h.published

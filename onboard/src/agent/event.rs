@@ -61,6 +61,11 @@ pub enum AgentInput {
     /// `Agent::poll_mqtt` took this reliable record from the outbox to publish (its re-send
     /// timer starts now), the one output whose time the caller chooses.
     OutboxSend { id: MessageId },
+    /// `Agent::journal_failed`: the shell could not make a journal op durable.
+    JournalFailed { error: String },
+    /// `Agent::journal_recovered`: the journal is writable again and holds every pending
+    /// record (`records`).
+    JournalRecovered { records: usize },
 }
 
 /// A MAVLink message kept as its id and MAVLink 2 payload, which parse back into the same

@@ -113,6 +113,8 @@ fn feed(agent: &mut Agent, input: AgentInput, now: MissionTime) -> Result<(), St
             // outbox, which logs the record it gives (or nothing: a difference).
             let _ = agent.poll_mqtt(now);
         }
+        AgentInput::JournalFailed { error } => agent.journal_failed(error, now),
+        AgentInput::JournalRecovered { records } => agent.journal_recovered(records, now),
     }
     // What the shell would send: already logged, not compared again.
     agent.journal.clear();
