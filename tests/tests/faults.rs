@@ -1,10 +1,10 @@
 //! The CI slice of the fault campaign (`cairn bench faults`, issue 20) over the deployed
 //! topology (mosquitto, `cairn-sim`, seven `cairn-onboard`, `cairn-gcs serve`, each its own
 //! process, every agent behind its own loopback relay): uav-1 partitioned from the broker
-//! for 90 s and a model server that never answers (the broker restart is out of the slice for
-//! now: `faults::CI_SUBSET`). Each
-//! fails on any clue report lost or applied twice, any envelope breach, or a missed
-//! expectation (the partitioned drone marked lost and its link-loss failsafe taken; every
+//! for 90 s, mosquitto killed and started again, and a model server that never answers
+//! (`faults::CI_SUBSET`). Each fails on any clue report lost or applied twice, any envelope
+//! breach, or a missed expectation (the partitioned drone marked lost and its link-loss
+//! failsafe taken; every agent back from its link-loss hold and landed when recalled; every
 //! model call caught by the deadline and replaced by the deterministic stage; the girl found).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -56,18 +56,10 @@ fn partition_broker_restart_and_llm_timeout_lose_nothing() {
         );
         assert_eq!(r.clues_applied_twice, 0, "{}\n{md}", r.case);
         assert!(r.breaches.is_empty(), "{}: {:?}", r.case, r.breaches);
-        // Known failure, reported by the campaign and not asserted here: an agent whose
-        // link-loss hold triggered stays in that hold after the link is back (it takes no
-        // task and no return-home), so the partition strands uav-1 at the recall and the
-        // broker restart (every agent holds) can leave the girl unfound. The campaign's
-        // verdict says so; this slice guards the clue accounting and the envelope, and the
-        // find where a single drone is cut off.
-        if r.case != "broker-restart" {
-            assert!(r.found, "{}: not found\n{md}", r.case);
-        }
-        if !r.passed {
-            eprintln!("{}: {:?}", r.case, r.problems);
-        }
+        assert!(r.found, "{}: not found\n{md}", r.case);
+        // A link-loss hold clears when the link is back: nobody is stranded at the recall.
+        assert!(r.stranded.is_empty(), "{}: {:?}\n{md}", r.case, r.stranded);
+        assert!(r.passed, "{}: {:?}\n{md}", r.case, r.problems);
     }
     let llm = run
         .results
