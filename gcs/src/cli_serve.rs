@@ -95,6 +95,11 @@ pub fn serve(
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         if let Some(addr) = args.embedded_broker {
+            if mqtt.tls.is_some() {
+                bail!(
+                    "--embedded-broker is plaintext MQTT without ACLs (a laptop demo): drop [mqtt.tls], or run mosquitto with the config `cairn-gcs provision` wrote"
+                );
+            }
             if !cairn_gcs::broker::spawn(addr, Duration::from_secs(10)) {
                 bail!("the embedded MQTT broker did not start on {addr}");
             }
