@@ -18,3 +18,7 @@ fi
 # tests/tests/processes.rs). The tests start it on their own port; the package's service is
 # not used.
 ci_apt_need "gcs.sh: MQTT broker for the separate-process mission test" mosquitto
+
+# libfaketime: the fault campaign's GCS clock jumps (`cairn bench faults --cases
+# gcs-clock-forward-10s,gcs-clock-back-10s`) shift one process's wall clock with it.
+ci_apt_need "gcs.sh: wall-clock jumps for the fault campaign" libfaketime

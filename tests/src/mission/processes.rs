@@ -49,6 +49,10 @@ pub trait Hooks {
     fn broker_config(&mut self, _conf: &mut String, _dir: &Path) {}
     /// The simulator's configuration before it starts.
     fn sim_config(&mut self, _sc: &mut cairn_sim::SimConfig) {}
+    /// Extra environment for every `cairn-gcs serve` start (e.g. a shifted wall clock).
+    fn gcs_env(&mut self) -> Vec<(String, String)> {
+        Vec::new()
+    }
     /// Drone `i`'s agent configuration before it starts (e.g. `gcs.port` pointed at a relay).
     fn agent_config(
         &mut self,
@@ -262,9 +266,10 @@ struct Gcs {
     url: String,
 }
 
-fn start_gcs(cmd: &[String], log: &Path) -> anyhow::Result<Gcs> {
+fn start_gcs(cmd: &[String], env: &[(String, String)], log: &Path) -> anyhow::Result<Gcs> {
     let mut c = Command::new(&cmd[0]);
     c.args(&cmd[1..]);
+    c.envs(env.iter().map(|(k, v)| (k, v)));
     let proc = Proc::spawn("cairn-gcs serve", &mut c, log)?;
     // Its stdout goes to the log; the console's address is one of its first lines.
     let end = Instant::now() + Duration::from_secs(60);
@@ -564,7 +569,8 @@ pub fn fly_with(
     if let Some(r) = &opts.reasoner {
         gcs_cmd.extend(["--reasoner".into(), r.clone()]);
     }
-    let mut gcs = start_gcs(&gcs_cmd, &work.join("gcs/serve-1.log"))?;
+    let gcs_env = hooks.gcs_env();
+    let mut gcs = start_gcs(&gcs_cmd, &gcs_env, &work.join("gcs/serve-1.log"))?;
     progress(Progress::Console(gcs.url.clone()));
     let mut api = Api {
         http: reqwest::blocking::Client::builder()
@@ -652,7 +658,11 @@ pub fn fly_with(
                 now.as_secs_f64()
             )));
             restart_n += 1;
-            gcs = start_gcs(&gcs_cmd, &work.join(format!("gcs/serve-{restart_n}.log")))?;
+            gcs = start_gcs(
+                &gcs_cmd,
+                &gcs_env,
+                &work.join(format!("gcs/serve-{restart_n}.log")),
+            )?;
             api.token = None;
             progress(Progress::Console(gcs.url.clone()));
             let after = api.get(&gcs.url, "/api/belief")?;

@@ -96,6 +96,13 @@ pub enum Fault {
         at_s: f64,
         stall_s: f64,
     },
+    /// The GCS laptop's wall clock stepped by `jump_s` at `at_s` (NTP stepping a laptop
+    /// that drifted), through libfaketime; its monotonic clock is left alone, as a real step
+    /// leaves it.
+    ClockJump {
+        at_s: f64,
+        jump_s: f64,
+    },
     /// `kill -9` of the GCS at `at_s`, started again at once.
     GcsKill {
         at_s: f64,
@@ -361,6 +368,32 @@ pub fn cases() -> Vec<Case> {
             lost_expected: &[0, 1, 2, 3, 4, 5, 6],
         },
         Case {
+            name: "gcs-clock-forward-10s",
+            group: "gcs",
+            fault: Fault::ClockJump {
+                at_s: 1.0 * M,
+                jump_s: 10.0,
+            },
+            what: "the GCS laptop's wall clock steps 10 s forward at 1:00 (libfaketime on cairn-gcs serve; CLOCK_MONOTONIC untouched)",
+            expected: "the mission clock is monotonic and does not jump with the wall clock; every drone's envelopes are still accepted (they carry mission time); no clue lost or applied twice; found",
+            must_find: true,
+            failsafes: &[],
+            lost_expected: &[],
+        },
+        Case {
+            name: "gcs-clock-back-10s",
+            group: "gcs",
+            fault: Fault::ClockJump {
+                at_s: 1.0 * M,
+                jump_s: -10.0,
+            },
+            what: "the GCS laptop's wall clock steps 10 s back at 1:00 (libfaketime on cairn-gcs serve; CLOCK_MONOTONIC untouched)",
+            expected: "as for the forward step: the mission clock neither stops nor runs back; nothing refused, lost or applied twice; found",
+            must_find: true,
+            failsafes: &[],
+            lost_expected: &[],
+        },
+        Case {
             name: "agent-disk-full",
             group: "agent",
             fault: Fault::DiskFull {
@@ -518,14 +551,10 @@ pub fn cases() -> Vec<Case> {
 pub const CI_SUBSET: [&str; 3] = ["partition-one-90s", "broker-restart", "llm-timeout"];
 
 /// Cases of the issue not in the campaign, and why.
-pub const NOT_DONE: [(&str, &str); 3] = [
+pub const NOT_DONE: [(&str, &str); 2] = [
     (
         "netns + tc netem topology",
         "every fault goes through the loopback relays (unprivileged, so CI runs it); this machine's kernel has network namespaces and veth but no netem qdisc (`tc qdisc add ... netem`: \"Specified qdisc kind is unknown\"), so shaping by namespace cannot be built here; duplication and reordering are not modelled: over TCP the kernel hides both from MQTT",
-    ),
-    (
-        "gcs-clock-jump ±10 s",
-        "needs a shifted wall clock for one process (libfaketime is not installed); by construction the running GCS's mission clock is monotonic (Instant), and a restart resumes from the journal's wall-clock epoch, never behind its last input",
     ),
     (
         "--seeds > 1 per case in the README run",
@@ -691,7 +720,17 @@ struct CaseHooks {
     work: PathBuf,
     /// The small disk under a drone's outbox (`Fault::DiskFull`).
     disk: Option<SmallDisk>,
+    /// libfaketime's offset file for the GCS (`Fault::ClockJump`).
+    faketime: Option<PathBuf>,
+    /// Wall instant and GCS mission time when the clock jumped.
+    jumped_at: Option<(Instant, f64)>,
+    /// The largest gap seen after the jump between the GCS's mission time and the speed-up
+    /// times the wall time since, s (a mission clock that followed the step shows it).
+    clock_drift_s: f64,
 }
+
+/// libfaketime's thread-safe build, as Debian installs it.
+const LIBFAKETIME: &str = "/usr/lib/x86_64-linux-gnu/faketime/libfaketimeMT.so.1";
 
 /// A tmpfs mounted for one agent's outbox; unmounted (lazily: the agent may still hold the
 /// journal open) when dropped.
@@ -886,8 +925,28 @@ impl Hooks for CaseHooks {
         Ok(())
     }
 
+    fn gcs_env(&mut self) -> Vec<(String, String)> {
+        let Some(f) = &self.faketime else {
+            return Vec::new();
+        };
+        [
+            ("LD_PRELOAD", LIBFAKETIME.to_string()),
+            ("FAKETIME_TIMESTAMP_FILE", f.display().to_string()),
+            // Re-read the offset at most once a second; leave the monotonic clock alone.
+            ("FAKETIME_CACHE_DURATION", "1".into()),
+            ("DONT_FAKE_MONOTONIC", "1".into()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+    }
+
     fn tick(&mut self, now: MissionTime, ctl: &mut Control<'_>) {
         let t = now.as_secs_f64();
+        if let Some((w, m)) = self.jumped_at {
+            let drift = (t - m) - self.speedup * w.elapsed().as_secs_f64();
+            self.clock_drift_s = self.clock_drift_s.max(drift.abs());
+        }
         if self.sim_offset_s.is_none()
             && t > 5.0
             && let Some(s) = sim_now(&self.sim_truth)
@@ -967,6 +1026,18 @@ impl Hooks for CaseHooks {
                     self.state = 2;
                     ctl.signal_broker("-CONT");
                     self.injected.push(format!("{t:.0} s: mosquitto SIGCONT"));
+                }
+            }
+            Fault::ClockJump { at_s, jump_s } => {
+                if self.state == 0 && t >= at_s {
+                    self.state = 1;
+                    if let Some(f) = &self.faketime {
+                        match std::fs::write(f, format!("{jump_s:+.0}\n")) {
+                            Ok(()) => self.jumped_at = Some((Instant::now(), t)),
+                            Err(e) => self.injected.push(format!("clock jump failed: {e}")),
+                        }
+                    }
+                    self.mark(now, format!("the GCS wall clock stepped {jump_s:+.0} s"));
                 }
             }
             Fault::GcsKill { at_s } => {
@@ -1481,7 +1552,20 @@ fn fly_case_inner(
         mission: setup_mission,
         work: work.to_path_buf(),
         disk: None,
+        faketime: None,
+        jumped_at: None,
+        clock_drift_s: 0.0,
     };
+    if let Fault::ClockJump { .. } = case.fault {
+        anyhow::ensure!(
+            Path::new(LIBFAKETIME).is_file(),
+            "{} needs libfaketime ({LIBFAKETIME}; .ci/setup installs Debian's libfaketime)",
+            case.name
+        );
+        let f = work.join("faketime.rc");
+        std::fs::write(&f, "+0\n")?;
+        hooks.faketime = Some(f);
+    }
     let gcs_kill = match case.fault {
         Fault::GcsKill { at_s } => Some(MissionTime::from_secs_f64(at_s)),
         _ => None,
@@ -1671,6 +1755,35 @@ fn fly_case_inner(
         }
         r.llm = Some(c);
     }
+    if let Fault::ClockJump { jump_s, .. } = case.fault {
+        if hooks.jumped_at.is_none() {
+            r.problems
+                .push("the clock never jumped (the mission ended first?)".into());
+        }
+        // 20x on a loaded box: a few mission seconds of scheduling noise, not the step times
+        // the speed-up (200 s).
+        let bound = (jump_s.abs() * cfg.speedup / 4.0).max(10.0);
+        if hooks.clock_drift_s > bound {
+            r.problems.push(format!(
+                "the GCS mission clock moved with the wall clock: {:.0} s off the monotonic pace after the step (bound {bound:.0} s)",
+                hooks.clock_drift_s
+            ));
+        }
+        r.injected.push(format!(
+            "after the step the mission clock kept its pace within {:.1} s",
+            hooks.clock_drift_s
+        ));
+        // The step really reached processes started so: `date` under the same environment.
+        match faked_offset_s(&hooks.gcs_env()) {
+            Ok(off) if (off - jump_s).abs() < 2.0 => r.injected.push(format!(
+                "`date` under the GCS's environment read {off:+.1} s"
+            )),
+            Ok(off) => r.problems.push(format!(
+                "libfaketime did not step the clock: `date` read {off:+.1} s, not {jump_s:+.0} s"
+            )),
+            Err(e) => r.problems.push(format!("checking the clock step: {e:#}")),
+        }
+    }
     if let Fault::DiskFull { drone, .. } = case.fault {
         let text = agent_process_logs(&work.join(format!("agents/uav-{}", drone + 1)));
         for (needle, what) in [
@@ -1721,6 +1834,23 @@ fn outbox_clues(work: &Path) -> BTreeSet<String> {
         }
     }
     out
+}
+
+/// How far `date` started with `env` reads from this process's wall clock, s.
+fn faked_offset_s(env: &[(String, String)]) -> anyhow::Result<f64> {
+    let out = std::process::Command::new("date")
+        .arg("+%s.%N")
+        .envs(env.iter().map(|(k, v)| (k, v)))
+        .output()
+        .context("running date")?;
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)?
+        .as_secs_f64();
+    let faked: f64 = String::from_utf8_lossy(&out.stdout)
+        .trim()
+        .parse()
+        .context("date's output")?;
+    Ok(faked - now)
 }
 
 /// Every process log (`*.log`) of one agent's directory, concatenated.
