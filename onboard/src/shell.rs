@@ -347,6 +347,8 @@ fn spawn_mavlink_reader(
 ) {
     std::thread::spawn(move || {
         use std::sync::atomic::Ordering;
+        let started = std::time::Instant::now();
+        let mut refusals = crate::signing::RefusalLog::default();
         while !stop.load(Ordering::Relaxed) {
             let c = match mavlink::connect::<MavMessage>(&address) {
                 Ok(c) => Arc::new(c),
@@ -371,7 +373,13 @@ fn spawn_mavlink_reader(
                         }
                     }
                     Ok(Err(refused)) => {
-                        if tx.send(MavIn::DecodeError(refused)).is_err() {
+                        // A flood (an injector on the link) is reported ten a second.
+                        let reason = match refusals.admit(started.elapsed()) {
+                            Some(0) => refused,
+                            Some(n) => format!("{refused} ({n} more refused before, not logged)"),
+                            None => continue,
+                        };
+                        if tx.send(MavIn::DecodeError(reason)).is_err() {
                             return;
                         }
                     }

@@ -277,6 +277,38 @@ impl Verifier {
     }
 }
 
+/// How many refused frames a second are reported one by one ([`RefusalLog`]).
+pub const REFUSALS_PER_SECOND: u32 = 10;
+
+/// Keeps a flood of refused frames (an injector on the link) from filling the flight log:
+/// at most [`REFUSALS_PER_SECOND`] a second are reported, the rest counted into the next
+/// report. Sans-IO: `now` is any monotonic time.
+#[derive(Debug, Default)]
+pub struct RefusalLog {
+    window: Option<std::time::Duration>,
+    in_window: u32,
+    suppressed: u64,
+}
+
+impl RefusalLog {
+    /// A refusal at `now`: `Some(n)` = report it, with `n` refusals not reported since the
+    /// last report; `None` = count it silently.
+    pub fn admit(&mut self, now: std::time::Duration) -> Option<u64> {
+        let second = std::time::Duration::from_secs(1);
+        if self.window.is_none_or(|w| now.saturating_sub(w) >= second) {
+            self.window = Some(now);
+            self.in_window = 0;
+        }
+        if self.in_window < REFUSALS_PER_SECOND {
+            self.in_window += 1;
+            Some(std::mem::take(&mut self.suppressed))
+        } else {
+            self.suppressed += 1;
+            None
+        }
+    }
+}
+
 /// The SETUP_SIGNING that gives `target` the key, its timestamp starting at `initial_ts`.
 pub fn setup_signing_message(
     target_system: u8,
@@ -589,6 +621,19 @@ mod tests {
         assert!(e.contains("unknown field `key`"), "{e}");
         let off = crate::autopilot::AutopilotConfig::default();
         assert_eq!(open(&off.signing, NOW).unwrap().map(|_| ()), None);
+    }
+
+    #[test]
+    fn a_flood_of_refusals_is_reported_ten_a_second_and_the_rest_counted() {
+        use std::time::Duration;
+        let mut log = RefusalLog::default();
+        let ms = Duration::from_millis;
+        let reported: Vec<_> = (0..1000).filter_map(|i| log.admit(ms(i))).collect();
+        // 10 in the first second, all with nothing suppressed before them.
+        assert_eq!(reported, vec![0; 10]);
+        // The next second's first report carries the 990 not reported.
+        assert_eq!(log.admit(ms(1000)), Some(990));
+        assert_eq!(log.admit(ms(1001)), Some(0));
     }
 
     #[test]

@@ -219,6 +219,41 @@ async fn signed_mission(flavour: Flavour) {
         "{before:?} -> {after:?}"
     );
 
+    // The other way (PX4: anyone can send to the agent's UDP port): 300 unsigned
+    // GLOBAL_POSITION_INT "from the vehicle" a degree north. The agent refuses them all, and
+    // reports at most ten a second in its flight log.
+    let spoofed = flavour == Flavour::Px4;
+    if spoofed {
+        let agent_port = std::net::SocketAddr::from(([127, 0, 0, 1], 14540 + off));
+        let fake = MavMessage::GLOBAL_POSITION_INT(
+            mavlink::dialects::ardupilotmega::GLOBAL_POSITION_INT_DATA {
+                lat: ((home.lat + 1.0) * 1e7) as i32,
+                lon: (home.lon * 1e7) as i32,
+                alt: 3_000_000,
+                relative_alt: 100_000,
+                ..Default::default()
+            },
+        );
+        let mut frame = Vec::new();
+        let from_vehicle = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        };
+        cairn_sim::codec::encode_v2(&mut frame, from_vehicle, &fake);
+        let spoofer = std::net::UdpSocket::bind("127.0.0.1:0").expect("spoofer socket");
+        for _ in 0..300 {
+            spoofer.send_to(&frame, agent_port).expect("spoof");
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let p = handle
+            .status()
+            .and_then(|s| s.vehicle.position)
+            .expect("position");
+        let truth = sim.truth(0).expect("vehicle").position;
+        assert!(p.distance_m(&truth) < 50.0, "{p:?} vs {truth:?}");
+    }
+
     // The mission goes on, signed, to the landing at home.
     let s = wait_for(&handle, 60.0, |s| s.mission_state == MissionState::Landed).await;
     assert!(
@@ -245,6 +280,34 @@ async fn signed_mission(flavour: Flavour) {
         persisted > signing::timestamp_now() - 60 * 100_000,
         "{persisted}"
     );
+
+    // Every frame from the simulator was signed with the key: the agent refused none of them
+    // for signing, only the spoofed ones (its flight log names each refusal's reason).
+    let logs: Vec<_> = std::fs::read_dir(dir.path().join("logs"))
+        .expect("log dir")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    let records = cairn_onboard::flight_log::read_records(&logs).expect("flight logs");
+    let refused: Vec<_> = records
+        .iter()
+        .map(|r| r.data.to_string())
+        .filter(|d| d.contains("signing:"))
+        .collect();
+    assert!(records.len() > 100, "{} records", records.len());
+    assert!(
+        refused.iter().all(|r| r.contains("unsigned frame")),
+        "{refused:?}"
+    );
+    if spoofed {
+        // Each reported refusal is an input and a /rejected event: at most 40, not 600.
+        assert!(
+            (2..=40).contains(&refused.len()),
+            "{}: {refused:?}",
+            refused.len()
+        );
+    } else {
+        assert!(refused.is_empty(), "{refused:?}");
+    }
     sim.shutdown();
 }
 
