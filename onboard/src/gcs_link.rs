@@ -21,9 +21,10 @@ use std::time::Duration;
 pub struct LinkLossPolicy {
     /// Keep flying the current task this long after the link drops, s, in [0, 86400].
     pub continue_s: f64,
-    /// Then hold position this long, s, in [0, 86400].
+    /// Then hold position this long, s, in [0, 86400]. The link back within it ends the
+    /// hold (the drone takes tasks again); a recall during it flies home (RTL).
     pub hold_s: f64,
-    /// Then do this (`rtl` or `land`; `hold` keeps holding).
+    /// Then do this (`rtl` or `land`; `hold` keeps holding); the link back does not undo it.
     pub then: FailsafeAction,
 }
 
@@ -325,8 +326,8 @@ impl LinkLossMonitor {
     pub fn link_down(&mut self, now: MissionTime) {
         self.down_since.get_or_insert(now);
     }
-    /// The link is back: the policy stops escalating (a started hold or RTL stays in force
-    /// in the mission until the operator resumes).
+    /// The link is back: the policy stops escalating (the agent ends a link-loss hold; a
+    /// started final RTL or land goes on).
     pub fn link_up(&mut self) {
         self.down_since = None;
         self.stage = LinkLossStage::Continue;
