@@ -27,7 +27,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use cairn_proto::mqtt_tls::MqttTlsConfig;
-use cairn_proto::topics::{self, Channel};
+use cairn_proto::topics::{self, Channel, ROOT};
 use cairn_proto::{DroneId, MissionId, NodeId};
 use rcgen::{
     BasicConstraints, CertificateParams, DistinguishedName, DnType, ExtendedKeyUsagePurpose, IsCa,
@@ -53,7 +53,8 @@ pub const GCS_TO_DRONE: [Channel; 5] = [
     Channel::Briefing,
 ];
 
-/// The GCS's broadcasts, under the `gcs` node.
+/// The GCS's broadcasts a drone reads, under the `gcs` node (the GCS writes anything under
+/// its own node: approval requests for operator tools too).
 pub const GCS_BROADCASTS: [Channel; 3] = [Channel::Belief, Channel::Alerts, Channel::Briefing];
 
 /// What to provision.
@@ -186,9 +187,9 @@ pub fn acl(mission: &MissionId, drones: &[DroneId]) -> String {
             let _ = writeln!(s, "topic write {}", topics::drone_topic(mission, d, c));
         }
     }
-    for c in GCS_BROADCASTS {
-        let _ = writeln!(s, "topic write {}", topics::gcs_topic(mission, c));
-    }
+    // Everything under its own node: the broadcasts the drones read, and the approval
+    // requests it publishes for operator tools (found by the mission test's broker log).
+    let _ = writeln!(s, "topic write {ROOT}/{mission}/gcs/#");
     for d in drones {
         let _ = writeln!(s, "\nuser {d}");
         for c in DRONE_PUBLISHES {
@@ -565,6 +566,7 @@ mod tests {
         }
         let gcs = block("gcs");
         assert!(gcs.contains(&"topic write cairn/v1/m/uav-1/tasks".to_string()));
+        assert!(gcs.contains(&"topic write cairn/v1/m/gcs/#".to_string()));
         assert!(gcs.contains(&"topic read cairn/v1/m/+/clues".to_string()));
         assert!(
             gcs.iter()

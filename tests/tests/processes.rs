@@ -37,6 +37,17 @@ fn clues_sent(logs: &[std::path::PathBuf]) -> BTreeSet<String> {
     out
 }
 
+/// mosquitto logs at debug level, where it names every publication its ACL denies.
+struct BrokerDebugLog;
+
+impl mission::processes::Hooks for BrokerDebugLog {
+    fn broker_config(&mut self, conf: &mut String, _dir: &std::path::Path) {
+        for t in ["error", "warning", "notice", "information", "debug"] {
+            conf.push_str(&format!("log_type {t}\n"));
+        }
+    }
+}
+
 #[test]
 fn lost_girl_found_by_separate_processes_through_a_gcs_kill_9() {
     if std::env::var_os("CAIRN_REQUIRE_EXTERNAL").is_none()
@@ -64,13 +75,17 @@ fn lost_girl_found_by_separate_processes_through_a_gcs_kill_9() {
         // As `cairn mission --processes` by default: TLS, per-node certificates, ACLs.
         secure: Some(mission::secure::Secure::default()),
     };
-    let (o, restarts) =
-        mission::processes::fly(opts, Some(MissionTime::from_secs_f64(180.0)), |p| {
+    let (o, restarts) = mission::processes::fly_with(
+        opts,
+        Some(MissionTime::from_secs_f64(180.0)),
+        &mut BrokerDebugLog,
+        |p| {
             if let mission::Progress::Event(e) = p {
                 eprintln!("[{}] {}", e.at, e.sentence());
             }
-        })
-        .expect("the mission runs");
+        },
+    )
+    .expect("the mission runs");
     mission::report::write(&o, &dir.path().join("report")).unwrap();
 
     // Found, and the operator's approvals were decided through the restart. (The belief's
@@ -149,6 +164,12 @@ fn lost_girl_found_by_separate_processes_through_a_gcs_kill_9() {
         gcs.contains("[mqtt.tls]") && gcs.contains("gcs/gcs.pem"),
         "{gcs}"
     );
+    // The ACL let every legitimate message through: the broker denied nothing all mission
+    // long (its debug log names each denied PUBLISH or SUBSCRIBE), and it did log them.
+    let log = std::fs::read_to_string(dir.path().join("broker/mosquitto.log")).unwrap();
+    assert!(log.contains("Received PUBLISH from"), "no debug log");
+    let denied: Vec<&str> = log.lines().filter(|l| l.contains("Denied")).collect();
+    assert!(denied.is_empty(), "the ACL denied: {denied:#?}");
 
     // And MAVLink-signed: the simulator was given one key per drone, each agent its own, and
     // every agent kept its signing timestamp (written at start and at its stop).
