@@ -157,6 +157,27 @@ impl MissionControl {
             .handle(PlannerInput::DroneOffline(drone.clone()), self.now);
     }
 
+    /// Every 30 s after the recall, `return_home` again to each drone still out and heard:
+    /// a command is published once (QoS 1, no session kept), so a drone whose link was down
+    /// for a moment when it went out (a flapping radio, too short to be marked lost) never
+    /// got it. Obeying it again changes nothing for a drone already on its way.
+    pub(super) fn resend_recall(&mut self) {
+        const EVERY_S: f64 = 30.0;
+        let Some(sent) = self.recall_sent else { return };
+        if secs(self.now) - secs(sent) < EVERY_S {
+            return;
+        }
+        self.recall_sent = Some(self.now);
+        let out: Vec<DroneId> = self.recall_status().map(|r| r.pending).unwrap_or_default();
+        for d in out {
+            self.send(
+                Some(&d),
+                Channel::Commands,
+                Message::MissionCommand(MissionCommand::ReturnHome),
+            );
+        }
+    }
+
     /// Drones still out `recall_timeout_s` after the recall: reported once each.
     pub(super) fn report_overdue(&mut self) {
         let Some(since) = self.ended else { return };

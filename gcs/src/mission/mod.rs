@@ -428,6 +428,8 @@ pub struct MissionControl {
     last_assignment: BTreeMap<DroneId, TaskAssignment>,
     /// Drones reported overdue after the recall.
     overdue: BTreeSet<DroneId>,
+    /// When the recall last went out (it is sent again to drones still out).
+    recall_sent: Option<MissionTime>,
     /// Clues whose stages wait on a model's answer (the mission goes on meanwhile).
     reasoning: BTreeMap<ClueId, ClueJob>,
     /// Model calls asked and not answered yet, by clue and call number.
@@ -508,6 +510,7 @@ impl MissionControl {
             landed: BTreeSet::new(),
             last_assignment: BTreeMap::new(),
             overdue: BTreeSet::new(),
+            recall_sent: None,
             reasoning: BTreeMap::new(),
             calls_out: BTreeMap::new(),
             calls_new: Vec::new(),
@@ -777,6 +780,7 @@ impl MissionControl {
         if secs(self.now) - secs(self.last_coverage) >= self.cfg.coverage_interval_s {
             self.apply_coverage();
         }
+        self.resend_recall();
         self.report_overdue();
         self.planner.handle(PlannerInput::Tick, self.now);
         self.after_change();

@@ -151,5 +151,6 @@ impl MissionControl {
             format!("{why}: every drone is recalled to return home and land"),
         );
         self.command_all(MissionCommand::ReturnHome);
+        self.recall_sent = Some(self.now);
     }
 }

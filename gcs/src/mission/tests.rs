@@ -1225,6 +1225,48 @@ fn a_drone_heard_again_after_the_recall_is_sent_home_again() {
     );
 }
 
+#[test]
+fn the_recall_goes_out_again_every_30_s_to_drones_still_out() {
+    let mut mc = mission(UnattendedPolicy::ApproveAfter { after_s: 0.0 });
+    let home = ctx().briefing.home;
+    mc.handle(
+        from_drone(1, "uav-4", Message::ClueReport(person_sighting(1))),
+        t(10.0),
+    );
+    mc.tick(t(11.0));
+    assert!(mc.found().is_some());
+    drain(&mut mc);
+    let recalled = |out: &[(String, Envelope)], d: &str| {
+        out.iter().any(|(topic, e)| {
+            topic == &format!("cairn/v1/lost-girl/{d}/commands")
+                && e.message == Message::MissionCommand(MissionCommand::ReturnHome)
+        })
+    };
+    // uav-2 is heard, still searching (it missed the recall in a gap too short to be lost).
+    mc.handle(
+        from_drone(500, "uav-2", telemetry("searching", true, home)),
+        t(20.0),
+    );
+    mc.tick(t(30.0));
+    let out = drain(&mut mc);
+    assert!(!recalled(&out, "uav-2"), "not before 30 s");
+    mc.handle(
+        from_drone(501, "uav-2", telemetry("searching", true, home)),
+        t(40.0),
+    );
+    mc.tick(t(42.0));
+    let out = drain(&mut mc);
+    assert!(recalled(&out, "uav-2"), "{out:#?}");
+    // Once it has landed it is not sent home again.
+    mc.handle(
+        from_drone(502, "uav-2", telemetry("landed", false, home)),
+        t(50.0),
+    );
+    mc.tick(t(73.0));
+    let out = drain(&mut mc);
+    assert!(!recalled(&out, "uav-2"), "{out:#?}");
+}
+
 /// Issue 18: `after_s = 1e300` passed validation, and the approval deadline
 /// (`at + after_s * 1000` in u64 milliseconds) overflowed. Now refused at load naming the
 /// field and the range (config and `--policy approve-after:SECS`), and the deadline saturates.
