@@ -152,7 +152,12 @@ async fn a_drone_cannot_publish_as_another_drone_through_the_broker() {
     let dir = tempfile::tempdir().unwrap();
     let m = MissionId::new("acl-test").unwrap();
     let run = provision(&m, 3, dir.path());
-    let broker = run.start_mosquitto(&dir.path().join("broker")).unwrap();
+    // At debug level mosquitto names every publication its ACL denies.
+    let debug =
+        "log_type error\nlog_type warning\nlog_type notice\nlog_type information\nlog_type debug\n";
+    let broker = run
+        .start_mosquitto_with(&dir.path().join("broker"), debug)
+        .unwrap();
 
     // A subscriber with the GCS's identity reads every drone's clues.
     let (gcs, mut gcs_rx) = client("acl-gcs", broker.addr, tls_of(&run, &NodeId::Gcs));
@@ -235,7 +240,24 @@ async fn a_drone_cannot_publish_as_another_drone_through_the_broker() {
     while let Some(s) = next(&mut uav2_rx, Duration::from_millis(300)).await {
         assert!(!matches!(s, Seen::Publish(..)), "uav-2 received {s:?}");
     }
-    drop(broker);
+    // And the broker says it was its ACL: two forged clues and the task denied to uav-2's
+    // client, and the GCS's task for uav-3 not sent to it. (Stopped first: its log is
+    // flushed at exit.)
+    let log_file = broker.log.clone();
+    broker.stop();
+    let log = std::fs::read_to_string(&log_file).unwrap();
+    let denied = |what: &str| {
+        log.lines()
+            .filter(|l| l.contains("Denied PUBLISH from acl-uav-2") && l.contains(what))
+            .count()
+    };
+    assert_eq!(denied(&format!("'{uav3_clues}'")), 2, "{log}");
+    assert_eq!(denied(&format!("'{own_tasks}'")), 1, "{log}");
+    assert!(
+        !log.lines()
+            .any(|l| l.contains("Sending PUBLISH to acl-uav-2") && l.contains(&theirs)),
+        "{log}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
