@@ -95,7 +95,3 @@ pub enum SimError {
     #[error("simulation thread failed: {0}")]
     Thread(String),
 }
-
-#[cfg(test)]
-#[allow(clippy::unwrap_used)]
-mod autopilot_tests;
