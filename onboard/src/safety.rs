@@ -704,9 +704,13 @@ pub struct SafetyEnvelope {
     inclusion: Vec<Zone>,
     exclusion: Vec<Zone>,
     failsafe: Option<(FailsafeAction, String)>,
-    /// (time, battery %) at the start of the drain window.
+    /// (time, battery %) at the start of the drain window (airborne samples only).
     drain_anchor: Option<(MissionTime, f64)>,
+    /// The drain over closed 30 s windows, smoothed.
     observed_drain_pct_per_min: Option<f64>,
+    /// The drain over the open window once it is 10 s long (or the last closed one's), when
+    /// at least 3 points went.
+    window_drain_pct_per_min: Option<f64>,
     /// When [`SafetyEnvelope::check`] last ran: the next check is about as far away, so the
     /// predicted stopping point looks that much further ahead.
     last_check: Option<MissionTime>,
@@ -735,6 +739,7 @@ impl SafetyEnvelope {
             failsafe: None,
             drain_anchor: None,
             observed_drain_pct_per_min: None,
+            window_drain_pct_per_min: None,
             last_check: None,
         }
     }
@@ -1030,9 +1035,18 @@ impl SafetyEnvelope {
         v * self.config.reaction_time_s + v * v / (2.0 * self.config.max_decel_m_s2)
     }
 
-    /// The battery drain observed over 30 s windows of mission time, % per minute.
+    /// The battery drain observed in flight, % per minute: the larger of the smoothed 30 s
+    /// windows and the latest window once it is 10 s long and 3 points down (an over-estimate only brings the
+    /// drone home early; an under-estimate from a smoothed average that still remembers the
+    /// hover before a climb brought 40 Wh packs down to the critical level away from home).
     pub fn observed_drain_pct_per_min(&self) -> Option<f64> {
-        self.observed_drain_pct_per_min
+        match (
+            self.observed_drain_pct_per_min,
+            self.window_drain_pct_per_min,
+        ) {
+            (Some(a), Some(b)) => Some(a.max(b)),
+            (a, b) => a.or(b),
+        }
     }
 
     /// Battery percentage needed to fly home from `p` and land, plus margin and reserve.
@@ -1045,7 +1059,7 @@ impl SafetyEnvelope {
             + cfg.return_loiter_s
             + alt.max(cfg.return_climb_alt_m) / cfg.descent_speed_m_s;
         let drain = self
-            .observed_drain_pct_per_min
+            .observed_drain_pct_per_min()
             .unwrap_or(0.0)
             .max(cfg.battery_drain_pct_per_min);
         cfg.battery_reserve_pct + cfg.return_margin_pct + secs / 60.0 * drain
@@ -1056,15 +1070,24 @@ impl SafetyEnvelope {
             None => self.drain_anchor = Some((now, pct)),
             Some((t0, p0)) => {
                 let dt = now.since(t0).as_secs_f64();
+                let rate = (p0 - pct).max(0.0) / dt.max(1e-9) * 60.0;
+                // Flight controllers report whole percent: a window's own rate counts once
+                // it has seen 3 points go (a third off at most), the smoothed one always.
+                let resolved = p0 - pct >= 3.0;
                 if pct > p0 + 1.0 {
                     self.drain_anchor = Some((now, pct)); // battery swapped or estimate reset
+                    self.window_drain_pct_per_min = None;
                 } else if dt >= 30.0 {
-                    let rate = (p0 - pct).max(0.0) / dt * 60.0;
                     self.observed_drain_pct_per_min = Some(match self.observed_drain_pct_per_min {
                         Some(r) => 0.7 * r + 0.3 * rate,
                         None => rate,
                     });
+                    self.window_drain_pct_per_min = resolved.then_some(rate);
                     self.drain_anchor = Some((now, pct));
+                } else if dt >= 10.0 && resolved {
+                    // The last closed window's rate stays until the open one is as drained.
+                    let last = self.window_drain_pct_per_min.unwrap_or(0.0);
+                    self.window_drain_pct_per_min = Some(last.max(rate));
                 }
             }
         }
@@ -1107,8 +1130,11 @@ impl SafetyEnvelope {
     /// breaches. Latches or escalates the failsafe; never clears it.
     pub fn check(&mut self, state: &VehicleState, now: MissionTime) -> EnvelopeStatus {
         let mut breaches = Vec::new();
-        if let Some(pct) = state.battery_pct {
-            self.update_drain(pct, now);
+        // The drain is measured in flight: time on the ground (waiting to arm) is not
+        // the airframe's drain and would dilute the first window.
+        match state.battery_pct {
+            Some(pct) if state.airborne() => self.update_drain(pct, now),
+            _ => self.drain_anchor = None,
         }
         let lookahead_s = self
             .last_check
@@ -1627,6 +1653,58 @@ mod tests {
         }
         // 6 % per 30 s = 12 %/min, far above the 2 %/min prior.
         assert!(env.battery_needed_pct(&p) > before + 10.0);
+    }
+
+    #[test]
+    fn a_small_pack_s_drain_is_seen_within_seconds_of_take_off_not_diluted_by_ground_time() {
+        // A 40 Wh pack: 45 %/min in flight, after 20 s on the ground waiting to arm.
+        let mut env = envelope();
+        let p = at(0.0, 100.0, 30.0);
+        for i in 0..20u64 {
+            let mut s = flying(at(0.0, 0.0, 0.0), (0.0, 0.0), 100.0);
+            s.apply(
+                &TelemetryUpdate::Landed(LandedState::OnGround),
+                MissionTime::ZERO,
+            );
+            env.check(&s, MissionTime::from_millis(i * 1000));
+        }
+        for i in 0..=12u64 {
+            // The flight controller reports whole percent.
+            let pct = (100.0 - 0.75 * i as f64).floor();
+            env.check(
+                &flying(p, (0.0, 0.0), pct),
+                MissionTime::from_millis(20_000 + i * 1000),
+            );
+        }
+        let seen = env.observed_drain_pct_per_min().unwrap_or(0.0);
+        assert!(seen > 38.0 && seen < 60.0, "{seen}");
+        // And a hover at a lower drain after a climb does not bring the estimate below the
+        // last full window at once.
+        for i in 13..=45u64 {
+            let pct = (91.0 - 0.2 * (i - 12) as f64).floor();
+            env.check(
+                &flying(p, (0.0, 0.0), pct),
+                MissionTime::from_millis(20_000 + i * 1000),
+            );
+        }
+        assert!(env.observed_drain_pct_per_min().unwrap_or(0.0) > 12.0);
+    }
+
+    #[test]
+    fn a_big_pack_s_whole_percent_steps_do_not_inflate_the_drain() {
+        // 1.7 %/min, reported in whole percent: a 1-point step within 10 s must not read as
+        // 6 %/min (drones would come home with a third of their battery unused).
+        let mut env = envelope();
+        let p = at(0.0, 100.0, 30.0);
+        for i in 0..=120u64 {
+            let pct = (80.0 - 1.7 * i as f64 / 60.0).ceil();
+            env.check(
+                &flying(p, (0.0, 0.0), pct),
+                MissionTime::from_millis(i * 1000),
+            );
+        }
+        let seen = env.observed_drain_pct_per_min().unwrap_or(0.0);
+        assert!(seen < 2.5, "{seen}");
     }
 
     #[test]
