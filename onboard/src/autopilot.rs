@@ -1236,6 +1236,31 @@ mod tests {
     }
 
     #[test]
+    fn the_autopilot_signing_table_parses_and_unknown_fields_are_refused() {
+        let a: AutopilotConfig = toml::from_str(
+            "url = \"udpin:0.0.0.0:14540\"\n[signing]\nkey_file = \"/etc/cairn/fc.key\"\nlink_id = 3\n",
+        )
+        .unwrap();
+        assert_eq!(
+            a.signing.key_file,
+            Some(std::path::PathBuf::from("/etc/cairn/fc.key"))
+        );
+        assert_eq!(a.signing.link_id, 3);
+        assert!(a.validate("autopilot").is_ok());
+        let e = toml::from_str::<AutopilotConfig>("[signing]\nkey = \"x\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown field `key`"), "{e}");
+        let off = AutopilotConfig::default();
+        assert_eq!(
+            crate::signing::open(&off.signing, 400_000_000_000)
+                .unwrap()
+                .map(|_| ()),
+            None
+        );
+    }
+
+    #[test]
     fn detects_flavour_and_requests_rates_and_beats_as_onboard_computer() {
         let mut l = AutopilotLink::new(AutopilotConfig::default());
         l.handle_timeout(t(0));

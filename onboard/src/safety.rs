@@ -708,6 +708,8 @@ pub struct SafetyEnvelope {
     drain_anchor: Option<(MissionTime, f64)>,
     /// The drain over closed 30 s windows, smoothed.
     observed_drain_pct_per_min: Option<f64>,
+    /// Whether the last check saw the vehicle airborne (a change starts a new window).
+    drain_airborne: bool,
     /// The drain over the open window once it is 10 s long (or the last closed one's), when
     /// at least 3 points went.
     window_drain_pct_per_min: Option<f64>,
@@ -740,6 +742,7 @@ impl SafetyEnvelope {
             drain_anchor: None,
             observed_drain_pct_per_min: None,
             window_drain_pct_per_min: None,
+            drain_airborne: false,
             last_check: None,
         }
     }
@@ -1035,7 +1038,7 @@ impl SafetyEnvelope {
         v * self.config.reaction_time_s + v * v / (2.0 * self.config.max_decel_m_s2)
     }
 
-    /// The battery drain observed in flight, % per minute: the larger of the smoothed 30 s
+    /// The battery drain observed, % per minute (windows restart at take-off and landing): the larger of the smoothed 30 s
     /// windows and the latest window once it is 10 s long and 3 points down (an over-estimate only brings the
     /// drone home early; an under-estimate from a smoothed average that still remembers the
     /// hover before a climb brought 40 Wh packs down to the critical level away from home).
@@ -1130,11 +1133,13 @@ impl SafetyEnvelope {
     /// breaches. Latches or escalates the failsafe; never clears it.
     pub fn check(&mut self, state: &VehicleState, now: MissionTime) -> EnvelopeStatus {
         let mut breaches = Vec::new();
-        // The drain is measured in flight: time on the ground (waiting to arm) is not
-        // the airframe's drain and would dilute the first window.
-        match state.battery_pct {
-            Some(pct) if state.airborne() => self.update_drain(pct, now),
-            _ => self.drain_anchor = None,
+        // Windows start again at take-off and landing: time on the ground (waiting to arm)
+        // is not the airframe's drain in flight and would dilute the first window.
+        if std::mem::replace(&mut self.drain_airborne, state.airborne()) != state.airborne() {
+            self.drain_anchor = None;
+        }
+        if let Some(pct) = state.battery_pct {
+            self.update_drain(pct, now);
         }
         let lookahead_s = self
             .last_check

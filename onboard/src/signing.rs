@@ -607,23 +607,6 @@ mod tests {
     }
 
     #[test]
-    fn the_autopilot_signing_table_parses_and_unknown_fields_are_refused() {
-        let a: crate::autopilot::AutopilotConfig = toml::from_str(
-            "url = \"udpin:0.0.0.0:14540\"\n[signing]\nkey_file = \"/etc/cairn/fc.key\"\nlink_id = 3\n",
-        )
-        .unwrap();
-        assert_eq!(a.signing.key_file, Some(PathBuf::from("/etc/cairn/fc.key")));
-        assert_eq!(a.signing.link_id, 3);
-        assert!(a.validate("autopilot").is_ok());
-        let e = toml::from_str::<crate::autopilot::AutopilotConfig>("[signing]\nkey = \"x\"\n")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("unknown field `key`"), "{e}");
-        let off = crate::autopilot::AutopilotConfig::default();
-        assert_eq!(open(&off.signing, NOW).unwrap().map(|_| ()), None);
-    }
-
-    #[test]
     fn a_flood_of_refusals_is_reported_ten_a_second_and_the_rest_counted() {
         use std::time::Duration;
         let mut log = RefusalLog::default();

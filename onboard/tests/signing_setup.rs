@@ -1,6 +1,7 @@
 //! `cairn-onboard signing setup` against `cairn-sim` over a real socket: SETUP_SIGNING gives
 //! the flight controller the key, the command waits for a HEARTBEAT signed with it, and
 //! from then on the simulator drops unsigned commands.
+#![cfg(not(target_arch = "aarch64"))] // cairn-sim is a host-only dev-dependency
 
 use cairn_sim::config::Flavour;
 use cairn_sim::{SimConfig, runner};
