@@ -165,6 +165,10 @@ pub struct GpsDropout {
     pub start_s: f64,
     /// Length, seconds.
     pub duration_s: f64,
+    /// A degraded fix instead of none: a 2-D fix from 4 satellites with 10 m error (the
+    /// estimator rejects it as it rejects no fix). Default false.
+    #[serde(default)]
+    pub degraded: bool,
 }
 
 /// GPS receiver.

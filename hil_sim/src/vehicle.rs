@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{BatteryConfig, GpsConfig, LimitsConfig, WindConfig};
+use crate::config::{BatteryConfig, GpsConfig, GpsDropout, LimitsConfig, WindConfig};
 
 const GRAVITY: f64 = 9.80665;
 
@@ -208,6 +208,7 @@ impl Gps {
         }
     }
 
+    /// A 3-D fix (what the estimator takes).
     pub fn has_fix(&self, t_s: f64) -> bool {
         !self.forced_outage
             && !self
@@ -217,16 +218,31 @@ impl Gps {
                 .any(|d| t_s >= d.start_s && t_s < d.start_s + d.duration_s)
     }
 
+    /// Only a degraded 2-D fix (a `degraded` dropout window, no full outage at `t_s`).
+    pub fn degraded(&self, t_s: f64) -> bool {
+        let active = |d: &&GpsDropout| t_s >= d.start_s && t_s < d.start_s + d.duration_s;
+        !self.forced_outage
+            && self.cfg.dropouts.iter().filter(active).all(|d| d.degraded)
+            && self.cfg.dropouts.iter().any(|d| active(&d))
+    }
+
     pub fn satellites(&self, t_s: f64) -> u8 {
         if self.has_fix(t_s) {
             self.cfg.satellites
+        } else if self.degraded(t_s) {
+            4
         } else {
             0
         }
     }
 
-    pub fn eph_m(&self) -> f64 {
-        self.cfg.noise_std_m.max(0.3)
+    /// Horizontal error, m (10 m on a degraded fix).
+    pub fn eph_m(&self, t_s: f64) -> f64 {
+        if self.degraded(t_s) {
+            10.0
+        } else {
+            self.cfg.noise_std_m.max(0.3)
+        }
     }
 
     /// Draws new noise (slowly varying, like a real receiver's random walk around truth).
@@ -491,7 +507,7 @@ pub fn wrap_2pi(a: f64) -> f64 {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::config::{GpsDropout, SimConfig};
+    use crate::config::SimConfig;
 
     fn model(wind: WindConfig) -> Multicopter {
         let c = SimConfig::default();
@@ -687,13 +703,26 @@ mod tests {
     #[test]
     fn gps_dropout_windows_and_noise() {
         let mut cfg = SimConfig::default().gps;
-        cfg.dropouts = vec![GpsDropout {
-            start_s: 10.0,
-            duration_s: 5.0,
-        }];
+        cfg.dropouts = vec![
+            GpsDropout {
+                start_s: 10.0,
+                duration_s: 5.0,
+                degraded: false,
+            },
+            GpsDropout {
+                start_s: 20.0,
+                duration_s: 5.0,
+                degraded: true,
+            },
+        ];
         cfg.noise_std_m = 1.0;
         let mut gps = Gps::new(cfg, 7);
         assert!(gps.has_fix(9.9) && !gps.has_fix(10.0) && !gps.has_fix(14.9) && gps.has_fix(15.0));
+        // A degraded window: no 3-D fix, a 2-D one from 4 satellites with 10 m error.
+        assert!(!gps.degraded(12.0) && !gps.has_fix(21.0) && gps.degraded(21.0));
+        assert_eq!((gps.satellites(12.0), gps.satellites(21.0)), (0, 4));
+        assert_eq!(gps.eph_m(21.0), 10.0);
+        assert!(gps.has_fix(25.0) && !gps.degraded(25.0));
         let mut sq = 0.0;
         let n = 20000;
         for _ in 0..n {

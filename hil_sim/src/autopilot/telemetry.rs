@@ -172,6 +172,7 @@ impl Autopilot {
     pub(super) fn telemetry_message(&self, id: u32) -> Option<MavMessage> {
         let t_ms = self.boot_ms();
         let fix = self.has_fix();
+        let degraded = self.model.gps.degraded(self.t_s());
         let meas = self.model.gps.measure(self.pos());
         // Only position messages pay for the ENU -> WGS84 conversion.
         let g = || self.to_global(meas);
@@ -283,20 +284,28 @@ impl Autopilot {
                 let cog = v[0].atan2(v[1]).to_degrees().rem_euclid(360.0);
                 MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
                     time_usec: self.now.since(self.boot).as_micros() as u64,
-                    lat: if fix { (g.lat * 1e7).round() as i32 } else { 0 },
-                    lon: if fix { (g.lon * 1e7).round() as i32 } else { 0 },
-                    alt: if fix {
+                    lat: if fix || degraded {
+                        (g.lat * 1e7).round() as i32
+                    } else {
+                        0
+                    },
+                    lon: if fix || degraded {
+                        (g.lon * 1e7).round() as i32
+                    } else {
+                        0
+                    },
+                    alt: if fix || degraded {
                         (g.alt_amsl_m * 1000.0).round() as i32
                     } else {
                         0
                     },
-                    eph: if fix {
-                        (self.model.gps.eph_m() * 100.0) as u16
+                    eph: if fix || degraded {
+                        (self.model.gps.eph_m(self.t_s()) * 100.0) as u16
                     } else {
                         u16::MAX
                     },
-                    epv: if fix {
-                        (self.model.gps.eph_m() * 150.0) as u16
+                    epv: if fix || degraded {
+                        (self.model.gps.eph_m(self.t_s()) * 150.0) as u16
                     } else {
                         u16::MAX
                     },
@@ -308,6 +317,8 @@ impl Autopilot {
                     },
                     fix_type: if fix {
                         GpsFixType::GPS_FIX_TYPE_3D_FIX
+                    } else if degraded {
+                        GpsFixType::GPS_FIX_TYPE_2D_FIX
                     } else {
                         GpsFixType::GPS_FIX_TYPE_NO_FIX
                     },
@@ -384,11 +395,11 @@ impl Autopilot {
                     hagl_ratio: 0.0,
                     tas_ratio: 0.0,
                     pos_horiz_accuracy: if ok {
-                        self.model.gps.eph_m() as f32
+                        self.model.gps.eph_m(self.t_s()) as f32
                     } else {
                         f32::MAX
                     },
-                    pos_vert_accuracy: (self.model.gps.eph_m() * 1.5) as f32,
+                    pos_vert_accuracy: (self.model.gps.eph_m(self.t_s()) * 1.5) as f32,
                     flags: EstimatorStatusFlags::from_bits_truncate(self.estimator_flags()),
                 })
             }

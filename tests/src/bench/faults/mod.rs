@@ -128,10 +128,12 @@ pub enum Fault {
         from_s: f64,
         to_s: f64,
     },
-    /// Every vehicle's GPS lost at simulator time `sim_s` for `duration_s`.
+    /// Every vehicle's GPS lost at simulator time `sim_s` for `duration_s` (`degraded`: a
+    /// 2-D fix from 4 satellites with 10 m error instead of none).
     GpsLoss {
         sim_s: f64,
         duration_s: f64,
+        degraded: bool,
     },
     /// A battery this small (Wh; the default pack is 700 Wh).
     LowBattery {
@@ -427,9 +429,24 @@ pub fn cases() -> Vec<Case> {
             fault: Fault::GpsLoss {
                 sim_s: 150.0,
                 duration_s: 20.0,
+                degraded: false,
             },
             what: "every vehicle's GPS lost for 20 s (simulator time 150 s, about mission 1:00)",
             expected: "every airborne drone takes the gps_loss failsafe (land) within seconds; no breach; the search may not finish",
+            must_find: false,
+            failsafes: &["gps_loss"],
+            lost_expected: &[],
+        },
+        Case {
+            name: "gps-degraded",
+            group: "flight-controller",
+            fault: Fault::GpsLoss {
+                sim_s: 150.0,
+                duration_s: 20.0,
+                degraded: true,
+            },
+            what: "every vehicle's GPS degraded to a 2-D fix from 4 satellites with 10 m error for 20 s (simulator time 150 s)",
+            expected: "a 2-D fix is not a position to fly a search on: every airborne drone takes the gps_loss failsafe (land) within seconds; no breach; the search may not finish",
             must_find: false,
             failsafes: &["gps_loss"],
             lost_expected: &[],
@@ -859,10 +876,15 @@ impl Hooks for CaseHooks {
 
     fn sim_config(&mut self, sc: &mut cairn_sim::SimConfig) {
         match &self.fault {
-            Fault::GpsLoss { sim_s, duration_s } => {
+            Fault::GpsLoss {
+                sim_s,
+                duration_s,
+                degraded,
+            } => {
                 sc.gps.dropouts.push(cairn_sim::config::GpsDropout {
                     start_s: *sim_s,
                     duration_s: *duration_s,
+                    degraded: *degraded,
                 });
             }
             Fault::LowBattery { capacity_wh } => sc.battery.capacity_wh = *capacity_wh,
