@@ -122,11 +122,13 @@ pub enum Fault {
         from_s: f64,
         to_s: f64,
     },
-    /// A drone's MAVLink link to its flight controller cut from `from_s` to `to_s`.
+    /// A drone's MAVLink link to its flight controller cut from `from_s` to `to_s`
+    /// (`ardupilot`: that vehicle is an ArduPilot over TCP instead of a PX4 over UDP).
     FcLinkCut {
         drone: usize,
         from_s: f64,
         to_s: f64,
+        ardupilot: bool,
     },
     /// Every vehicle's GPS lost at simulator time `sim_s` for `duration_s` (`degraded`: a
     /// 2-D fix from 4 satellites with 10 m error instead of none).
@@ -416,8 +418,24 @@ pub fn cases() -> Vec<Case> {
                 drone: 0,
                 from_s: 1.0 * M,
                 to_s: 1.5 * M,
+                ardupilot: false,
             },
             what: "uav-1's MAVLink link to its flight controller cut for 30 s",
+            expected: "the agent sees the heartbeat stop and marks the link down; the flight controller's own offboard-loss failsafe holds the vehicle; no breach; found",
+            must_find: true,
+            failsafes: &[],
+            lost_expected: &[],
+        },
+        Case {
+            name: "fc-link-cut-ardupilot",
+            group: "flight-controller",
+            fault: Fault::FcLinkCut {
+                drone: 0,
+                from_s: 1.0 * M,
+                to_s: 1.5 * M,
+                ardupilot: true,
+            },
+            what: "uav-1 an ArduPilot (MAVLink over TCP), its link to the flight controller cut for 30 s (connections closed, new ones refused)",
             expected: "the agent sees the heartbeat stop and marks the link down; the flight controller's own offboard-loss failsafe holds the vehicle; no breach; found",
             must_find: true,
             failsafes: &[],
@@ -737,6 +755,10 @@ struct CaseHooks {
     work: PathBuf,
     /// The small disk under a drone's outbox (`Fault::DiskFull`).
     disk: Option<SmallDisk>,
+    /// The simulator's ports (for an ArduPilot vehicle's TCP server).
+    sim_ports: Option<cairn_sim::config::PortsConfig>,
+    /// The relay on an ArduPilot vehicle's MAVLink TCP link (`Fault::FcLinkCut`).
+    fc_tcp: Option<TcpRelay>,
     /// libfaketime's offset file for the GCS (`Fault::ClockJump`).
     faketime: Option<PathBuf>,
     /// Wall instant and GCS mission time when the clock jumped.
@@ -875,6 +897,20 @@ impl Hooks for CaseHooks {
     }
 
     fn sim_config(&mut self, sc: &mut cairn_sim::SimConfig) {
+        self.sim_ports = Some(sc.ports.clone());
+        if let Fault::FcLinkCut {
+            drone,
+            ardupilot: true,
+            ..
+        } = self.fault
+        {
+            sc.overrides.retain(|o| o.index != drone);
+            sc.overrides.push(cairn_sim::config::VehicleOverride {
+                index: drone,
+                flavour: Some(cairn_sim::config::Flavour::ArduPilot),
+                home: None,
+            });
+        }
         match &self.fault {
             Fault::GpsLoss {
                 sim_s,
@@ -925,7 +961,22 @@ impl Hooks for CaseHooks {
             self.disk = Some(SmallDisk::mount(&dir, 1024)?);
             cfg.gcs.outbox_dir = dir;
         }
-        if let Fault::FcLinkCut { drone, .. } = self.fault
+        if let Fault::FcLinkCut {
+            drone,
+            ardupilot: true,
+            ..
+        } = self.fault
+            && drone == i
+        {
+            let p = self
+                .sim_ports
+                .clone()
+                .context("the simulator's ports are set before the agents")?;
+            let port = p.ardupilot_tcp_base + p.ardupilot_tcp_stride * i as u16 + p.port_offset;
+            let relay = TcpRelay::start(SocketAddr::from(([127, 0, 0, 1], port)), self.seed)?;
+            cfg.autopilot.url = format!("tcpout:127.0.0.1:{}", relay.port());
+            self.fc_tcp = Some(relay);
+        } else if let Fault::FcLinkCut { drone, .. } = self.fault
             && drone == i
         {
             let fc_port: u16 = cfg
@@ -1129,11 +1180,20 @@ impl Hooks for CaseHooks {
                     if let Some(u) = &self.udp {
                         u.set_drop(1.0);
                     }
+                    if let Some(r) = &self.fc_tcp {
+                        r.set(LinkFault {
+                            cut: true,
+                            ..LinkFault::default()
+                        });
+                    }
                     self.mark(now, "MAVLink link cut".into());
                 } else if self.state == 1 && t >= to_s {
                     self.state = 2;
                     if let Some(u) = &self.udp {
                         u.set_drop(0.0);
+                    }
+                    if let Some(r) = &self.fc_tcp {
+                        r.set(LinkFault::default());
                     }
                     self.injected
                         .push(format!("{t:.0} s: MAVLink link restored"));
@@ -1575,6 +1635,8 @@ fn fly_case_inner(
         work: work.to_path_buf(),
         disk: None,
         faketime: None,
+        sim_ports: None,
+        fc_tcp: None,
         jumped_at: None,
         clock_drift_s: 0.0,
     };
