@@ -19,6 +19,7 @@
 //! | [`setup`] | Sec. 2.1 | a mission from a scenario file's briefing and map |
 //! | [`shell`] | — | the MQTT shell (rumqttc) around the service |
 //! | [`broker`] | — | the embedded MQTT broker (rumqttd) |
+//! | [`config`] | — | the `cairn-gcs --config` file, one section per part |
 //! | [`provision`] | — | `cairn-gcs provision`: mission CA, per-node certificates, broker ACL |
 //!
 //! Every core here is a value without IO: the belief takes updates with their time, the
@@ -28,6 +29,7 @@
 pub mod advocates;
 pub mod belief;
 pub mod broker;
+pub mod config;
 pub mod context;
 pub mod eval;
 pub mod guardrails;

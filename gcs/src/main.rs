@@ -21,17 +21,14 @@ mod cli_serve;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use cairn_gcs::belief::{Belief, BeliefConfig, BeliefModel};
+use cairn_gcs::belief::{Belief, BeliefModel};
+use cairn_gcs::config::GcsConfig;
 use cairn_gcs::context::MissionContext;
-use cairn_gcs::pipeline::{
-    AssessInput, Assessment, DroneState, OutputSource, Pipeline, PipelineConfig,
-};
+use cairn_gcs::pipeline::{AssessInput, Assessment, DroneState, OutputSource, Pipeline};
 use cairn_gcs::reasoner::Reasoner;
-use cairn_gcs::reasoner::openai::OpenAiConfig;
 use cairn_kb::{KnowledgeBase, LocationType};
 use cairn_proto::{ClueReport, MissionTime, Strategy};
 use clap::{Parser, Subcommand};
-use serde::{Deserialize, Serialize};
 
 #[derive(Parser)]
 #[command(
@@ -174,25 +171,6 @@ enum AuditCmd {
     /// Check the hash chain: prints OK with the number of entries and the head hash, or
     /// each edited or missing line, and exits 1.
     Verify { file: PathBuf },
-}
-
-/// The config file.
-#[derive(Debug, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct GcsConfig {
-    belief: BeliefConfig,
-    pipeline: PipelineConfig,
-    openai: OpenAiConfig,
-    oversight: cairn_gcs::oversight::OversightConfig,
-    local: cairn_gcs::reasoner::local::LocalConfig,
-    /// `serve`: the broker.
-    mqtt: cairn_gcs::shell::MqttConfig,
-    /// `serve`: the mission service (approvals policy, timeouts).
-    mission: cairn_gcs::mission::MissionConfig,
-    /// `serve`: the Global Planner.
-    planner: cairn_gcs::planner::PlannerConfig,
-    /// `serve`: how the live mission calls its model (deadline, concurrency).
-    reasoning: cairn_gcs::reasoner::runner::ReasoningConfig,
 }
 
 fn load_config(path: Option<&Path>) -> Result<GcsConfig> {

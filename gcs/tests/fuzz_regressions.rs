@@ -1,6 +1,7 @@
 //! Inputs the fuzz targets (`gcs/fuzz`, README "Fuzzing") crashed on, kept in
 //! `gcs/fuzz/regressions/<target>/`.
 
+use cairn_gcs::config::GcsConfig;
 use cairn_gcs::pipeline::repair::{Fix, repair};
 use cairn_gcs::pipeline::types::{self, SafetyOpinion};
 use cairn_gcs::reasoner::local::grammar::{Grammar, Matcher, Refine};
@@ -50,22 +51,6 @@ fn a_stage_schema_compiles_when_nothing_may_be_cited() {
     let mut done = m.clone();
     assert!(done.feed_all(doc) && done.is_done());
     assert!(!m.accepts(br#"{"rationale":"Safe.","vote":"approve","cited":["x"#));
-}
-
-/// The sections `gcs/fuzz/fuzz_targets/gcs_config.rs` reads (main.rs's `GcsConfig`).
-#[derive(Debug, Default, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-#[allow(dead_code)]
-struct GcsConfig {
-    belief: cairn_gcs::belief::BeliefConfig,
-    pipeline: cairn_gcs::pipeline::PipelineConfig,
-    openai: cairn_gcs::reasoner::openai::OpenAiConfig,
-    oversight: cairn_gcs::oversight::OversightConfig,
-    local: cairn_gcs::reasoner::local::LocalConfig,
-    mqtt: cairn_gcs::shell::MqttConfig,
-    mission: cairn_gcs::mission::MissionConfig,
-    planner: cairn_gcs::planner::PlannerConfig,
-    reasoning: cairn_gcs::reasoner::runner::ReasoningConfig,
 }
 
 /// Issue 18 (found by review, the `gcs_config` target's property): `[reasoning]
