@@ -260,6 +260,38 @@ impl OnboardConfig {
     pub fn heartbeat_timeout(&self) -> Duration {
         cairn_proto::time::secs(self.autopilot.heartbeat_timeout_s)
     }
+
+    /// Every period, in seconds, the agent turns into a `Duration` (the config's own
+    /// conversions and those in agent.rs, gcs_link.rs, planner.rs, mission.rs and
+    /// perception/worker.rs), named as the file names it. The fuzz target `onboard_config`
+    /// and its regression tests check that a validated config has each one representable.
+    pub fn periods_s(&self) -> Vec<(&'static str, f64)> {
+        let (a, g) = (&self.autopilot, &self.gcs);
+        let mut out = vec![
+            ("autopilot.heartbeat_timeout_s", a.heartbeat_timeout_s),
+            (
+                "autopilot.approval_max_age_s (or 1 / telemetry_rate_hz)",
+                a.approval_max_age_s.unwrap_or(1.0 / a.telemetry_rate_hz),
+            ),
+            ("gcs.resend_after_s", g.resend_after_s),
+            ("1 / gcs.telemetry_rate_hz", 1.0 / g.telemetry_rate_hz),
+            (
+                "gcs.link_loss.continue_s + hold_s",
+                g.link_loss.continue_s + g.link_loss.hold_s,
+            ),
+            ("flight.inspect_hold_s", self.flight.inspect_hold_s),
+            ("planner.inspect_timeout_s", self.planner.inspect_timeout_s),
+            ("planner.human_timeout_s", self.planner.human_timeout_s),
+        ];
+        if self.perception.enabled {
+            out.push((
+                "1 / perception.source.frame_hz",
+                1.0 / self.perception.source.frame_hz,
+            ));
+            out.push(("perception.max_pose_age_s", self.perception.max_pose_age_s));
+        }
+        out
+    }
 }
 
 #[cfg(test)]

@@ -34,35 +34,14 @@ fn fuzz_property(data: &[u8]) -> Option<String> {
         Ok(c) => c,
         Err(e) => return Some(e.to_string()),
     };
-    let representable = |field: &str, secs: f64| {
+    for (field, secs) in cfg.periods_s() {
         assert!(
             Duration::try_from_secs_f64(secs).is_ok(),
             "validated config has `{field}` = {secs} s, which is no Duration"
         );
-    };
-    let a = &cfg.autopilot;
-    representable("autopilot.heartbeat_timeout_s", a.heartbeat_timeout_s);
-    representable(
-        "autopilot.approval_max_age_s",
-        a.approval_max_age_s.unwrap_or(1.0 / a.telemetry_rate_hz),
-    );
+    }
     let _ = cfg.heartbeat_timeout();
-    let _ = a.approval_max_age();
-    let g = &cfg.gcs;
-    representable("gcs.resend_after_s", g.resend_after_s);
-    representable("1 / gcs.telemetry_rate_hz", 1.0 / g.telemetry_rate_hz);
-    representable(
-        "gcs.link_loss.continue_s + hold_s",
-        g.link_loss.continue_s + g.link_loss.hold_s,
-    );
-    representable("flight.inspect_hold_s", cfg.flight.inspect_hold_s);
-    representable("planner.inspect_timeout_s", cfg.planner.inspect_timeout_s);
-    representable("planner.human_timeout_s", cfg.planner.human_timeout_s);
-    representable(
-        "1 / perception.source.frame_hz",
-        1.0 / cfg.perception.source.frame_hz,
-    );
-    representable("perception.max_pose_age_s", cfg.perception.max_pose_age_s);
+    let _ = cfg.autopilot.approval_max_age();
     assert!(cfg.agent().validate().is_ok());
     None
 }
