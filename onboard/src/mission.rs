@@ -650,13 +650,8 @@ impl Mission {
         }
         self.abort_current(&format!("the envelope refuses the next leg: {reason}"));
         self.last_goto = None;
+        // The next queued task, re-vetted from here; none: awaiting one, holding.
         self.start_next(envelope, state, now);
-        if self.current.is_none() && self.state != MissionState::AwaitingTask {
-            self.transition(MissionState::AwaitingTask, "task aborted: next leg refused");
-        }
-        if self.current.is_none() {
-            self.hold();
-        }
         true
     }
 

@@ -784,18 +784,13 @@ async fn run_loop(
         }
         if agent.journal_down() && last_journal_retry.elapsed() >= Duration::from_secs(1) {
             last_journal_retry = std::time::Instant::now();
-            let pending = agent.pending_records();
-            let rewritten = if journal.has_space() {
-                journal.rewrite_pending(&pending)
-            } else {
-                Err(ShellError::Journal {
-                    path: "outbox journal".into(),
-                    source: std::io::Error::other("no space for a probe page"),
-                })
-            };
-            match rewritten {
-                Ok(()) => agent.journal_recovered(pending.len(), now),
-                Err(e) => tracing::debug!(error = %e, "outbox journal still not writable"),
+            // An empty rewrite succeeds on a full disk: a probe page must fit first.
+            if journal.has_space() {
+                let pending = agent.pending_records();
+                match journal.rewrite_pending(&pending) {
+                    Ok(()) => agent.journal_recovered(pending.len(), now),
+                    Err(e) => tracing::debug!(error = %e, "outbox journal still not writable"),
+                }
             }
             while let Some(op) = agent.poll_journal() {
                 if let Err(e) = journal.append(&op) {
