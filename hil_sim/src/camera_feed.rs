@@ -231,13 +231,13 @@ impl CameraFeedHandle {
 }
 
 /// Runs `feed` on its own thread: `truths` returns the simulation's time and vehicle truths
-/// (e.g. `move || (sim.now(), sim.truths())`); datagrams leave from an ephemeral loopback
-/// UDP port.
+/// (e.g. `move || (sim.now(), sim.truths())`); datagrams leave from an ephemeral UDP port
+/// on whichever interface routes to each agent (loopback, or a bridge to its host).
 pub fn spawn(
     mut feed: CameraFeed,
     truths: impl Fn() -> (MissionTime, Vec<VehicleTruth>) + Send + 'static,
 ) -> Result<CameraFeedHandle, crate::SimError> {
-    let sock = UdpSocket::bind(SocketAddr::from(([127, 0, 0, 1], 0)))?;
+    let sock = UdpSocket::bind(SocketAddr::from(([0, 0, 0, 0], 0)))?;
     let records = Arc::new(Mutex::new(Vec::new()));
     let rec = records.clone();
     let thread = SimThread::spawn("cairn-camera-feed", move |st| {

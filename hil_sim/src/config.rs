@@ -323,6 +323,9 @@ pub struct VehicleOverride {
     pub flavour: Option<Flavour>,
     /// Home of this vehicle (instead of the spaced default).
     pub home: Option<HomeConfig>,
+    /// Address this vehicle's PX4 links send to first, instead of `ports.remote` (each
+    /// companion computer on a host of its own).
+    pub remote: Option<IpAddr>,
 }
 
 /// `[signing]`: MAVLink 2 message signing ([`crate::signing`]). Without a key a vehicle
@@ -595,6 +598,16 @@ impl SimConfig {
             .find(|o| o.index == i)
             .and_then(|o| o.flavour)
             .unwrap_or(self.flavour)
+    }
+
+    /// Address vehicle `i`'s PX4 links send to first: an override, or `ports.remote`.
+    pub fn remote_of(&self, i: usize) -> IpAddr {
+        self.overrides
+            .iter()
+            .rev()
+            .find(|o| o.index == i)
+            .and_then(|o| o.remote)
+            .unwrap_or(self.ports.remote)
     }
 
     /// Home of vehicle `i`: an override, or `spacing_m * i` east of `home`.

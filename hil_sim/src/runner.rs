@@ -141,17 +141,18 @@ pub fn spawn(config: SimConfig) -> Result<SimHandle, SimError> {
         match flavour {
             Flavour::Px4 => {
                 let local = SocketAddr::new(p.bind, p.px4_local_base + idx + o);
-                let remote = SocketAddr::new(p.remote, p.px4_remote_base + idx + o);
+                let remote_ip = config.remote_of(i);
+                let remote = SocketAddr::new(remote_ip, p.px4_remote_base + idx + o);
                 vl.udp.push(UdpLink {
                     sock: bind_udp(local, "PX4 offboard UDP link")?,
                     remote,
                 });
                 ep.udp_local = Some(local);
                 ep.udp_remote = Some(remote);
-                ep.client_url = format!("udpin://{}:{}", p.remote, remote.port());
+                ep.client_url = format!("udpin://{remote_ip}:{}", remote.port());
                 if p.px4_gcs_link {
                     let gl = SocketAddr::new(p.bind, p.px4_gcs_local_base + idx + o);
-                    let gr = SocketAddr::new(p.remote, p.px4_gcs_remote_port + o);
+                    let gr = SocketAddr::new(remote_ip, p.px4_gcs_remote_port + o);
                     vl.udp.push(UdpLink {
                         sock: bind_udp(gl, "PX4 GCS UDP link")?,
                         remote: gr,

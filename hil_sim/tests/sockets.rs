@@ -281,6 +281,7 @@ fn ardupilot_tcp_server_arms_and_takes_off_in_guided() {
         index: 1,
         flavour: Some(Flavour::ArduPilot),
         home: None,
+        remote: None,
     });
     let sim = runner::spawn(cfg).expect("sim");
     let addr = sim.endpoints()[1].tcp.expect("tcp");
@@ -348,4 +349,47 @@ fn ardupilot_tcp_server_arms_and_takes_off_in_guided() {
     });
     sim.shutdown();
     TcpListener::bind(addr).expect("TCP port released");
+}
+
+#[test]
+fn a_vehicle_with_its_own_remote_sends_there_first() {
+    // Each companion computer on a host of its own: vehicle 2's links go to 127.0.0.2.
+    let mut cfg = SimConfig {
+        vehicles: 2,
+        flavour: Flavour::Px4,
+        ..SimConfig::default()
+    };
+    cfg.ports.port_offset = 3120;
+    cfg.ports.px4_gcs_link = false;
+    cfg.ports.bind = std::net::IpAddr::from([0, 0, 0, 0]);
+    cfg.overrides.push(VehicleOverride {
+        index: 1,
+        flavour: None,
+        home: None,
+        remote: Some(std::net::IpAddr::from([127, 0, 0, 2])),
+    });
+    let own = UdpSocket::bind(("127.0.0.2", 14541 + 3120)).expect("bind 127.0.0.2");
+    let default = UdpSocket::bind(("127.0.0.1", 14541 + 3120)).expect("bind 127.0.0.1");
+    let sim = runner::spawn(cfg).expect("sim");
+    assert_eq!(
+        sim.endpoints()[1].udp_remote,
+        Some(SocketAddr::from(([127, 0, 0, 2], 14541 + 3120)))
+    );
+    let mut link = Udp {
+        sock: own,
+        peer: None,
+        dec: FrameDecoder::new(),
+    };
+    link.wait(5.0, |h, m| {
+        matches!(m, MavMessage::HEARTBEAT(_) if h.system_id == 2).then_some(())
+    });
+    default
+        .set_read_timeout(Some(Duration::from_millis(500)))
+        .expect("timeout");
+    let mut buf = [0u8; 2048];
+    assert!(
+        default.recv_from(&mut buf).is_err(),
+        "vehicle 2 also sent to ports.remote"
+    );
+    sim.shutdown();
 }

@@ -34,6 +34,7 @@ fn options(dir: &std::path::Path) -> MissionOptions {
         reasoner: None,
         reasoning: Default::default(),
         secure: None,
+        netns: false,
     }
 }
 

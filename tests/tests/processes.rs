@@ -5,7 +5,8 @@
 //! approval, with every clue report applied exactly once and every drone landed. As
 //! `cairn mission --processes` does by default, it flies secured: TLS on every MQTT
 //! connection, one certificate per node, the broker's ACL, and MAVLink 2 signing with a key
-//! per drone between each agent and the simulator (`mission::secure`).
+//! per drone between each agent and the simulator (`mission::secure`). Run as root, every
+//! part is in a network namespace of its own (`--netns`, `mission::netns`).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -57,6 +58,13 @@ fn lost_girl_found_by_separate_processes_through_a_gcs_kill_9() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
+    let netns = match mission::netns::unavailable() {
+        None => true,
+        Some(why) => {
+            eprintln!("over loopback, not in network namespaces: {why}");
+            false
+        }
+    };
     let opts = MissionOptions {
         scenario: mission::scenario_path("lost-girl").unwrap(),
         speedup: 20.0,
@@ -74,6 +82,9 @@ fn lost_girl_found_by_separate_processes_through_a_gcs_kill_9() {
         reasoning: Default::default(),
         // As `cairn mission --processes` by default: TLS, per-node certificates, ACLs.
         secure: Some(mission::secure::Secure::default()),
+        // As on separate hosts (`--netns`) where this machine lets the test make network
+        // namespaces (root); the same mission over loopback otherwise.
+        netns,
     };
     let (o, restarts) = mission::processes::fly_with(
         opts,

@@ -17,6 +17,7 @@
 //! vehicles' true paths for the [`report`]. Time everywhere is mission time, `speedup` times
 //! faster than the wall clock.
 
+pub mod netns;
 pub mod processes;
 pub mod report;
 pub mod secure;
@@ -179,6 +180,9 @@ pub struct MissionOptions {
     /// `--secure`: TLS, per-node certificates and broker ACLs on MQTT (the broker is then
     /// mosquitto, in both modes); `None` = plaintext ([`secure`]).
     pub secure: Option<secure::Secure>,
+    /// `--netns` (with `--processes`): the broker, the GCS and each agent in a network
+    /// namespace of its own, joined by bridges ([`netns`]; needs root).
+    pub netns: bool,
 }
 
 impl MissionOptions {
@@ -210,6 +214,16 @@ impl MissionOptions {
         }
         if let Some(c) = &self.console {
             c.validate().map_err(|e| format!("console: {e}"))?;
+        }
+        if self.netns
+            && let Some(r) = &self.reasoner
+            && ["127.", "localhost", "[::1]"].iter().any(|h| r.contains(h))
+        {
+            return Err(format!(
+                "--reasoner {r} with --netns: the GCS runs in its own network namespace and \
+                 cannot reach this machine's loopback; give the backend's address on another \
+                 interface"
+            ));
         }
         Ok(())
     }

@@ -47,19 +47,37 @@ pub struct SecureRun {
     pub pki: Option<Provisioned>,
     /// Each drone's MAVLink signing key file, in drone order (`None` when `mavlink` is off).
     pub mavlink_keys: Option<Vec<std::path::PathBuf>>,
+    /// The address the broker listens on and is reached by (in its certificate).
+    pub broker_host: String,
 }
 
 impl Secure {
-    /// Provisions the run's identities into `dir` (replacing an earlier run's).
+    /// Provisions the run's identities into `dir` (replacing an earlier run's), for a
+    /// broker on `127.0.0.1`.
     pub fn provision(
         &self,
         mission: &MissionId,
         drones: &[DroneId],
         dir: &Path,
     ) -> anyhow::Result<SecureRun> {
+        self.provision_at(mission, drones, dir, "127.0.0.1")
+    }
+
+    /// [`Secure::provision`] for a broker at `broker_host` (e.g. its network namespace's
+    /// address).
+    pub fn provision_at(
+        &self,
+        mission: &MissionId,
+        drones: &[DroneId],
+        dir: &Path,
+        broker_host: &str,
+    ) -> anyhow::Result<SecureRun> {
         let pki = if self.mqtt {
             let mut o = ProvisionOptions::new(mission.clone(), drones.len(), dir.to_path_buf())?;
             o.drones = drones.to_vec();
+            if broker_host != "127.0.0.1" {
+                o.broker_hosts.push(broker_host.to_owned());
+            }
             o.force = true;
             o.valid_days = 2;
             Some(provision(&o)?)
@@ -75,6 +93,7 @@ impl Secure {
             secure: self.clone(),
             pki,
             mavlink_keys,
+            broker_host: broker_host.to_owned(),
         })
     }
 }
@@ -119,7 +138,7 @@ impl SecureRun {
         self.pki.as_ref().map(|p| p.tls(node))
     }
 
-    /// The mosquitto listener on `127.0.0.1:port`: TLS with client certificates and the
+    /// The mosquitto listener on the broker host's `port`: TLS with client certificates and the
     /// ACL when MQTT is secured, else plain and anonymous (the laptop demo).
     pub fn mosquitto_listener(&self, port: u16) -> String {
         match &self.pki {
@@ -128,16 +147,19 @@ impl SecureRun {
                  # for the ACL. `user root`: run by root (CI), mosquitto would otherwise drop\n\
                  # to the `mosquitto` user, who cannot read the 0600 server key (ignored when\n\
                  # not run by root).\nuser root\n{}",
-                p.mosquitto_listener(port, Some("127.0.0.1"))
+                p.mosquitto_listener(port, Some(&self.broker_host))
             ),
-            None => format!("listener {port} 127.0.0.1\nallow_anonymous true\n"),
+            None => format!(
+                "listener {port} {}\nallow_anonymous true\n",
+                self.broker_host
+            ),
         }
     }
 
     /// The broker URL for the GCS.
     pub fn broker_url(&self, port: u16) -> String {
         let scheme = if self.pki.is_some() { "mqtts" } else { "mqtt" };
-        format!("{scheme}://127.0.0.1:{port}")
+        format!("{scheme}://{}:{port}", self.broker_host)
     }
 
     /// Waits for the broker to answer a CONNECT (as the GCS when secured).

@@ -78,6 +78,18 @@ pub enum Fault {
         to_s: f64,
         shape: Shape,
     },
+    /// Drones' radios in the network-namespace topology ([`mission::netns`]): cut (the host
+    /// end of each one's veth set down) from `from_s` to `to_s`; with `flap_s`, cut and
+    /// restored every `flap_s` instead; with `rate_bits`, slowed to that many bits per
+    /// mission second each way by a token bucket instead of cut (times the speed-up per wall
+    /// second, as the relays scale their rates).
+    Radio {
+        drones: Vec<usize>,
+        from_s: f64,
+        to_s: f64,
+        flap_s: Option<f64>,
+        rate_bits: Option<u64>,
+    },
     /// A drone's link cut and restored every `period_s`.
     Flap {
         drone: usize,
@@ -157,6 +169,13 @@ pub enum Fault {
     },
 }
 
+impl Fault {
+    /// The case runs in the network-namespace topology (root only).
+    pub fn needs_namespaces(&self) -> bool {
+        matches!(self, Fault::Radio { .. })
+    }
+}
+
 /// One named case: the fault, and the behaviour expected of the system, written first.
 #[derive(Debug, Clone)]
 pub struct Case {
@@ -184,6 +203,13 @@ pub fn cases() -> Vec<Case> {
         from_s,
         to_s,
         shape,
+    };
+    let radio = |drones: Vec<usize>, from_s, to_s, flap_s, rate_bits| Fault::Radio {
+        drones,
+        from_s,
+        to_s,
+        flap_s,
+        rate_bits,
     };
     let all: Vec<usize> = (0..7).collect();
     vec![
@@ -301,6 +327,46 @@ pub fn cases() -> Vec<Case> {
             },
             what: "uav-1's broker link cut and restored every 5 s for 2 min (connections closed, new ones refused while down)",
             expected: "uav-1 reconnects after every cut; its outbox re-sends what was not acknowledged; no clue lost or applied twice; found",
+            must_find: true,
+            failsafes: &[],
+            lost_expected: &[],
+        },
+        Case {
+            name: "ns-partition-one-90s",
+            group: "netns",
+            fault: radio(vec![0], 0.5 * M, 2.0 * M, None, None),
+            what: "every part in its own network namespace; uav-1's radio (its veth to the bridge) down for 90 s: its packets vanish, nothing is refused",
+            expected: "as partition-one-90s: uav-1 lost at the GCS and its task reassigned; uav-1 holds after continue_s (gcs_link_loss); back after the heal with its held clue reports applied once; found; every drone lands when recalled",
+            must_find: true,
+            failsafes: &["gcs_link_loss"],
+            lost_expected: &[0],
+        },
+        Case {
+            name: "ns-partition-three-90s",
+            group: "netns",
+            fault: radio(vec![0, 1, 2], 0.5 * M, 2.0 * M, None, None),
+            what: "every part in its own network namespace; the radios of uav-1, uav-2 and uav-3 down at once for 90 s",
+            expected: "as partition-three-90s: three drones lost and their tasks moved to the other four, three gcs_link_loss holds, all back after the heal; every clue applied once; found",
+            must_find: true,
+            failsafes: &["gcs_link_loss"],
+            lost_expected: &[0, 1, 2],
+        },
+        Case {
+            name: "ns-flapping-radio",
+            group: "netns",
+            fault: radio(vec![0], 0.5 * M, 2.5 * M, Some(5.0), None),
+            what: "every part in its own network namespace; uav-1's radio down and up every 5 s for 2 min",
+            expected: "uav-1's MQTT session survives or reconnects; its outbox re-sends what was not acknowledged; no clue lost or applied twice; found",
+            must_find: true,
+            failsafes: &[],
+            lost_expected: &[],
+        },
+        Case {
+            name: "ns-slow-radio",
+            group: "netns",
+            fault: radio(all.clone(), 0.5 * M, 3.0 * M, None, Some(32_000)),
+            what: "every part in its own network namespace; every drone's radio limited to 32 kbit/s each way (tbf) for 2.5 min",
+            expected: "telemetry queues up and arrives late; reliable records all delivered; every clue applied once; found",
             must_find: true,
             failsafes: &[],
             lost_expected: &[],
@@ -588,8 +654,8 @@ pub const CI_SUBSET: [&str; 3] = ["partition-one-90s", "broker-restart", "llm-ti
 /// Cases of the issue not in the campaign, and why.
 pub const NOT_DONE: [(&str, &str); 2] = [
     (
-        "netns + tc netem topology",
-        "every fault goes through the loopback relays (unprivileged, so CI runs it); this machine's kernel has network namespaces and veth but no netem qdisc (`tc qdisc add ... netem`: \"Specified qdisc kind is unknown\"), so shaping by namespace cannot be built here; duplication and reordering are not modelled: over TCP the kernel hides both from MQTT",
+        "tc netem shaping in the namespaces",
+        "the `netns` cases cut and rate-limit (tbf) links between network namespaces; loss, delay and jitter go through the loopback relays instead, because this machine's kernel has no netem qdisc (`tc qdisc add ... netem`: \"Specified qdisc kind is unknown\"); duplication and reordering are not modelled: over TCP the kernel hides both from MQTT",
     ),
     (
         "--seeds > 1 per case in the README run",
@@ -681,6 +747,8 @@ pub struct CaseResult {
     pub expected: String,
     pub observed: String,
     pub passed: bool,
+    /// Not flown, and why (a namespace case without root); neither passed nor failed.
+    pub skipped: Option<String>,
     /// Why it did not pass.
     pub problems: Vec<String>,
     pub error: Option<String>,
@@ -724,14 +792,17 @@ pub struct FaultRun {
 }
 
 impl FaultRun {
+    /// Every case flown passed (skipped ones are neither).
     pub fn passed(&self) -> bool {
-        self.results.iter().all(|r| r.passed)
+        self.results.iter().all(|r| r.passed || r.skipped.is_some())
     }
 }
 
 /// The hooks of one case.
 struct CaseHooks {
     fault: Fault,
+    /// In the namespace topology: the radios are cut there, not in relays.
+    netns: bool,
     speedup: f64,
     seed: u64,
     relays: Vec<Option<TcpRelay>>,
@@ -909,6 +980,7 @@ impl Hooks for CaseHooks {
                 index: drone,
                 flavour: Some(cairn_sim::config::Flavour::ArduPilot),
                 home: None,
+                remote: None,
             });
         }
         match &self.fault {
@@ -940,10 +1012,16 @@ impl Hooks for CaseHooks {
         i: usize,
         cfg: &mut cairn_onboard::config::OnboardConfig,
     ) -> anyhow::Result<()> {
-        // Every agent reaches the broker through its own relay (the baseline too).
-        let upstream = SocketAddr::from(([127, 0, 0, 1], cfg.gcs.port));
-        let relay = TcpRelay::start(upstream, self.seed.wrapping_mul(1000) + i as u64)?;
-        cfg.gcs.port = relay.port();
+        // Every agent reaches the broker through its own relay (the baseline too), but in
+        // the namespace topology, where its radio is its own veth.
+        let relay = if self.netns {
+            None
+        } else {
+            let upstream = SocketAddr::from(([127, 0, 0, 1], cfg.gcs.port));
+            let relay = TcpRelay::start(upstream, self.seed.wrapping_mul(1000) + i as u64)?;
+            cfg.gcs.port = relay.port();
+            Some(relay)
+        };
         // 1 s wall keep-alive (20 mission s at 20x): the agent notices a dead link on the
         // scale it would in the field (5 s), not 100 mission seconds later.
         cfg.gcs.keep_alive_s = 1;
@@ -953,7 +1031,7 @@ impl Hooks for CaseHooks {
         while self.relays.len() <= i {
             self.relays.push(None);
         }
-        self.relays[i] = Some(relay);
+        self.relays[i] = relay;
         if let Fault::DiskFull { drone, .. } = self.fault
             && drone == i
         {
@@ -1042,6 +1120,55 @@ impl Hooks for CaseHooks {
                     self.state = 2;
                     self.set_links(&drones, LinkFault::default());
                     self.injected.push(format!("{t:.0} s: link healed"));
+                }
+            }
+            Fault::Radio {
+                drones,
+                from_s,
+                to_s,
+                flap_s,
+                rate_bits,
+            } => {
+                let Some(net) = ctl.netns else {
+                    if self.state == 0 {
+                        self.state = 3;
+                        self.injected
+                            .push("no network namespaces: the radio fault was not made".into());
+                    }
+                    return;
+                };
+                let set = |up: bool, rate: Option<u64>, injected: &mut Vec<String>| {
+                    for &i in &drones {
+                        let r = match rate_bits {
+                            Some(_) => net.set_rate(i, rate.map(|b| (b as f64 * speedup) as u64)),
+                            None => net.set_radio(i, up),
+                        };
+                        if let Err(e) = r {
+                            injected.push(format!("{t:.0} s: uav-{}: {e:#}", i + 1));
+                        }
+                    }
+                };
+                if self.state == 0 && t >= from_s {
+                    self.state = 1;
+                    self.flap_down = true;
+                    self.next_flap_s = t + flap_s.unwrap_or(f64::INFINITY);
+                    set(false, rate_bits, &mut self.injected);
+                    let what = match (rate_bits, flap_s) {
+                        (Some(b), _) => {
+                            format!("radios of {drones:?} limited to {b} bit per mission s (tbf)")
+                        }
+                        (None, Some(p)) => format!("radios of {drones:?} down and up every {p} s"),
+                        (None, None) => format!("radios of {drones:?} down (veth)"),
+                    };
+                    self.mark(now, what);
+                } else if self.state == 1 && t >= to_s {
+                    self.state = 2;
+                    set(true, None, &mut self.injected);
+                    self.injected.push(format!("{t:.0} s: radios restored"));
+                } else if self.state == 1 && t >= self.next_flap_s {
+                    self.flap_down = !self.flap_down;
+                    self.next_flap_s += flap_s.unwrap_or(f64::INFINITY);
+                    set(!self.flap_down, None, &mut self.injected);
                 }
             }
             Fault::Flap {
@@ -1534,6 +1661,7 @@ pub fn fly_case(
         expected: case.expected.into(),
         observed: String::new(),
         passed: false,
+        skipped: None,
         problems: Vec::new(),
         error: None,
         clues_sent: 0,
@@ -1556,6 +1684,13 @@ pub fn fly_case(
         wall_s: 0.0,
         work_dir: work.clone(),
     };
+    if case.fault.needs_namespaces()
+        && let Some(why) = mission::netns::unavailable()
+    {
+        r.observed = format!("skipped: {why}");
+        r.skipped = Some(why);
+        return r;
+    }
     match fly_case_inner(cfg, case, seed, &work, baseline_find_s, &mut r) {
         Ok(()) => {}
         Err(e) => {
@@ -1605,6 +1740,7 @@ fn fly_case_inner(
         reasoning,
         // Plaintext: the rogue client and the relays' cases predate the MQTT identities.
         secure: None,
+        netns: case.fault.needs_namespaces(),
     };
     let setup_mission = {
         let kb = cairn_kb::KnowledgeBase::embedded()?;
@@ -1615,6 +1751,7 @@ fn fly_case_inner(
     };
     let mut hooks = CaseHooks {
         fault: case.fault.clone(),
+        netns: opts.netns,
         speedup: cfg.speedup,
         seed,
         relays: Vec::new(),
@@ -2105,7 +2242,9 @@ pub fn markdown(run: &FaultRun) -> String {
         } else {
             "not found".into()
         };
-        let verdict = if r.passed {
+        let verdict = if let Some(why) = &r.skipped {
+            format!("skipped: {why}")
+        } else if r.passed {
             "pass".to_string()
         } else {
             format!("**FAIL**: {}", r.problems.join("; "))
@@ -2126,10 +2265,16 @@ pub fn markdown(run: &FaultRun) -> String {
         ));
     }
     let passed = run.results.iter().filter(|r| r.passed).count();
+    let skipped = run.results.iter().filter(|r| r.skipped.is_some()).count();
     s.push_str(&format!(
-        "\n{} of {} runs passed; {:.0} s wall ({:.1} min), speed-up {}x, lost-girl mission, every part its own process.\n",
+        "\n{} of {} runs passed{}; {:.0} s wall ({:.1} min), speed-up {}x, lost-girl mission, every part its own process.\n",
         passed,
-        run.results.len(),
+        run.results.len() - skipped,
+        if skipped > 0 {
+            format!(" ({skipped} skipped)")
+        } else {
+            String::new()
+        },
         run.wall_s,
         run.wall_s / 60.0,
         run.config.speedup

@@ -170,8 +170,12 @@ fn faults(a: FaultsArgs) -> anyhow::Result<()> {
             r.case,
             r.seed,
             r.wall_s,
-            if r.passed { "pass" } else { "FAIL" },
-            if r.passed {
+            match (&r.skipped, r.passed) {
+                (Some(_), _) => "skip",
+                (None, true) => "pass",
+                (None, false) => "FAIL",
+            },
+            if r.passed || r.skipped.is_some() {
                 r.observed.clone()
             } else {
                 r.problems.join("; ")

@@ -76,6 +76,11 @@ pub struct MissionArgs {
     /// With --processes: plaintext MQTT, anonymous, no ACLs (as without --processes).
     #[arg(long, requires = "processes")]
     insecure: bool,
+    /// With --processes: the broker, the GCS and each drone's agent in a network namespace of
+    /// its own, joined by bridges, as on separate hosts (needs root and iproute2; removed when
+    /// the run ends). The simulator stays on this host, on a bridge of its own.
+    #[arg(long, requires = "processes")]
+    netns: bool,
     /// With --processes: kill the GCS with SIGKILL at this mission minute and start it again
     /// (it resumes from its journal).
     #[arg(long, requires = "processes")]
@@ -192,6 +197,7 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
             ..Default::default()
         },
         secure: (a.secure || (a.processes && !a.insecure)).then(mission::secure::Secure::default),
+        netns: a.netns,
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
