@@ -199,7 +199,8 @@ pub struct ShellStats {
     /// Our own publications coming back: `+` in the drone filters also matches the GCS node
     /// (MQTT 3.1.1 has no "no local" option). Skipped, not refused.
     pub own_echoes: u64,
-    /// Publications refused (bad topic, undecodable, wrong sender or channel).
+    /// Publications refused (bad topic, undecodable, wrong sender or channel, or stale by
+    /// the mission core's time window).
     pub rejected: u64,
     /// The latest refusal reasons, newest last (at most 20).
     pub recent_rejections: VecDeque<String>,
@@ -332,6 +333,17 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
                 f(&mut s);
             }
         };
+        // `line` names the topic and the reason.
+        let reject = |line: String| {
+            tracing::warn!(reason = %line, "rejected MQTT message");
+            bump(&|s| {
+                s.rejected += 1;
+                s.recent_rejections.push_back(line.clone());
+                if s.recent_rejections.len() > 20 {
+                    s.recent_rejections.pop_front();
+                }
+            });
+        };
         let mut tick = tokio::time::interval(Duration::from_millis(cfg.tick_ms));
         // The journal and the recording are synced at least once a second.
         let ticks_per_sync = (1000 / cfg.tick_ms).max(1);
@@ -382,19 +394,14 @@ pub fn spawn(service: Arc<MissionService>, cfg: MqttConfig) -> Result<ShellHandl
                             Ok(_) => {
                                 // Checked above; the journal keeps the bytes as received.
                                 let payload = String::from_utf8_lossy(&payload).into_owned();
-                                let _ = service.apply(MissionInput::Envelope { topic, payload });
+                                let input = MissionInput::Envelope { topic: topic.clone(), payload };
+                                // The core refuses what its time window finds stale.
+                                if let (Err(reason), _) = service.apply(input) {
+                                    reject(reason.to_string());
+                                }
                             }
                             Err(topics::Refusal::OwnEcho) => bump(&|s| s.own_echoes += 1),
-                            Err(reason) => {
-                                tracing::warn!(topic, %reason, "rejected MQTT message");
-                                bump(&|s| {
-                                    s.rejected += 1;
-                                    s.recent_rejections.push_back(format!("{topic}: {reason}"));
-                                    if s.recent_rejections.len() > 20 {
-                                        s.recent_rejections.pop_front();
-                                    }
-                                });
-                            }
+                            Err(reason) => reject(format!("{topic}: {reason}")),
                         }
                     }
                     None => break,

@@ -28,6 +28,7 @@ use crate::planner::{
 use crate::safety::{ApprovedCommand, FailsafeAction, Refusal, SafetyConfig, SafetyEnvelope};
 use crate::vehicle_state::{TelemetryUpdate, VehicleState};
 use cairn_proto::topics::{self, Channel};
+use cairn_proto::window::TimeWindow;
 use cairn_proto::{
     Alert, ApprovalRequest, ApprovalSubject, ClueReport, DroneId, Envelope, GeoPoint, LatLon,
     Message, MessageId, MissionCommand, MissionId, MissionTime, NodeId, Presence, Severity,
@@ -106,7 +107,10 @@ pub struct AgentStats {
     pub mavlink_in: u64,
     pub mavlink_rejected: u64,
     pub mqtt_in: u64,
+    /// Refused by the topic rules or the time window (`mqtt_stale` counts the latter too).
     pub mqtt_rejected: u64,
+    /// GCS envelopes refused as stale or replayed by the receiver's time window.
+    pub mqtt_stale: u64,
     pub mqtt_duplicates: u64,
     pub commands_approved: u64,
     pub commands_refused: u64,
@@ -166,6 +170,8 @@ pub struct Agent {
     planner: LocalPlanner,
     outbox: Outbox,
     dedup: Dedup,
+    /// The receiver's time window over the GCS's envelopes.
+    window: TimeWindow,
     gcs_loss: LinkLossMonitor,
     /// Upper 64 bits of every message id this run makes (unique per process start).
     id_nonce: u64,
@@ -205,6 +211,7 @@ impl Agent {
         let planner = LocalPlanner::new(cfg.planner.clone(), cfg.drone.as_str());
         let outbox = Outbox::new(cairn_proto::time::secs(cfg.gcs.resend_after_s));
         let gcs_loss = LinkLossMonitor::new(cfg.gcs.link_loss.clone());
+        let window = TimeWindow::new(cairn_proto::time::secs(cfg.gcs.stale_after_s));
         let start = AgentInput::Start {
             config: Box::new(cfg.clone()),
             id_nonce,
@@ -218,6 +225,7 @@ impl Agent {
             planner,
             outbox,
             dedup: Dedup::new(4096),
+            window,
             gcs_loss,
             id_nonce,
             id_counter: 0,
@@ -1045,6 +1053,10 @@ impl Agent {
             Ok((_, env)) => env,
             Err(e) => return self.reject_mqtt(topic, e.to_string(), now),
         };
+        if let Err(stale) = self.window.check(&env, now) {
+            self.stats.mqtt_stale += 1;
+            return self.reject_mqtt(topic, stale.to_string(), now);
+        }
         if !self.dedup.first_time(env.id) {
             self.stats.mqtt_duplicates += 1;
             self.log(
@@ -1407,12 +1419,29 @@ impl Agent {
         }
         let r = self.outbox.poll_transmit(now)?;
         self.input(now, AgentInput::OutboxSend { id: r.id });
+        let payload = self.restamp(&r.payload, now);
         Some(MqttPublish {
             topic: r.topic,
-            payload: r.payload.into_bytes(),
+            payload,
             qos: 1,
             retain: false,
         })
+    }
+
+    /// A stored record's envelope stamped with the time it is sent (the receivers' time
+    /// window measures that), numbered in this run if it was made by an earlier one; its
+    /// id and message stay as stored.
+    fn restamp(&mut self, payload: &str, now: MissionTime) -> Vec<u8> {
+        let Ok(mut env) = cairn_proto::decode(payload.as_bytes()) else {
+            // Our own encoding; should it not decode, the receiver says why.
+            return payload.as_bytes().to_vec();
+        };
+        env.mission_time = now;
+        if env.seq >> 32 < self.seq >> 32 {
+            self.seq += 1;
+            env.seq = self.seq;
+        }
+        cairn_proto::encode(&env)
     }
 
     /// The next event for the flight log: inputs in full and everything decided.
@@ -1455,5 +1484,94 @@ mod tests {
         assert_eq!(a.poll_timeout(), at);
         assert!(at <= MissionTime::from_millis(100), "{timer:?} at {at}");
         assert_eq!(a.stats(), a.stats);
+    }
+
+    fn agent() -> Agent {
+        let d = DroneId::new("uav-1").unwrap();
+        let m = MissionId::new("m-1").unwrap();
+        Agent::new(AgentConfig::new(d, m), 1)
+    }
+
+    fn stored(a: &Agent, id: u128, seq: u64, at: MissionTime) -> OutboxRecord {
+        let env = Envelope::new(
+            MessageId::from_u128(id),
+            NodeId::Drone(a.cfg.drone.clone()),
+            seq,
+            at,
+            Message::Alert(Alert {
+                severity: Severity::Info,
+                source: "test".into(),
+                text: "stored".into(),
+                clue: None,
+                task: None,
+            }),
+        );
+        OutboxRecord {
+            id: env.id,
+            topic: a.topic(Channel::Alerts),
+            payload: String::from_utf8_lossy(&cairn_proto::encode(&env)).into_owned(),
+        }
+    }
+
+    fn gcs_ack(a: &Agent, id: u128, stamp: MissionTime, acked: MessageId) -> (String, Vec<u8>) {
+        let env = Envelope::new(
+            MessageId::from_u128(id),
+            NodeId::Gcs,
+            u64::try_from(id).unwrap(),
+            stamp,
+            Message::Ack(cairn_proto::Ack {
+                messages: vec![acked],
+            }),
+        );
+        let topic = topics::drone_topic(&a.cfg.mission, &a.cfg.drone, Channel::Acks);
+        (topic, cairn_proto::encode(&env))
+    }
+
+    #[test]
+    fn a_gcs_envelope_stamped_behind_the_window_is_refused_and_logged() {
+        let mut a = agent();
+        let s = MissionTime::from_millis;
+        let record = stored(&a, 7, 1, s(0));
+        let kept = record.id;
+        a.restore_outbox(vec![record], s(0));
+        // The GCS's clock reads 1,000 s when ours reads 40 s.
+        let (t, p) = gcs_ack(&a, 1, s(1_000_000), MessageId::from_u128(99));
+        a.handle_mqtt(&t, &p, s(40_000));
+        // Twenty minutes later, an ack stamped back then (kept, or forged from a capture).
+        let (t, p) = gcs_ack(&a, 2, s(1_000_000), kept);
+        a.handle_mqtt(&t, &p, s(1_240_000));
+        assert_eq!(a.stats().mqtt_stale, 1);
+        assert_eq!(a.outbox_len(), 1, "a stale ack dropped the record");
+        let logged: Vec<TimedEvent> = std::iter::from_fn(|| a.poll_event()).collect();
+        assert!(
+            logged
+                .iter()
+                .any(|e| matches!(&e.event, AgentEvent::Rejected { reason, .. }
+                if reason.contains("behind gcs's clock") && reason.contains("window 600 s"))),
+            "{logged:?}"
+        );
+        // The same ack stamped now is taken.
+        let (t, p) = gcs_ack(&a, 3, s(2_200_000), kept);
+        a.handle_mqtt(&t, &p, s(1_240_000));
+        assert_eq!(a.outbox_len(), 0);
+        assert_eq!(a.stats().mqtt_stale, 1);
+    }
+
+    #[test]
+    fn a_record_of_an_earlier_run_is_sent_stamped_now_in_this_run() {
+        let mut a = agent();
+        a.start_seq_epoch(3);
+        let s = MissionTime::from_millis;
+        let record = stored(&a, 7, (2 << 32) + 5, s(10_000));
+        a.restore_outbox(vec![record.clone()], s(1_000));
+        a.handle_mqtt_connected(true, s(500_000));
+        let sent = std::iter::from_fn(|| a.poll_mqtt(s(500_000)))
+            .find(|p| p.topic == record.topic)
+            .expect("the stored record is sent");
+        let env = cairn_proto::decode(&sent.payload).unwrap();
+        assert_eq!(env.id, record.id);
+        assert_eq!(env.mission_time, s(500_000));
+        assert_eq!(env.seq >> 32, 3, "seq {:#x}", env.seq);
+        assert!(matches!(env.message, Message::Alert(_)));
     }
 }

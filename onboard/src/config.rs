@@ -111,6 +111,9 @@ pub struct GcsConfig {
     pub resend_after_s: f64,
     /// Telemetry publish rate, Hz, in [0.01, 100].
     pub telemetry_rate_hz: f64,
+    /// A GCS envelope stamped further than this behind the GCS's clock is refused as stale
+    /// or replayed, mission s, in [1, 86400] (default 600).
+    pub stale_after_s: f64,
     pub link_loss: LinkLossPolicy,
     /// `[gcs.tls]`: TLS to the broker with the mission's certificates (`cairn-gcs
     /// provision` writes them and this section: `uav-i/onboard-gcs.toml`): `ca_file` (the
@@ -128,6 +131,7 @@ impl GcsConfig {
         GcsLinkConfig {
             resend_after_s: self.resend_after_s,
             telemetry_rate_hz: self.telemetry_rate_hz,
+            stale_after_s: self.stale_after_s,
             link_loss: self.link_loss.clone(),
         }
     }
@@ -154,6 +158,7 @@ impl Default for GcsConfig {
             outbox_dir: PathBuf::from("/var/lib/cairn"),
             resend_after_s: 5.0,
             telemetry_rate_hz: 2.0,
+            stale_after_s: cairn_proto::window::DEFAULT_WINDOW.as_secs_f64(),
             link_loss: LinkLossPolicy::default(),
             tls: None,
         }
@@ -274,6 +279,7 @@ impl OnboardConfig {
                 a.approval_max_age_s.unwrap_or(1.0 / a.telemetry_rate_hz),
             ),
             ("gcs.resend_after_s", g.resend_after_s),
+            ("gcs.stale_after_s", g.stale_after_s),
             ("1 / gcs.telemetry_rate_hz", 1.0 / g.telemetry_rate_hz),
             (
                 "gcs.link_loss.continue_s + hold_s",

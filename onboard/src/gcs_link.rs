@@ -58,6 +58,10 @@ pub struct GcsLinkConfig {
     pub resend_after_s: f64,
     /// Telemetry publish rate, Hz, in [0.01, 100].
     pub telemetry_rate_hz: f64,
+    /// The receiver's time window: a GCS envelope stamped further than this behind the GCS's
+    /// clock (as learnt from its envelopes) is refused as stale or replayed, mission s, in
+    /// [1, 86400] (`cairn_proto::window`).
+    pub stale_after_s: f64,
     pub link_loss: LinkLossPolicy,
 }
 
@@ -66,6 +70,7 @@ impl Default for GcsLinkConfig {
         Self {
             resend_after_s: 5.0,
             telemetry_rate_hz: 2.0,
+            stale_after_s: cairn_proto::window::DEFAULT_WINDOW.as_secs_f64(),
             link_loss: LinkLossPolicy::default(),
         }
     }
@@ -89,6 +94,7 @@ impl GcsLinkConfig {
                 100.0,
                 "Hz",
             ),
+            ("stale_after_s", self.stale_after_s, 1.0, MAX_PERIOD_S, "s"),
         ] {
             check_range(v, lo, hi, unit).map_err(|r| (format!("{prefix}.{name}"), r))?;
         }

@@ -87,7 +87,7 @@ impl Harness {
             MessageId::from_u128(self.next_id),
             NodeId::Gcs,
             self.next_id as u64,
-            MissionTime::ZERO,
+            self.now(),
             Message::TaskAssignment(TaskAssignment {
                 task: TaskId::new(id).unwrap(),
                 drone: drone(),

@@ -87,16 +87,16 @@ impl Flight {
 
     fn gcs(&mut self, channel: Channel, message: Message) -> Vec<u8> {
         self.next_id += 1;
+        let now = self.now();
         let env = Envelope::new(
             MessageId::from_u128(self.next_id),
             NodeId::Gcs,
             self.next_id as u64,
-            MissionTime::ZERO,
+            now,
             message,
         );
         let payload = cairn_proto::encode(&env);
         let topic = topics::drone_topic(&mission(), &drone(), channel);
-        let now = self.now();
         self.agent.handle_mqtt(&topic, &payload, now);
         self.drain(now);
         payload
@@ -193,7 +193,7 @@ impl Flight {
                 MessageId::from_u128(self.next_id),
                 NodeId::Gcs,
                 self.next_id as u64,
-                MissionTime::ZERO,
+                now,
                 Message::Ack(Ack { messages: acks }),
             );
             let topic = topics::drone_topic(&mission(), &drone(), Channel::Acks);

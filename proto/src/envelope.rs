@@ -18,9 +18,11 @@ pub struct Envelope {
     pub id: MessageId,
     pub sender: NodeId,
     /// Per-sender counter, increasing by one per message sent (gaps reveal losses). Drones
-    /// start each process at `boot_count << 32`, so it never goes backwards across restarts.
+    /// start each process at `boot_count << 32`, so it never goes backwards across restarts;
+    /// a stored message re-sent by a later process takes a number of that process.
     pub seq: u64,
-    /// When it was sent on the mission clock.
+    /// When this transmission was sent on the sender's mission clock (re-sends are stamped
+    /// again): what the receivers' time window ([`crate::window`]) measures.
     pub mission_time: MissionTime,
     /// Wall-clock time (Unix ms) where the sender has one, for correlating with other logs.
     pub wall_time_unix_ms: Option<u64>,

@@ -10,6 +10,7 @@
 //! - [`codec`]: JSON encoding with size limits and typed errors.
 //! - [`topics`]: the MQTT topic scheme.
 //! - [`validate`]: range and consistency checks applied on decode.
+//! - [`window`]: the receiver's time window, refusing stale or replayed envelopes.
 //! - [`frames`]: the camera frame header; with the `frames` feature the iceoryx2 shared-memory
 //!   frame publisher and subscriber (the only IO here, opt-in).
 //! - [`mqtt_tls`] (feature `mqtt-tls`): reads a node's mission certificates and builds the
@@ -28,6 +29,7 @@ pub mod sweep;
 pub mod time;
 pub mod topics;
 pub mod validate;
+pub mod window;
 
 pub use codec::{DecodeError, MAX_MESSAGE_BYTES, decode, encode};
 pub use envelope::{Envelope, SCHEMA_VERSION};
@@ -36,3 +38,4 @@ pub use ids::{ApprovalId, ClueId, DroneId, MessageId, MissionId, NodeId, TaskId}
 pub use messages::*;
 pub use strategy::{Level, Strategy, StrategyDistribution};
 pub use time::{MissionClock, MissionTime};
+pub use window::TimeWindow;

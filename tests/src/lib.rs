@@ -18,6 +18,8 @@ use cairn_proto::{
 use cairn_sim::config::Flavour;
 use cairn_sim::{SimConfig, Swarm};
 use mavlink::MavHeader;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 pub mod bench;
@@ -80,15 +82,10 @@ pub fn free_port() -> u16 {
         .unwrap_or(18830)
 }
 
-/// A GCS-signed envelope.
-pub fn gcs_envelope(id: u128, seq: u64, message: Message) -> Envelope {
-    Envelope::new(
-        MessageId::from_u128(id),
-        NodeId::Gcs,
-        seq,
-        MissionTime::ZERO,
-        message,
-    )
+/// A GCS envelope stamped `at` (the agent's time window measures it against the GCS's
+/// earlier stamps).
+pub fn gcs_envelope(id: u128, seq: u64, at: MissionTime, message: Message) -> Envelope {
+    Envelope::new(MessageId::from_u128(id), NodeId::Gcs, seq, at, message)
 }
 
 pub fn task(id: &str, kind: TaskKind, preempt: bool) -> Message {
@@ -233,9 +230,9 @@ impl Lockstep {
     pub fn send(&mut self, message: Message) {
         self.gcs_id += 1;
         let channel = channel_of(&message);
-        let env = gcs_envelope(self.gcs_id, self.gcs_id as u64, message);
-        let topic = topics::drone_topic(&mission_id(), &drone_id(), channel);
         let now = self.now();
+        let env = gcs_envelope(self.gcs_id, self.gcs_id as u64, now, message);
+        let topic = topics::drone_topic(&mission_id(), &drone_id(), channel);
         self.agent
             .handle_mqtt(&topic, &cairn_proto::encode(&env), now);
         self.drain(now);
@@ -307,6 +304,7 @@ impl Lockstep {
             let env = gcs_envelope(
                 self.gcs_id,
                 self.gcs_id as u64,
+                now,
                 Message::Ack(Ack { messages: acks }),
             );
             let topic = topics::drone_topic(&mission_id(), &drone_id(), Channel::Acks);
@@ -358,6 +356,9 @@ pub struct GcsClient {
     pub rx: tokio::sync::mpsc::UnboundedReceiver<(String, Envelope)>,
     pub raw_rx: tokio::sync::mpsc::UnboundedReceiver<(String, Vec<u8>)>,
     next_id: u128,
+    /// The latest mission time heard from the drone, ms: this stand-in GCS stamps with it
+    /// (a clock that keeps pace with the agent's, as the agent's time window expects).
+    heard: Arc<AtomicU64>,
 }
 
 impl GcsClient {
@@ -373,7 +374,10 @@ impl GcsClient {
         let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
         let (raw_tx, raw_rx) = tokio::sync::mpsc::unbounded_channel();
         let c2 = client.clone();
+        let heard = Arc::new(AtomicU64::new(0));
+        let heard_by_loop = heard.clone();
         tokio::spawn(async move {
+            let heard = heard_by_loop;
             let mut ack_id: u128 = 1 << 100;
             let mut seen: std::collections::HashSet<MessageId> = std::collections::HashSet::new();
             loop {
@@ -397,6 +401,9 @@ impl GcsClient {
                     Ok(rumqttc::Event::Incoming(rumqttc::Packet::Publish(p))) => {
                         let _ = raw_tx.send((p.topic.clone(), p.payload.to_vec()));
                         if let Ok(env) = cairn_proto::decode(&p.payload) {
+                            if !matches!(env.message, Message::Presence(_)) {
+                                heard.fetch_max(env.mission_time.0, Ordering::Relaxed);
+                            }
                             let first = seen.insert(env.id);
                             let withhold = withhold_first_ack
                                 && first
@@ -411,6 +418,7 @@ impl GcsClient {
                                 let ack = gcs_envelope(
                                     ack_id,
                                     0,
+                                    MissionTime(heard.load(Ordering::Relaxed)),
                                     Message::Ack(Ack {
                                         messages: vec![env.id],
                                     }),
@@ -439,13 +447,15 @@ impl GcsClient {
             rx,
             raw_rx,
             next_id: 1,
+            heard,
         }
     }
 
     pub async fn send(&mut self, message: Message) {
         self.next_id += 1;
         let channel = channel_of(&message);
-        let env = gcs_envelope(self.next_id, self.next_id as u64, message);
+        let at = MissionTime(self.heard.load(Ordering::Relaxed));
+        let env = gcs_envelope(self.next_id, self.next_id as u64, at, message);
         let topic = topics::drone_topic(&mission_id(), &drone_id(), channel);
         let _ = self
             .client

@@ -508,7 +508,7 @@ fn malformed_and_misrouted_mqtt_is_rejected_with_reason() {
     h.agent.handle_mqtt(&topic, b"{not json", now);
     h.agent
         .handle_mqtt("cairn/v1/other-mission/uav-1/tasks", b"{}", now);
-    let cmd = cairn::gcs_envelope(99, 1, Message::MissionCommand(MissionCommand::Start));
+    let cmd = cairn::gcs_envelope(99, 1, now, Message::MissionCommand(MissionCommand::Start));
     h.agent.handle_mqtt(&topic, &cairn_proto::encode(&cmd), now); // right message, wrong channel
     h.step();
     let reasons: Vec<String> = h
@@ -535,6 +535,7 @@ fn malformed_and_misrouted_mqtt_is_rejected_with_reason() {
     let t = cairn::gcs_envelope(
         1234,
         2,
+        now,
         task("dup", TaskKind::Hold { duration_s: None }, false),
     );
     h.agent.handle_mqtt(&topic, &cairn_proto::encode(&t), now);

@@ -192,6 +192,7 @@ async fn a_drone_cannot_publish_as_another_drone_through_the_broker() {
     let task = cairn_proto::encode(&cairn::gcs_envelope(
         3,
         1,
+        cairn_proto::MissionTime::ZERO,
         cairn::task("t-forged", cairn_proto::TaskKind::ReturnHome, true),
     ));
     uav2.publish(&own_tasks, QoS::AtLeastOnce, false, task)
@@ -201,6 +202,7 @@ async fn a_drone_cannot_publish_as_another_drone_through_the_broker() {
     let for_uav3 = cairn_proto::encode(&cairn::gcs_envelope(
         5,
         2,
+        cairn_proto::MissionTime::ZERO,
         cairn::task("t-uav-3", cairn_proto::TaskKind::ReturnHome, true),
     ));
     gcs.publish(&theirs, QoS::AtLeastOnce, false, for_uav3)

@@ -330,25 +330,29 @@ async fn broker_restart() {
     let mut by_id: HashMap<cairn_proto::MessageId, u32> = HashMap::new();
     let mut clue_ids: HashSet<String> = HashSet::new();
     let mut raw = 0u32;
-    let (mut first_run_max_seq, mut second_run_min_seq) = (0u64, u64::MAX);
+    // Boot epochs (`seq >> 32`) in order of arrival, and the second run's own records'.
+    let mut epochs = Vec::new();
+    let mut second_run_epochs = HashSet::new();
     let second_run: HashSet<cairn_proto::MessageId> = sent[20..].iter().copied().collect();
     while let Ok((_, env)) = gcs.rx.try_recv() {
         if let Message::ClueReport(c) = &env.message {
             raw += 1;
             *by_id.entry(env.id).or_default() += 1;
             clue_ids.insert(c.clue.to_string());
+            epochs.push(env.seq >> 32);
             if second_run.contains(&env.id) {
-                second_run_min_seq = second_run_min_seq.min(env.seq);
-            } else {
-                first_run_max_seq = first_run_max_seq.max(env.seq);
+                second_run_epochs.insert(env.seq >> 32);
             }
         }
     }
-    // Envelope numbering continues across the restart (a new boot epoch), never backwards.
+    // Envelope numbering continues across the restart in a new boot epoch, never backwards:
+    // what the restarted agent sends, its predecessor's journaled records included (they
+    // are stamped and numbered when sent), is numbered in the new epoch.
     assert!(
-        first_run_max_seq < second_run_min_seq && second_run_min_seq >= 2 << 32,
-        "seq went backwards across the restart: {first_run_max_seq} then {second_run_min_seq}"
+        epochs.is_sorted() && epochs.first() == Some(&1) && epochs.last() == Some(&2),
+        "seq epochs in arrival order went backwards across the restart: {epochs:?}"
     );
+    assert_eq!(second_run_epochs, HashSet::from([2]));
     let unique = by_id.len() as u32;
     let duplicates: u32 = by_id.values().map(|n| n - 1).sum();
     println!(

@@ -92,6 +92,12 @@ impl MissionControl {
                     payload.as_bytes(),
                 )
                 .map_err(|r| MissionError::Refused(format!("{topic}: {r}")))?;
+                // Before de-duplication and the ack: a stale envelope is not acked, so a live
+                // drone sends it again, stamped afresh.
+                if let Err(stale) = self.window.check(&env, now) {
+                    self.counts.stale += 1;
+                    return Err(MissionError::Refused(format!("{topic}: {stale}")));
+                }
                 let kind = env.message.kind();
                 self.handle(env, now);
                 Ok(format!("handled {kind}"))

@@ -31,6 +31,7 @@ mod tests;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 use cairn_proto::topics::{self, Channel};
+use cairn_proto::window::TimeWindow;
 use cairn_proto::{
     Ack, Alert, ApprovalId, ApprovalRequest, ApprovalSubject, ClueId, ClueReport, DroneId,
     Envelope, GeoPolygon, LatLon, Message, MessageId, MissionCommand, MissionTime, NodeId,
@@ -83,6 +84,10 @@ pub struct MissionConfig {
     /// telemetry message), as in the field where the GCS may start before the swarm.
     /// Off: every briefed drone is taken as online at the start (the swarm was up first).
     pub await_presence: bool,
+    /// The receiver's time window: a drone envelope stamped further than this behind that
+    /// drone's clock (learnt from its envelopes; the clocks need not agree) is refused as
+    /// stale or replayed, mission seconds in [1, 86400] (`cairn_proto::window`).
+    pub stale_after_s: f64,
     /// Ablation (benchmark `cairn-no-clues`), off by default: clue reports are received,
     /// assessed and logged, but never move the belief (no Eq. 2 update), the active strategy
     /// or the plan; a clue that is not a sighting of the person is dropped after its
@@ -108,6 +113,7 @@ impl Default for MissionConfig {
             inspect_radius_m: 20.0,
             recall_timeout_s: 900.0,
             await_presence: false,
+            stale_after_s: cairn_proto::window::DEFAULT_WINDOW.as_secs_f64(),
             ablate_clue_updates: false,
             ablate_negative_evidence: false,
         }
@@ -155,7 +161,14 @@ impl MissionConfig {
         pos("drone_timeout_s", self.drone_timeout_s)?;
         pos("sweep_spacing_m", self.sweep_spacing_m)?;
         pos("inspect_radius_m", self.inspect_radius_m)?;
-        pos("recall_timeout_s", self.recall_timeout_s)
+        pos("recall_timeout_s", self.recall_timeout_s)?;
+        cairn_proto::time::check_range(
+            self.stale_after_s,
+            1.0,
+            cairn_proto::time::MAX_PERIOD_S,
+            "s",
+        )
+        .map_err(|r| MissionError::Config(format!("mission.stale_after_s: {r}")))
     }
 }
 
@@ -376,6 +389,9 @@ struct DroneInfo {
 pub struct MissionCounts {
     pub messages: u64,
     pub duplicates: u64,
+    /// Drone envelopes refused by the time window as stale or replayed.
+    #[serde(default)]
+    pub stale: u64,
     pub clues: u64,
     pub approvals: u64,
     /// Approvals answered by a person (through [`MissionControl::decide`]).
@@ -393,6 +409,8 @@ pub struct MissionControl {
     planner: GlobalPlanner,
     active: Strategy,
     seen: BTreeSet<MessageId>,
+    /// The receiver's time window over the drones' envelopes.
+    window: TimeWindow,
     clues: BTreeMap<ClueId, ClueReport>,
     pending: BTreeMap<ApprovalId, PendingApproval>,
     drones: BTreeMap<DroneId, DroneInfo>,
@@ -476,6 +494,7 @@ impl MissionControl {
                 )
             })
             .collect();
+        let window = TimeWindow::new(cairn_proto::time::secs(cfg.stale_after_s));
         let mut mc = MissionControl {
             active: belief.dominant(),
             cfg,
@@ -484,6 +503,7 @@ impl MissionControl {
             belief,
             planner,
             seen: BTreeSet::new(),
+            window,
             clues: BTreeMap::new(),
             pending: BTreeMap::new(),
             drones,

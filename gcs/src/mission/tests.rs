@@ -1296,3 +1296,45 @@ fn an_unattended_wait_beyond_a_day_is_refused_and_its_deadline_never_overflows()
     mc.cfg.unattended = UnattendedPolicy::ApproveAfter { after_s: 1e300 };
     assert_eq!(mc.deadline(at), Some(MissionTime::from_millis(u64::MAX)));
 }
+
+#[test]
+fn a_drone_envelope_stamped_behind_the_window_is_refused_not_acked_and_counted() {
+    let mut mc = mission(UnattendedPolicy::AlwaysWait);
+    drain(&mut mc);
+    let input = |id: u128, stamp_s: f64, c: ClueReport| {
+        let env = Envelope {
+            mission_time: t(stamp_s),
+            ..from_drone(id, "uav-2", Message::ClueReport(c))
+        };
+        MissionInput::Envelope {
+            topic: "cairn/v1/lost-girl/uav-2/clues".into(),
+            payload: String::from_utf8(cairn_proto::encode(&env)).unwrap(),
+        }
+    };
+    // uav-2's clock (its flight controller's, from its boot) reads 5,000 s at our 60 s.
+    mc.apply(&input(1, 5_000.0, clue("doll", 1)), t(60.0))
+        .unwrap();
+    assert_eq!(mc.counts().clues, 1);
+    drain(&mut mc);
+    // Twenty minutes on, a report stamped back then: refused, not acked, not assessed.
+    let late = input(2, 5_000.0, clue("doll", 2));
+    let e = mc.apply(&late, t(1_300.0)).unwrap_err().to_string();
+    assert!(e.contains("1240.0 s behind uav-2's clock"), "{e}");
+    assert!(e.contains("stale or replayed"), "{e}");
+    assert_eq!(mc.counts().stale, 1);
+    assert_eq!(mc.counts().clues, 1);
+    assert!(drain(&mut mc).is_empty(), "a stale envelope is not acked");
+    // The drone sends it again, stamped afresh: taken and acked.
+    mc.apply(&input(2, 6_240.0, clue("doll", 2)), t(1_300.0))
+        .unwrap();
+    assert_eq!(mc.counts().clues, 2);
+    assert!(drain(&mut mc).iter().any(|(topic, e)| topic.ends_with("uav-2/acks")
+        && matches!(&e.message, Message::Ack(a) if a.messages == vec![MessageId::from_u128(2)])));
+    // The window is configured in [mission], and checked.
+    let bad = MissionConfig {
+        stale_after_s: 0.0,
+        ..MissionConfig::default()
+    };
+    let e = bad.validate().unwrap_err().to_string();
+    assert!(e.contains("mission.stale_after_s"), "{e}");
+}
