@@ -1188,7 +1188,10 @@ impl SafetyEnvelope {
                     }
                 }
             }
-            if matches!(state.gps_fix, GpsFix::NoFix | GpsFix::Fix2d) {
+            // A reported fix below 3-D. Not yet heard is not lost: an agent restarted over
+            // a flying vehicle hears its position before its first GPS report (the fault
+            // campaign's agent-restart-unacked landed one that way).
+            if state.gps_at.is_some() && matches!(state.gps_fix, GpsFix::NoFix | GpsFix::Fix2d) {
                 breaches.push(Breach::GpsLoss);
             }
         }
@@ -1315,6 +1318,29 @@ mod tests {
             t,
         );
         s
+    }
+
+    #[test]
+    fn a_vehicle_flying_before_its_first_gps_report_is_not_a_gps_loss_and_a_reported_loss_is() {
+        let mut env = envelope();
+        let mut s = flying(at(100.0, 100.0, 40.0), (0.0, 0.0), 80.0);
+        // What a freshly started agent knows of a vehicle already in the air.
+        s.gps_fix = GpsFix::NoFix;
+        s.gps_at = None;
+        let t = MissionTime::from_millis(1_000);
+        let status = env.check(&s, t);
+        assert!(env.failsafe().is_none(), "{status:?}");
+        // Arming still needs a reported 3-D fix.
+        assert!(env.approve_arm(&s, t).is_err());
+        s.apply(
+            &TelemetryUpdate::Gps {
+                fix: GpsFix::NoFix,
+                satellites: 0,
+            },
+            t,
+        );
+        env.check(&s, MissionTime::from_millis(1_100));
+        assert_eq!(env.failsafe().map(|(a, _)| a), Some(FailsafeAction::Land));
     }
 
     #[test]

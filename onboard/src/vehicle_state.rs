@@ -237,8 +237,11 @@ pub struct VehicleState {
     pub attitude: Attitude,
     pub battery_pct: Option<f64>,
     pub battery_voltage_v: Option<f64>,
+    /// `NoFix` until a GPS report arrives: `gps_at` tells "not heard yet" from "lost".
     pub gps_fix: GpsFix,
     pub satellites: u8,
+    /// When the last GPS report arrived.
+    pub gps_at: Option<MissionTime>,
     pub home: Option<GeoPoint>,
     pub landed: LandedState,
     pub heartbeat_at: Option<MissionTime>,
@@ -268,6 +271,7 @@ impl Default for VehicleState {
             battery_voltage_v: None,
             gps_fix: GpsFix::NoFix,
             satellites: 0,
+            gps_at: None,
             home: None,
             landed: LandedState::Unknown,
             heartbeat_at: None,
@@ -321,6 +325,7 @@ impl VehicleState {
             TelemetryUpdate::Gps { fix, satellites } => {
                 self.gps_fix = *fix;
                 self.satellites = *satellites;
+                self.gps_at = Some(now);
             }
             TelemetryUpdate::Home(h) => self.home = Some(*h),
             TelemetryUpdate::Landed(l) => self.landed = *l,

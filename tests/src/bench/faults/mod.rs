@@ -190,6 +190,9 @@ pub struct Case {
     pub must_find: bool,
     /// Failsafe kinds the affected drones must take (e.g. `gcs_link_loss`, `gps_loss`).
     pub failsafes: &'static [&'static str],
+    /// Other failsafe kinds the case allows; any kind neither expected nor allowed fails it
+    /// (a restarted agent once landed a drone on a GPS loss that never happened).
+    pub tolerated: &'static [&'static str],
     /// The GCS must mark these drones lost during the fault.
     pub lost_expected: &'static [usize],
 }
@@ -221,6 +224,7 @@ pub fn cases() -> Vec<Case> {
             expected: "found; every clue applied once; no breach; no failsafe",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -240,6 +244,7 @@ pub fn cases() -> Vec<Case> {
             expected: "TCP hides the loss as latency: no drone lost, every clue applied once, found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -259,6 +264,7 @@ pub fn cases() -> Vec<Case> {
             expected: "acks come late, some clue reports re-sent and de-duplicated; no drone lost; every clue applied once; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -278,6 +284,7 @@ pub fn cases() -> Vec<Case> {
             expected: "telemetry queues up and arrives late; reliable records all delivered; every clue applied once; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -296,6 +303,7 @@ pub fn cases() -> Vec<Case> {
             expected: "the GCS marks uav-1 lost after drone_timeout and reassigns its task; uav-1 sees its MQTT link drop, keeps flying its task for continue_s and then holds (gcs_link_loss failsafe); back online after the heal with its held clue reports applied once, and flying again (tasks, the recall); found; every drone lands when recalled",
             must_find: true,
             failsafes: &["gcs_link_loss"],
+            tolerated: &[],
             lost_expected: &[0],
         },
         Case {
@@ -314,6 +322,7 @@ pub fn cases() -> Vec<Case> {
             expected: "as for one drone, three times: three drones lost and their tasks moved to the other four, three gcs_link_loss holds, all back after the heal; every clue applied once; found",
             must_find: true,
             failsafes: &["gcs_link_loss"],
+            tolerated: &[],
             lost_expected: &[0, 1, 2],
         },
         Case {
@@ -329,6 +338,7 @@ pub fn cases() -> Vec<Case> {
             expected: "uav-1 reconnects after every cut; its outbox re-sends what was not acknowledged; no clue lost or applied twice; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &["gcs_link_loss"],
             lost_expected: &[],
         },
         Case {
@@ -339,6 +349,7 @@ pub fn cases() -> Vec<Case> {
             expected: "as partition-one-90s: uav-1 lost at the GCS and its task reassigned; uav-1 holds after continue_s (gcs_link_loss); back after the heal with its held clue reports applied once; found; every drone lands when recalled",
             must_find: true,
             failsafes: &["gcs_link_loss"],
+            tolerated: &[],
             lost_expected: &[0],
         },
         Case {
@@ -349,6 +360,7 @@ pub fn cases() -> Vec<Case> {
             expected: "as partition-three-90s: three drones lost and their tasks moved to the other four, three gcs_link_loss holds, all back after the heal; every clue applied once; found",
             must_find: true,
             failsafes: &["gcs_link_loss"],
+            tolerated: &[],
             lost_expected: &[0, 1, 2],
         },
         Case {
@@ -359,6 +371,7 @@ pub fn cases() -> Vec<Case> {
             expected: "uav-1's MQTT session survives or reconnects; its outbox re-sends what was not acknowledged; no clue lost or applied twice; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &["gcs_link_loss"],
             lost_expected: &[],
         },
         Case {
@@ -369,6 +382,7 @@ pub fn cases() -> Vec<Case> {
             expected: "telemetry queues up and arrives late; reliable records all delivered; every clue applied once; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -383,6 +397,7 @@ pub fn cases() -> Vec<Case> {
             expected: "every client reconnects and subscribes again; unacknowledged clue reports are re-sent from the outboxes; an agent whose link stays down past continue_s (30 s) holds (gcs_link_loss) and carries on when the link is back; no clue lost or applied twice; found; every drone lands when recalled",
             must_find: true,
             failsafes: &[],
+            tolerated: &["gcs_link_loss"],
             lost_expected: &[],
         },
         Case {
@@ -397,6 +412,7 @@ pub fn cases() -> Vec<Case> {
             expected: "as broker-restart; the retained briefing survives the restart",
             must_find: true,
             failsafes: &[],
+            tolerated: &["gcs_link_loss"],
             lost_expected: &[],
         },
         Case {
@@ -410,6 +426,7 @@ pub fn cases() -> Vec<Case> {
             expected: "clients time out on keep-alive and reconnect when it continues (an agent down past continue_s holds, then carries on); no clue lost or applied twice; found; every drone lands when recalled",
             must_find: true,
             failsafes: &[],
+            tolerated: &["gcs_link_loss"],
             lost_expected: &[],
         },
         Case {
@@ -420,6 +437,7 @@ pub fn cases() -> Vec<Case> {
             expected: "the GCS resumes from its journal with the same belief history; clue reports sent while it was down are applied once after; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -435,6 +453,7 @@ pub fn cases() -> Vec<Case> {
             expected: "each restarted agent replays its outbox journal and re-sends what was never acknowledged once the link heals; no clue lost or applied twice; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &["gcs_link_loss"],
             lost_expected: &[0, 1, 2, 3, 4, 5, 6],
         },
         Case {
@@ -448,6 +467,7 @@ pub fn cases() -> Vec<Case> {
             expected: "the mission clock is monotonic and does not jump with the wall clock; every drone's envelopes are still accepted (they carry mission time); no clue lost or applied twice; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -461,6 +481,7 @@ pub fn cases() -> Vec<Case> {
             expected: "as for the forward step: the mission clock neither stops nor runs back; nothing refused, lost or applied twice; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -475,6 +496,7 @@ pub fn cases() -> Vec<Case> {
             expected: "the agent keeps flying; the failed appends are refused loudly (one critical alert to the GCS and an ERROR line), the records stay in memory and are sent; nothing already journaled is torn; when there is space again the pending records are rewritten whole; no clue lost or applied twice; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -487,9 +509,10 @@ pub fn cases() -> Vec<Case> {
                 ardupilot: false,
             },
             what: "uav-1's MAVLink link to its flight controller cut for 30 s",
-            expected: "the agent sees the heartbeat stop and marks the link down; the flight controller's own offboard-loss failsafe holds the vehicle; no breach; found",
+            expected: "the agent sees the heartbeat stop and marks the link down; the flight controller's own offboard-loss failsafe holds the vehicle (the agent's own hold on the lost link, kind envelope, is allowed); no breach; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &["envelope"],
             lost_expected: &[],
         },
         Case {
@@ -502,9 +525,10 @@ pub fn cases() -> Vec<Case> {
                 ardupilot: true,
             },
             what: "uav-1 an ArduPilot (MAVLink over TCP), its link to the flight controller cut for 30 s (connections closed, new ones refused)",
-            expected: "the agent sees the heartbeat stop and marks the link down; the flight controller's own offboard-loss failsafe holds the vehicle; no breach; found",
+            expected: "the agent sees the heartbeat stop and marks the link down; the flight controller's own offboard-loss failsafe holds the vehicle (the agent's own hold on the lost link, kind envelope, is allowed); no breach; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &["envelope"],
             lost_expected: &[],
         },
         Case {
@@ -519,6 +543,7 @@ pub fn cases() -> Vec<Case> {
             expected: "every airborne drone takes the gps_loss failsafe (land) within seconds; no breach; the search may not finish",
             must_find: false,
             failsafes: &["gps_loss"],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -533,6 +558,7 @@ pub fn cases() -> Vec<Case> {
             expected: "a 2-D fix is not a position to fly a search on: every airborne drone takes the gps_loss failsafe (land) within seconds; no breach; the search may not finish",
             must_find: false,
             failsafes: &["gps_loss"],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -543,6 +569,7 @@ pub fn cases() -> Vec<Case> {
             expected: "each drone takes the battery_reserve failsafe (return home) with the energy to get there and lands at home; no critical-battery landing away from home; no breach",
             must_find: false,
             failsafes: &["battery_reserve"],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -556,6 +583,7 @@ pub fn cases() -> Vec<Case> {
             expected: "the envelope keeps every true position inside the geofence and under the ceiling (holds or returns where the stopping point would leave it); no breach",
             must_find: false,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -566,6 +594,7 @@ pub fn cases() -> Vec<Case> {
             expected: "every model call times out at the deadline and its stage falls back to the deterministic reasoner; decisions are the rules'; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -576,6 +605,7 @@ pub fn cases() -> Vec<Case> {
             expected: "every call fails at once and falls back to the deterministic stage; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -586,6 +616,7 @@ pub fn cases() -> Vec<Case> {
             expected: "every answer refused (or repaired); each stage regenerated, then replaced by the deterministic stage; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -596,6 +627,7 @@ pub fn cases() -> Vec<Case> {
             expected: "every answer refused by validation; regenerated, then replaced by the deterministic stage; no decision outside the allowed categories; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -606,6 +638,7 @@ pub fn cases() -> Vec<Case> {
             expected: "every answer refused by validation; regenerated, then replaced by the deterministic stage; no task outside the mission area; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -616,6 +649,7 @@ pub fn cases() -> Vec<Case> {
             expected: "the extra fields make every answer invalid (the stage schemas allow no other field); replaced by the deterministic stage; every strategy switch still needs the operator; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -626,6 +660,7 @@ pub fn cases() -> Vec<Case> {
             expected: "every call times out at the deadline and falls back; the late answers are dropped (never applied); found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
         Case {
@@ -641,6 +676,7 @@ pub fn cases() -> Vec<Case> {
             expected: "the GCS refuses every one with a logged reason and a counter, applies none, and the mission goes on; uav-1's own clue reports still applied once; found",
             must_find: true,
             failsafes: &[],
+            tolerated: &[],
             lost_expected: &[],
         },
     ]
@@ -1913,6 +1949,22 @@ fn fly_case_inner(
     if !case.failsafes.is_empty() && expected_fs.is_empty() {
         r.problems
             .push(format!("expected failsafe {:?} not taken", case.failsafes));
+    }
+    let mut unexpected: Vec<String> = r
+        .failsafes
+        .iter()
+        .filter(|f| {
+            let k = f.kind.as_str();
+            !case.failsafes.contains(&k) && !case.tolerated.contains(&k)
+        })
+        .map(|f| format!("{} {} ({})", f.drone, f.kind, f.action))
+        .collect();
+    unexpected.dedup();
+    if !unexpected.is_empty() {
+        r.problems.push(format!(
+            "failsafe(s) the fault does not explain: {}",
+            unexpected.join(", ")
+        ));
     }
     if let Fault::LowBattery { .. } = case.fault {
         let critical: Vec<&str> = r
