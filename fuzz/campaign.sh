@@ -8,7 +8,9 @@
 #
 # Needs nightly and cargo-fuzz 0.13.2 (`cargo install cargo-fuzz --locked --version 0.13.2`).
 # One fuzzer at a time (-workers=1 -jobs=1). Each crate's fuzz/ is its own workspace with its
-# own target dir; FUZZ_TARGET_DIR=<dir> makes them share one (fewer dependency rebuilds).
+# own target dir; FUZZ_TARGET_DIR=<dir> makes them share one (fewer dependency rebuilds), and
+# with FUZZ_PREBUILT=1 the binaries built there (`cargo +nightly fuzz build --target-dir <dir>`
+# in each crate) are run directly, so runs can overlap the next crate's build.
 # The corpus grows in <crate>/fuzz/corpus/<target> (git-ignored; the seeds stay as checked
 # in), crashes land in <crate>/fuzz/artifacts/<target>, logs in fuzz-out/.
 set -uo pipefail
@@ -56,11 +58,23 @@ for entry in "${all[@]}"; do
   echo "=== $t: $runs executions ($dir/fuzz, $nseeds seeds) -> $log"
   start=$(date +%s)
   rm -f "$dir"/fuzz-0.log "$dir"/fuzz/fuzz-0.log
-  (cd "$dir" && cargo +nightly fuzz run "${td[@]}" "$t" "fuzz/corpus/$t" ${seeds:+"$root/$seeds"} -- \
-      -runs="$runs" -workers=1 -jobs=1 -rss_limit_mb=2048 -print_final_stats=1) >"$log" 2>&1
+  flags=(-runs="$runs" -workers=1 -jobs=1 -rss_limit_mb=2048 -print_final_stats=1)
+  bin=${FUZZ_TARGET_DIR:-}/x86_64-unknown-linux-gnu/release/$t
+  if [ "${FUZZ_PREBUILT:-0}" = 1 ] && [ -n "${FUZZ_TARGET_DIR:-}" ] && [ -x "$bin" ]; then
+    # Built already (`cargo fuzz build --target-dir`): run the binary itself, so another
+    # crate's build holding the target dir's lock does not stall this run; in a directory of
+    # its own (libFuzzer's job log), so campaigns of different targets can run side by side.
+    mkdir -p "$dir/fuzz/artifacts/$t" "$out/$t.d"
+    rm -f "$out/$t.d/fuzz-0.log"
+    (cd "$out/$t.d" && "$bin" "$root/$corpus" ${seeds:+"$root/$seeds"} "${flags[@]}" \
+        -artifact_prefix="$root/$dir/fuzz/artifacts/$t/") >"$log" 2>&1
+  else
+    (cd "$dir" && cargo +nightly fuzz run "${td[@]}" "$t" "fuzz/corpus/$t" ${seeds:+"$root/$seeds"} -- \
+        "${flags[@]}") >"$log" 2>&1
+  fi
   rc=$?
   # With -jobs, libFuzzer runs the fuzzer in a child process that logs to fuzz-0.log.
-  for j in "$dir"/fuzz-0.log "$dir"/fuzz/fuzz-0.log; do
+  for j in "$dir"/fuzz-0.log "$dir"/fuzz/fuzz-0.log "$out/$t.d/fuzz-0.log"; do
     [ -f "$j" ] && cat "$j" >>"$log" && rm -f "$j"
   done
   wall=$(( $(date +%s) - start ))

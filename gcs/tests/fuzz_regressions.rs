@@ -53,6 +53,46 @@ fn a_stage_schema_compiles_when_nothing_may_be_cited() {
     assert!(!m.accepts(br#"{"rationale":"Safe.","vote":"approve","cited":["x"#));
 }
 
+/// Found by the `grammar` target (input `plan_one_drone_two_tasks`: a mission of 1 drone,
+/// plans of at most 2 tasks): the plan grammar let each of 2 tasks take 1 drone, a plan the
+/// pipeline's validation refuses ("the tasks use 2 drones, the mission has 1"). A plan now
+/// holds no more tasks than the mission has drones.
+#[test]
+fn a_plan_grammar_never_uses_more_drones_than_the_mission_has() {
+    let input = regression("grammar", "plan_one_drone_two_tasks");
+    // The target's header: byte 0 picks the plan stage, bytes 2-3 two tasks and one drone.
+    assert_eq!(
+        (input[0] % 8, 1 + (input[2] >> 6), 1 + (input[3] & 0x0f)),
+        (3, 2, 1)
+    );
+    let one = Refine {
+        features: vec!["Lake".into()],
+        bbox: Some((44.10, -71.20, 44.12, -71.18)),
+        max_drones: 1,
+        max_tasks: 2,
+        ..Refine::default()
+    };
+    assert_eq!((one.plan_tasks(), one.drones_per_task()), (1, 1));
+    let g = Grammar::from_schema(&types::schema_of::<types::PlanOutput>(), &one)
+        .expect("the plan schema compiles");
+    let mut m = Matcher::new(&g);
+    let first = br#"{"rationale":"Trails first.","strategy":"trail","cited":[],"tasks":[{"action":"area_sweep","altitude_m":10,"drones":1,"feature":"Lake","lat":44.1,"lon":-71.18,"radius_m":10"#;
+    assert!(m.feed_all(first), "the first task is a valid prefix");
+    assert!(m.accepts(b"}]"), "one task closes the plan");
+    assert!(!m.accepts(b"},"), "a second task would need a second drone");
+    // With drones to spare, two tasks share them.
+    let three = Refine {
+        max_drones: 3,
+        ..one
+    };
+    assert_eq!((three.plan_tasks(), three.drones_per_task()), (2, 1));
+    let four = Refine {
+        max_drones: 4,
+        ..three
+    };
+    assert_eq!((four.plan_tasks(), four.drones_per_task()), (2, 2));
+}
+
 /// Issue 18 (found by review, the `gcs_config` target's property): `[reasoning]
 /// stage_deadline_s = 1e300` passed `validate()` and `deadline()` panicked in
 /// `Duration::from_secs_f64`; `[mission] unattended.after_s = 1e300` passed and the approval

@@ -75,11 +75,25 @@ pub struct Refine {
     pub features: Vec<String>,
     /// Bounding box of the mission area, `(min_lat, min_lon, max_lat, max_lon)`.
     pub bbox: Option<(f64, f64, f64, f64)>,
-    /// Drones in the mission (each of at most `max_tasks` tasks gets at most
-    /// `max_drones / max_tasks`, at least 1).
+    /// Drones in the mission (a plan has at most [`Refine::plan_tasks`] tasks of at most
+    /// [`Refine::drones_per_task`] drones each).
     pub max_drones: u8,
     /// Most tasks in a plan.
     pub max_tasks: u8,
+}
+
+impl Refine {
+    /// Most tasks a plan may hold: `max_tasks`, and no more than the mission has drones
+    /// (every task takes one at least; 1 drone and 2 tasks gave plans validation refuses,
+    /// found by the `grammar` fuzz target).
+    pub fn plan_tasks(&self) -> u8 {
+        self.max_tasks.min(self.max_drones).max(1)
+    }
+
+    /// Most drones one task may take: the mission's drones shared among the most tasks.
+    pub fn drones_per_task(&self) -> u8 {
+        (self.max_drones.max(1) / self.plan_tasks()).max(1)
+    }
 }
 
 impl Default for Refine {
@@ -279,7 +293,7 @@ impl Grammar {
                     "cited" => max_items = max_items.min(2),
                     "tasks" => {
                         min_items = min_items.max(1);
-                        max_items = max_items.min(r.max_tasks.max(1));
+                        max_items = max_items.min(r.plan_tasks());
                     }
                     _ => max_items = max_items.min(r.max_list_items),
                 }
@@ -330,8 +344,8 @@ impl Grammar {
                     ("lon", None) => (-180.0, 180.0),
                     ("radius_m", _) => (10.0, 2000.0),
                     ("altitude_m", _) => (10.0, 120.0),
-                    // Per task, so that `max_tasks` tasks never use more than the mission has.
-                    ("drones", _) => (1.0, f64::from((r.max_drones / r.max_tasks.max(1)).max(1))),
+                    // Per task, so that the plan's tasks never use more than the mission has.
+                    ("drones", _) => (1.0, f64::from(r.drones_per_task())),
                     _ => (min, max),
                 };
                 min = min.max(lo);
