@@ -298,6 +298,26 @@ impl OnboardConfig {
         }
         out
     }
+
+    /// Why a config that passed `validate()` could not run the agent, if it could not: a
+    /// period of [`Self::periods_s`] that is no `Duration`, or an agent part that does not
+    /// validate. The conversions themselves run here too (they saturate, never panic). What
+    /// the fuzz target `onboard_config` and its regression tests check of every input.
+    pub fn unrunnable(&self) -> Option<String> {
+        if let Some((field, secs)) = self
+            .periods_s()
+            .into_iter()
+            .find(|(_, secs)| Duration::try_from_secs_f64(*secs).is_err())
+        {
+            return Some(format!("`{field}` = {secs} s, which is no Duration"));
+        }
+        let _ = self.heartbeat_timeout();
+        let _ = self.autopilot.approval_max_age();
+        self.agent()
+            .validate()
+            .err()
+            .map(|(field, reason)| format!("the agent's part is invalid: `{field}`: {reason}"))
+    }
 }
 
 #[cfg(test)]

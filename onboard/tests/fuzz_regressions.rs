@@ -5,7 +5,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use cairn_onboard::config::OnboardConfig;
 
@@ -34,15 +33,9 @@ fn fuzz_property(data: &[u8]) -> Option<String> {
         Ok(c) => c,
         Err(e) => return Some(e.to_string()),
     };
-    for (field, secs) in cfg.periods_s() {
-        assert!(
-            Duration::try_from_secs_f64(secs).is_ok(),
-            "validated config has `{field}` = {secs} s, which is no Duration"
-        );
+    if let Some(why) = cfg.unrunnable() {
+        panic!("a validated config cannot run the agent: {why}");
     }
-    let _ = cfg.heartbeat_timeout();
-    let _ = cfg.autopilot.approval_max_age();
-    assert!(cfg.agent().validate().is_ok());
     None
 }
 

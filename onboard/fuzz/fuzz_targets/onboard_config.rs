@@ -4,8 +4,6 @@
 //! so none of the conversions panics later.
 #![no_main]
 
-use std::time::Duration;
-
 use cairn_onboard::config::OnboardConfig;
 use libfuzzer_sys::fuzz_target;
 
@@ -16,17 +14,7 @@ fuzz_target!(|data: &[u8]| {
     let Ok(cfg) = OnboardConfig::from_toml(text) else {
         return;
     };
-    for (field, secs) in cfg.periods_s() {
-        assert!(
-            Duration::try_from_secs_f64(secs).is_ok(),
-            "validated config has `{field}` = {secs} s, which is no Duration"
-        );
+    if let Some(why) = cfg.unrunnable() {
+        panic!("a validated config cannot run the agent: {why}");
     }
-    let _ = cfg.heartbeat_timeout();
-    let _ = cfg.autopilot.approval_max_age();
-    let agent = cfg.agent();
-    assert!(
-        agent.validate().is_ok(),
-        "the agent's part of a valid config is invalid"
-    );
 });
