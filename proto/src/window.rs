@@ -113,10 +113,6 @@ impl TimeWindow {
         }
     }
 
-    pub fn window(&self) -> Duration {
-        self.window
-    }
-
     pub fn stats(&self) -> WindowStats {
         self.stats
     }
