@@ -605,7 +605,7 @@ impl FeatureCtx<'_> {
             .collect::<Result<Vec<_>, _>>()?;
         let poly = GeoPolygon::with_holes(exterior, holes);
         poly.check()
-            .map_err(|m| self.err("geometry.coordinates", m))?;
+            .map_err(|m| self.err("geometry.coordinates", m.to_string()))?;
         Ok(poly)
     }
 

@@ -100,7 +100,9 @@ impl BriefingSpec {
             ));
         }
         let fence = GeoPolygon::new(self.geofence.clone());
-        fence.check().map_err(|m| bad("briefing.geofence", m))?;
+        fence
+            .check()
+            .map_err(|m| bad("briefing.geofence", m.to_string()))?;
         let fence_geo = fence.to_geo();
         for (field, p) in [("briefing.lkp", &self.lkp), ("briefing.home", &self.home)] {
             if !p.is_valid() {

@@ -149,7 +149,8 @@ impl AutopilotConfig {
             ranges.push(("approval_max_age_s", age, 0.01, 3600.0, "s"));
         }
         for (name, v, lo, hi, unit) in ranges {
-            cairn_proto::time::check_range(v, lo, hi, unit).map_err(|r| (f(name), r))?;
+            cairn_proto::time::check_range(v, lo, hi, unit)
+                .map_err(|r| (f(name), r.to_string()))?;
         }
         Ok(())
     }

@@ -53,7 +53,7 @@ fn field((field, reason): (String, String)) -> ConfigError {
 pub const CLOCK_SPEEDUP_RANGE: (f64, f64) = (0.01, 1000.0);
 
 fn in_range(field: &str, v: f64, (lo, hi): (f64, f64), unit: &str) -> Result<(), ConfigError> {
-    cairn_proto::time::check_range(v, lo, hi, unit).or_else(|r| field_err(field, r))
+    cairn_proto::time::check_range(v, lo, hi, unit).or_else(|r| field_err(field, r.to_string()))
 }
 
 /// The whole file.

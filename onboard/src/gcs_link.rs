@@ -42,7 +42,8 @@ impl LinkLossPolicy {
     /// Checks every field; `prefix` is prepended to field names (e.g. `gcs.link_loss`).
     pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
         for (name, v) in [("continue_s", self.continue_s), ("hold_s", self.hold_s)] {
-            check_range(v, 0.0, MAX_PERIOD_S, "s").map_err(|r| (format!("{prefix}.{name}"), r))?;
+            check_range(v, 0.0, MAX_PERIOD_S, "s")
+                .map_err(|r| (format!("{prefix}.{name}"), r.to_string()))?;
         }
         Ok(())
     }
@@ -96,7 +97,8 @@ impl GcsLinkConfig {
             ),
             ("stale_after_s", self.stale_after_s, 1.0, MAX_PERIOD_S, "s"),
         ] {
-            check_range(v, lo, hi, unit).map_err(|r| (format!("{prefix}.{name}"), r))?;
+            check_range(v, lo, hi, unit)
+                .map_err(|r| (format!("{prefix}.{name}"), r.to_string()))?;
         }
         self.link_loss.validate(&format!("{prefix}.link_loss"))
     }

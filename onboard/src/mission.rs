@@ -86,7 +86,7 @@ impl FlightConfig {
             ("return_alt_m", self.return_alt_m, 1.0, 1000.0, "m"),
         ] {
             cairn_proto::time::check_range(v, lo, hi, unit)
-                .map_err(|r| (format!("{prefix}.{name}"), r))?;
+                .map_err(|r| (format!("{prefix}.{name}"), r.to_string()))?;
         }
         Ok(())
     }
@@ -1006,7 +1006,7 @@ pub fn plan(
             ..
         } => {
             area.check().map_err(|e| format!("sweep area: {e}"))?;
-            let pts = sweep::track_enu(frame, area, pattern)?;
+            let pts = sweep::track_enu(frame, area, pattern).map_err(|e| e.to_string())?;
             Ok(pts
                 .into_iter()
                 .map(|(e, n)| at(frame, e, n, *altitude_rel_m))

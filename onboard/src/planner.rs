@@ -200,7 +200,7 @@ impl LocalPlannerConfig {
             ),
             ("human_timeout_s", self.human_timeout_s, 0.1, 86_400.0, "s"),
         ] {
-            cairn_proto::time::check_range(v, lo, hi, unit).map_err(|r| err(f, r))?;
+            cairn_proto::time::check_range(v, lo, hi, unit).map_err(|r| err(f, r.to_string()))?;
         }
         Ok(())
     }

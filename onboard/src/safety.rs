@@ -275,7 +275,7 @@ impl SafetyConfig {
             ),
         ] {
             if let Err(r) = cairn_proto::time::check_range(v, lo, hi, unit) {
-                return err(f, r);
+                return err(f, r.to_string());
             }
         }
         for (name, list) in [
@@ -284,7 +284,7 @@ impl SafetyConfig {
         ] {
             for (i, p) in list.iter().enumerate() {
                 if let Err(r) = p.check() {
-                    return err(&format!("{name}[{i}]"), r);
+                    return err(&format!("{name}[{i}]"), r.to_string());
                 }
             }
         }

@@ -281,29 +281,41 @@ impl GeoPolygon {
     }
 
     /// Checks vertex count and coordinate ranges.
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), PolygonError> {
         if self.exterior.len() < 3 {
-            return Err(format!(
-                "polygon has {} vertices, needs at least 3",
-                self.exterior.len()
-            ));
+            return Err(PolygonError::TooFewVertices {
+                vertices: self.exterior.len(),
+            });
         }
         if let Some(i) = self.exterior.iter().position(|p| !p.is_valid()) {
-            return Err(format!("vertex {i} is not a valid WGS84 position"));
+            return Err(PolygonError::InvalidVertex { vertex: i });
         }
         for (h, hole) in self.holes.iter().enumerate() {
             if hole.len() < 3 {
-                return Err(format!(
-                    "hole {h} has {} vertices, needs at least 3",
-                    hole.len()
-                ));
+                return Err(PolygonError::HoleTooFewVertices {
+                    hole: h,
+                    vertices: hole.len(),
+                });
             }
             if let Some(i) = hole.iter().position(|p| !p.is_valid()) {
-                return Err(format!("hole {h} vertex {i} is not a valid WGS84 position"));
+                return Err(PolygonError::HoleInvalidVertex { hole: h, vertex: i });
             }
         }
         Ok(())
     }
+}
+
+/// Why a [`GeoPolygon`] is unusable (from [`GeoPolygon::check`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PolygonError {
+    #[error("polygon has {vertices} vertices, needs at least 3")]
+    TooFewVertices { vertices: usize },
+    #[error("vertex {vertex} is not a valid WGS84 position")]
+    InvalidVertex { vertex: usize },
+    #[error("hole {hole} has {vertices} vertices, needs at least 3")]
+    HoleTooFewVertices { hole: usize, vertices: usize },
+    #[error("hole {hole} vertex {vertex} is not a valid WGS84 position")]
+    HoleInvalidVertex { hole: usize, vertex: usize },
 }
 
 #[cfg(test)]
@@ -383,6 +395,7 @@ mod tests {
             LatLon::new(1.0, 0.0),
             LatLon::new(91.0, 1.0),
         ]);
-        assert!(p.check().unwrap_err().contains("vertex 2"));
+        assert!(p.check().unwrap_err().to_string().contains("vertex 2"));
+        assert_eq!(p.check(), Err(PolygonError::InvalidVertex { vertex: 2 }));
     }
 }

@@ -157,18 +157,32 @@ impl StrategyDistribution {
     }
 
     /// Checks that this is a probability distribution: each value finite in [0, 1], sum 1.
-    pub fn check_probabilities(&self) -> Result<(), String> {
+    pub fn check_probabilities(&self) -> Result<(), ProbabilityError> {
         for (s, v) in self.iter() {
             if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
-                return Err(format!("{s}: probability {v} is not in [0, 1]"));
+                return Err(ProbabilityError::OutOfRange {
+                    strategy: s,
+                    value: v,
+                });
             }
         }
         let sum: f64 = self.to_array().iter().sum();
         if (sum - 1.0).abs() > Self::SUM_TOLERANCE {
-            return Err(format!("probabilities sum to {sum}, not 1"));
+            return Err(ProbabilityError::Sum { sum });
         }
         Ok(())
     }
+}
+
+/// Why a [`StrategyDistribution`] is not a probability distribution.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ProbabilityError {
+    /// One strategy's value is not finite in [0, 1].
+    #[error("{strategy}: probability {value} is not in [0, 1]")]
+    OutOfRange { strategy: Strategy, value: f64 },
+    /// The values do not sum to 1 (within [`StrategyDistribution::SUM_TOLERANCE`]).
+    #[error("probabilities sum to {sum}, not 1")]
+    Sum { sum: f64 },
 }
 
 /// The paper's three-level scale for relevance and confidence (Sec. 2.2): High, Medium, Low.
@@ -237,6 +251,13 @@ mod tests {
     fn check_probabilities_names_the_bad_strategy() {
         let bad = StrategyDistribution::from_array([0.5, 0.5, f64::NAN, 0.0, 0.0]);
         let err = bad.check_probabilities().unwrap_err();
-        assert!(err.contains("waterways"), "{err}");
+        assert!(err.to_string().contains("waterways"), "{err}");
+        assert!(matches!(
+            err,
+            ProbabilityError::OutOfRange {
+                strategy: Strategy::Waterways,
+                ..
+            }
+        ));
     }
 }

@@ -6,6 +6,23 @@ use geo::{BoundingRect, Centroid, Contains, LineString, Polygon, coord};
 
 use crate::{EnuFrame, GeoPolygon, SweepPattern};
 
+/// Why a sweep has no usable track.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SweepError {
+    /// The track spacing is not finite or below 1 m.
+    #[error("sweep spacing {spacing} m is below 1 m")]
+    Spacing { spacing: f64 },
+    /// The spacing is too small for the area (over 2000 lawnmower tracks).
+    #[error("sweep would need {tracks} tracks; spacing too small for the area")]
+    TooManyTracks { tracks: usize },
+    #[error("sweep area has no centroid")]
+    NoCentroid,
+    #[error("sweep area is empty")]
+    EmptyArea,
+    #[error("sweep pattern has no track inside the area")]
+    NoTrack,
+}
+
 /// The polygon in the frame's east/north metres.
 pub fn polygon_enu(frame: &EnuFrame, p: &GeoPolygon) -> Polygon<f64> {
     Polygon::new(
@@ -28,7 +45,7 @@ pub fn track_enu(
     frame: &EnuFrame,
     area: &GeoPolygon,
     pattern: &SweepPattern,
-) -> Result<Vec<(f64, f64)>, String> {
+) -> Result<Vec<(f64, f64)>, SweepError> {
     let poly = polygon_enu(frame, area);
     let pts = match pattern {
         SweepPattern::Lawnmower {
@@ -38,7 +55,7 @@ pub fn track_enu(
         SweepPattern::ExpandingSquare { spacing_m } => expanding_square(&poly, *spacing_m)?,
     };
     if pts.is_empty() {
-        return Err("sweep pattern has no track inside the area".into());
+        return Err(SweepError::NoTrack);
     }
     Ok(pts)
 }
@@ -49,9 +66,9 @@ pub fn lawnmower(
     poly: &Polygon<f64>,
     spacing: f64,
     heading_deg: f64,
-) -> Result<Vec<(f64, f64)>, String> {
+) -> Result<Vec<(f64, f64)>, SweepError> {
     if !(spacing.is_finite() && spacing >= 1.0) {
-        return Err(format!("sweep spacing {spacing} m is below 1 m"));
+        return Err(SweepError::Spacing { spacing });
     }
     // Rotate so the tracks run along +x: track direction (sin h, cos h) in ENU maps to x.
     let h = heading_deg.to_radians();
@@ -68,9 +85,7 @@ pub fn lawnmower(
     });
     let tracks = ((ymax - ymin) / spacing).floor() as usize + 1;
     if tracks > 2000 {
-        return Err(format!(
-            "sweep would need {tracks} tracks; spacing too small for the area"
-        ));
+        return Err(SweepError::TooManyTracks { tracks });
     }
     let mut out = Vec::new();
     for k in 0..tracks {
@@ -113,12 +128,12 @@ pub fn lawnmower(
 
 /// A square spiral outward from the centroid (legs s, s, 2s, 2s, ...), keeping only the
 /// corners that lie inside the polygon.
-pub fn expanding_square(poly: &Polygon<f64>, spacing: f64) -> Result<Vec<(f64, f64)>, String> {
+pub fn expanding_square(poly: &Polygon<f64>, spacing: f64) -> Result<Vec<(f64, f64)>, SweepError> {
     if !(spacing.is_finite() && spacing >= 1.0) {
-        return Err(format!("sweep spacing {spacing} m is below 1 m"));
+        return Err(SweepError::Spacing { spacing });
     }
-    let c = poly.centroid().ok_or("sweep area has no centroid")?;
-    let bb = poly.bounding_rect().ok_or("sweep area is empty")?;
+    let c = poly.centroid().ok_or(SweepError::NoCentroid)?;
+    let bb = poly.bounding_rect().ok_or(SweepError::EmptyArea)?;
     let reach = (bb.width().max(bb.height())) * 0.75 + spacing;
     let (mut x, mut y) = (c.x(), c.y());
     let mut out = Vec::new();

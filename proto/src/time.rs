@@ -62,15 +62,32 @@ pub fn period(hz: f64) -> Duration {
     }
 }
 
-/// `Err(reason)` unless `v` is finite and in `[lo, hi]`; the reason gives the value and the
+/// A value outside its accepted range (or not finite), from [`check_range`]; its text gives
+/// the value and the range with its unit, e.g. `1e300 is outside [0.1, 3600] s`.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+// `{:?}`: 1e300 as `1e300`, not 301 digits.
+#[error("{value:?} is outside [{lo}, {hi}] {unit}")]
+pub struct RangeError {
+    pub value: f64,
+    pub lo: f64,
+    pub hi: f64,
+    /// `s`, `Hz`, `m`, ...
+    pub unit: String,
+}
+
+/// `Err` unless `v` is finite and in `[lo, hi]`; the error gives the value and the
 /// accepted range with its unit (`s`, `Hz`, `m`), for configuration checks that then name
 /// the field, e.g. `1e300 is outside [0.1, 3600] s`.
-pub fn check_range(v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), String> {
+pub fn check_range(v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), RangeError> {
     if v.is_finite() && (lo..=hi).contains(&v) {
         Ok(())
     } else {
-        // `{:?}`: 1e300 as `1e300`, not 301 digits.
-        Err(format!("{v:?} is outside [{lo}, {hi}] {unit}"))
+        Err(RangeError {
+            value: v,
+            lo,
+            hi,
+            unit: unit.to_owned(),
+        })
     }
 }
 
@@ -199,7 +216,9 @@ mod tests {
         assert_eq!(slow.wall(Duration::from_secs(1)), Duration::MAX);
         assert!(check_range(3.0, 0.1, 3600.0, "s").is_ok());
         assert_eq!(
-            check_range(1e300, 0.1, 3600.0, "s").unwrap_err(),
+            check_range(1e300, 0.1, 3600.0, "s")
+                .unwrap_err()
+                .to_string(),
             "1e300 is outside [0.1, 3600] s"
         );
         assert!(check_range(f64::NAN, 0.0, 1.0, "m").is_err());

@@ -307,7 +307,7 @@ impl Validate for BeliefSnapshot {
     fn validate(&self) -> Result {
         self.probabilities
             .check_probabilities()
-            .or_else(|reason| fail("probabilities", reason))?;
+            .or_else(|reason| fail("probabilities", reason.to_string()))?;
         in_range("entropy", self.entropy, 0.0, 1.0 + 1e-9)
     }
 }

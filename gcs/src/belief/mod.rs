@@ -470,7 +470,8 @@ impl Belief {
         now: MissionTime,
     ) -> Result<Belief, BeliefError> {
         config.validate()?;
-        p.check_probabilities().map_err(BeliefError::Network)?;
+        p.check_probabilities()
+            .map_err(|e| BeliefError::Network(e.to_string()))?;
         let mut b = Belief {
             lambda: config.lambda,
             mu: config.mu,
