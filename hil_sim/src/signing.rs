@@ -16,7 +16,7 @@
 //! `SigningData` cannot be given a start timestamp or report why a frame was refused.
 
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader};
@@ -153,49 +153,62 @@ pub fn sign_frame(
     raw
 }
 
-/// A key file's contents: exactly 32 bytes, or 64 hex digits (surrounding whitespace
-/// ignored).
-pub fn parse_key(bytes: &[u8]) -> Result<[u8; 32], String> {
-    if let Ok(k) = <[u8; 32]>::try_from(bytes) {
-        return Ok(k);
-    }
-    let text = std::str::from_utf8(bytes)
-        .map_err(|_| format!("{} bytes: not 32 bytes and not 64 hex digits", bytes.len()))?
-        .trim();
-    if text.len() != 64 || !text.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(format!(
-            "not 32 bytes and not 64 hex digits ({} bytes)",
-            bytes.len()
-        ));
-    }
-    let mut k = [0u8; 32];
-    for (i, b) in k.iter_mut().enumerate() {
-        *b = u8::from_str_radix(&text[2 * i..2 * i + 2], 16)
-            .map_err(|e| format!("hex digit pair {i}: {e}"))?;
-    }
-    Ok(k)
+/// A key file's contents: exactly 32 bytes, or 64 hex digits (the one parser, shared with
+/// the agent).
+pub use cairn_proto::signing_key::{KeyParseError, parse_key};
+
+/// Why a signing key file could not be used; names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum KeyFileError {
+    /// The file could not be read.
+    #[error("signing key file {}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Its group or others may read or write it.
+    #[error(
+        "signing key file {shown} has mode {mode:04o}; it must be readable by its owner only \
+         (chmod 600 {shown})",
+        shown = path.display()
+    )]
+    Mode { path: PathBuf, mode: u32 },
+    /// Its contents are not a key.
+    #[error("signing key file {}: {source}", path.display())]
+    Parse {
+        path: PathBuf,
+        #[source]
+        source: KeyParseError,
+    },
 }
 
 /// Reads a key file, refusing one that its group or others may read or write (it must be
 /// mode 0600 or 0400, as SSH requires of private keys).
-pub fn read_key_file(path: &Path) -> Result<[u8; 32], String> {
-    let shown = path.display();
-    let meta = std::fs::metadata(path).map_err(|e| format!("signing key file {shown}: {e}"))?;
+pub fn read_key_file(path: &Path) -> Result<[u8; 32], KeyFileError> {
+    let io = |source| KeyFileError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let meta = std::fs::metadata(path).map_err(io)?;
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
         let mode = meta.permissions().mode() & 0o777;
         if mode & 0o077 != 0 {
-            return Err(format!(
-                "signing key file {shown} has mode {mode:04o}; it must be readable by its owner \
-                 only (chmod 600 {shown})"
-            ));
+            return Err(KeyFileError::Mode {
+                path: path.to_owned(),
+                mode,
+            });
         }
     }
     #[cfg(not(unix))]
     let _ = meta;
-    let bytes = std::fs::read(path).map_err(|e| format!("signing key file {shown}: {e}"))?;
-    parse_key(&bytes).map_err(|e| format!("signing key file {shown}: {e}"))
+    let bytes = std::fs::read(path).map_err(io)?;
+    parse_key(&bytes).map_err(|source| KeyFileError::Parse {
+        path: path.to_owned(),
+        source,
+    })
 }
 
 #[cfg(test)]
@@ -321,11 +334,27 @@ mod tests {
         {
             use std::os::unix::fs::PermissionsExt;
             std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o644)).unwrap();
-            let e = read_key_file(&p).unwrap_err();
+            let e = read_key_file(&p).unwrap_err().to_string();
             assert!(e.contains("mode 0644") && e.contains("chmod 600"), "{e}");
+            let shown = p.display();
+            assert_eq!(
+                e,
+                format!(
+                    "signing key file {shown} has mode 0644; it must be readable by its owner \
+                     only (chmod 600 {shown})"
+                )
+            );
             std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
         }
-        assert_eq!(read_key_file(&p), Ok([0xff; 32]));
+        assert_eq!(read_key_file(&p).unwrap(), [0xff; 32]);
+        std::fs::write(&p, "abcd").unwrap();
+        assert_eq!(
+            read_key_file(&p).unwrap_err().to_string(),
+            format!(
+                "signing key file {}: 4 bytes: neither 32 bytes nor 64 hex digits",
+                p.display()
+            )
+        );
     }
 
     #[test]

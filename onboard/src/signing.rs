@@ -326,23 +326,9 @@ pub fn setup_signing_message(
 
 // ------------------------------------------------------------------------------- files
 
-/// A key file's contents: exactly 32 bytes, or 64 hex digits (surrounding whitespace
-/// ignored).
-pub fn parse_key(bytes: &[u8]) -> Result<[u8; 32], String> {
-    if let Ok(k) = <[u8; 32]>::try_from(bytes) {
-        return Ok(k);
-    }
-    let bad = || format!("{} bytes: neither 32 bytes nor 64 hex digits", bytes.len());
-    let text = std::str::from_utf8(bytes).map_err(|_| bad())?.trim();
-    if text.len() != 64 || !text.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(bad());
-    }
-    let mut k = [0u8; 32];
-    for (i, b) in k.iter_mut().enumerate() {
-        *b = u8::from_str_radix(&text[2 * i..2 * i + 2], 16).map_err(|_| bad())?;
-    }
-    Ok(k)
-}
+/// A key file's contents: exactly 32 bytes, or 64 hex digits (the one parser, shared with
+/// the simulator).
+pub use cairn_proto::signing_key::{KeyParseError, parse_key};
 
 fn key_err(path: &Path, reason: impl Into<String>) -> SigningError {
     SigningError::KeyFile {
@@ -372,7 +358,7 @@ pub fn read_key_file(path: &Path) -> Result<[u8; 32], SigningError> {
     #[cfg(not(unix))]
     let _ = meta;
     let bytes = std::fs::read(path).map_err(|e| key_err(path, e.to_string()))?;
-    let key = parse_key(&bytes).map_err(|r| key_err(path, r))?;
+    let key = parse_key(&bytes).map_err(|r| key_err(path, r.to_string()))?;
     if key == [0; 32] {
         return Err(key_err(
             path,

@@ -10,6 +10,8 @@
 //! - [`codec`]: JSON encoding with size limits and typed errors.
 //! - [`topics`]: the MQTT topic scheme.
 //! - [`validate`]: range and consistency checks applied on decode.
+//! - [`signing_key`]: the contents of a MAVLink 2 signing key file (32 bytes or 64 hex
+//!   digits), for the agent and the simulator.
 //! - [`window`]: the receiver's time window, refusing stale or replayed envelopes.
 //! - [`frames`]: the camera frame header; with the `frames` feature the iceoryx2 shared-memory
 //!   frame publisher and subscriber (the only IO here, opt-in).
@@ -24,6 +26,7 @@ pub mod ids;
 pub mod messages;
 #[cfg(feature = "mqtt-tls")]
 pub mod mqtt_tls;
+pub mod signing_key;
 pub mod strategy;
 pub mod sweep;
 pub mod time;
