@@ -12,6 +12,7 @@ impl MissionControl {
     /// The model calls made since the last time, for the shell to run (off the core's
     /// lock, under its deadline); each answer comes back as [`MissionInput::ModelAnswer`].
     /// Calls answered in the meantime (a restart's replay) are left out.
+    #[must_use]
     pub fn take_model_calls(&mut self) -> Vec<ModelCall> {
         std::mem::take(&mut self.calls_new)
             .into_iter()

@@ -162,9 +162,8 @@ impl MissionControl {
     /// for a moment when it went out (a flapping radio, too short to be marked lost) never
     /// got it. Obeying it again changes nothing for a drone already on its way.
     pub(super) fn resend_recall(&mut self) {
-        const EVERY_S: f64 = 30.0;
         let Some(sent) = self.recall_sent else { return };
-        if secs(self.now) - secs(sent) < EVERY_S {
+        if !elapsed(sent, self.now, RECALL_RESEND_S, false) {
             return;
         }
         self.recall_sent = Some(self.now);
@@ -181,7 +180,7 @@ impl MissionControl {
     /// Drones still out `recall_timeout_s` after the recall: reported once each.
     pub(super) fn report_overdue(&mut self) {
         let Some(since) = self.ended else { return };
-        if secs(self.now) - secs(since) < self.cfg.recall_timeout_s {
+        if !elapsed(since, self.now, self.cfg.recall_timeout_s, false) {
             return;
         }
         let late: Vec<DroneId> = self
@@ -202,6 +201,13 @@ impl MissionControl {
                 ),
             );
         }
+    }
+
+    /// Whether a drone still out after the recall has not been reported overdue yet (what
+    /// [`MissionTimer::RecallOverdue`] waits for).
+    pub(super) fn unreported_overdue(&self) -> bool {
+        self.recall_status()
+            .is_some_and(|r| r.pending.iter().any(|d| !self.overdue.contains(d)))
     }
 
     /// Sends every drone its current task again (after a GCS restart: the assignment may

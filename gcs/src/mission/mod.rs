@@ -3,7 +3,9 @@
 //!
 //! Sans-IO: [`MissionControl::handle`] takes one decoded [`Envelope`] from a drone with the
 //! current mission time, [`MissionControl::tick`] advances time (unattended approvals,
-//! allocation), [`MissionControl::decide`] takes an operator's decision, and
+//! allocation; what is time-driven is one timer table, [`MissionTimer`], whose earliest
+//! deadline is [`MissionControl::poll_timeout`]), [`MissionControl::decide`] takes an
+//! operator's decision, and
 //! [`MissionControl::poll_outgoing`] drains the `(topic, Envelope)` pairs to publish. The
 //! shell (MQTT, HTTP) only moves bytes.
 //!
@@ -400,6 +402,86 @@ pub struct MissionCounts {
     pub tasks_assigned: u64,
 }
 
+/// Everything time-driven in the mission core, one table keyed by this enum (as the onboard
+/// agent's `Timer`, after quinn-proto): [`MissionControl::next_deadline`] is the earliest
+/// entry, [`MissionControl::poll_timeout`] its time, and [`MissionControl::tick`] (journaled
+/// as [`MissionInput::Tick`]) does whatever is due. A tick before every deadline changes
+/// nothing time-driven; the shells may tick on a fixed period (they do: every tick is
+/// journaled, so a replay ticks at the same times). What moves each entry:
+///
+/// Not in the table, as nothing in the core waits on a time for them: the Global Planner
+/// (it reads no clock; its allocation runs after every input, a tick's included), the model
+/// calls' stage deadlines (wall-clock, kept by the shell's call runner; a call past its
+/// deadline comes back as a [`MissionInput::ModelAnswer`] without an answer) and the
+/// receiver's time window (checked on each envelope as it arrives).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum MissionTimer {
+    /// The earliest unattended decision: a pending approval's `deadline`
+    /// (`requested_at + after_s` under [`UnattendedPolicy::ApproveAfter`], none under
+    /// [`UnattendedPolicy::AlwaysWait`]), approved by the policy at that time. Moved by
+    /// approvals raised (a clue the guardrails hold back, a sighting to confirm, a drone's
+    /// request) and decided (by an operator, or by the timeout that approves it).
+    Approval,
+    /// The first online drone to be silent more than `drone_timeout_s`: marked lost, its
+    /// task moves to another drone. Moved by every new message from a briefed drone (not a
+    /// duplicate, not one the time window refuses), a drone coming online or being lost, and
+    /// a restart ([`MissionInput::Resumed`]: the GCS's own downtime does not count).
+    DroneSilence,
+    /// Negative evidence from coverage into the belief, every `coverage_interval_s`; always
+    /// set, so the table always has a deadline. Moved by the timeout that applies it and by
+    /// each completed task (which applies it at once).
+    Coverage,
+    /// After the search ended, `return_home` again every 30 s to each drone still out.
+    /// Moved by the search ending and by the timeout that sends it again.
+    RecallResend,
+    /// `recall_timeout_s` after the search ended, while a drone still out has not been
+    /// reported overdue: each such drone is reported once. Moved by the search ending and by
+    /// the drones still out changing (landings, losses, a lost drone heard again, the
+    /// timeout that reports them).
+    RecallOverdue,
+}
+
+/// How often the recall goes out again to drones still out ([`MissionTimer::RecallResend`]).
+const RECALL_RESEND_S: f64 = 30.0;
+
+/// Whether `after_s` seconds have passed from `from` at `now`: strictly more than `after_s`
+/// when `strict`, at least `after_s` otherwise. The one test each timer's work and its
+/// deadline share (seconds as `f64`, as the checks always were, so that ticks at the same
+/// times decide the same).
+fn elapsed(from: MissionTime, now: MissionTime, after_s: f64, strict: bool) -> bool {
+    let d = secs(now) - secs(from);
+    if strict { d > after_s } else { d >= after_s }
+}
+
+/// The first mission time (a whole millisecond) at which [`elapsed`] holds: `from + after_s`,
+/// moved by the millisecond or two the `f64` arithmetic may put it off.
+fn first_elapsed(from: MissionTime, after_s: f64, strict: bool) -> MissionTime {
+    let mut t = from + cairn_proto::time::secs(after_s);
+    let step = |t: MissionTime, up: bool| {
+        let ms = t.as_millis();
+        MissionTime::from_millis(if up {
+            ms.saturating_add(1)
+        } else {
+            ms.saturating_sub(1)
+        })
+    };
+    for _ in 0..4 {
+        if elapsed(from, t, after_s, strict) {
+            break;
+        }
+        t = step(t, true);
+    }
+    for _ in 0..4 {
+        let earlier = step(t, false);
+        if earlier < t && elapsed(from, earlier, after_s, strict) {
+            t = earlier;
+        } else {
+            break;
+        }
+    }
+    t
+}
+
 /// The GCS mission service core.
 pub struct MissionControl {
     cfg: MissionConfig,
@@ -619,6 +701,8 @@ impl MissionControl {
     pub fn timeline(&self) -> &[TimelineEvent] {
         &self.timeline
     }
+    /// The counters, as a copy.
+    #[must_use]
     pub fn counts(&self) -> MissionCounts {
         self.counts
     }
@@ -641,6 +725,7 @@ impl MissionControl {
     }
 
     /// The next message to publish.
+    #[must_use]
     pub fn poll_outgoing(&mut self) -> Option<(String, Envelope)> {
         self.outgoing.pop_front()
     }
@@ -767,7 +852,63 @@ impl MissionControl {
         self.after_change();
     }
 
-    /// Advances time: unattended approvals, silent drones, coverage, allocation.
+    // ---- time ----
+
+    /// The timer table: every [`MissionTimer`] and its deadline, if it has one now.
+    #[must_use]
+    pub fn deadlines(&self) -> [(MissionTimer, Option<MissionTime>); 5] {
+        let timeout = self.cfg.drone_timeout_s;
+        let approval = self
+            .pending
+            .values()
+            .filter_map(|p| p.request.deadline)
+            .min();
+        let silence = self
+            .drones
+            .values()
+            .filter(|d| d.online)
+            .map(|d| first_elapsed(d.last_heard, timeout, true))
+            .min();
+        let resend = self
+            .recall_sent
+            .map(|sent| first_elapsed(sent, RECALL_RESEND_S, false));
+        let overdue = self
+            .ended
+            .filter(|_| self.unreported_overdue())
+            .map(|since| first_elapsed(since, self.cfg.recall_timeout_s, false));
+        [
+            (MissionTimer::Approval, approval),
+            (MissionTimer::DroneSilence, silence),
+            (MissionTimer::Coverage, Some(self.coverage_due())),
+            (MissionTimer::RecallResend, resend),
+            (MissionTimer::RecallOverdue, overdue),
+        ]
+    }
+
+    /// The earliest deadline and whose it is ([`MissionTimer::Coverage`] always has one).
+    #[must_use]
+    pub fn next_deadline(&self) -> (MissionTimer, MissionTime) {
+        self.deadlines()
+            .into_iter()
+            .filter_map(|(timer, at)| Some((timer, at?)))
+            .min_by_key(|(_, at)| *at)
+            .unwrap_or((MissionTimer::Coverage, self.coverage_due()))
+    }
+
+    /// [`MissionTimer::Coverage`]'s deadline, which is always set.
+    fn coverage_due(&self) -> MissionTime {
+        first_elapsed(self.last_coverage, self.cfg.coverage_interval_s, false)
+    }
+
+    /// When to call [`Self::tick`] next: [`Self::next_deadline`]'s time.
+    #[must_use]
+    pub fn poll_timeout(&self) -> MissionTime {
+        self.next_deadline().1
+    }
+
+    /// The timeout: advances time and does what the timer table has due (unattended
+    /// approvals, silent drones, coverage, the recall's re-send and overdue report), then
+    /// lets the planner allocate. The journal's and recording's `tick` input.
     pub fn tick(&mut self, now: MissionTime) {
         self.now = self.now.max(now);
         let due: Vec<ApprovalId> = self
@@ -791,13 +932,18 @@ impl MissionControl {
         let silent: Vec<DroneId> = self
             .drones
             .iter()
-            .filter(|(_, d)| d.online && secs(self.now) - secs(d.last_heard) > timeout)
+            .filter(|(_, d)| d.online && elapsed(d.last_heard, self.now, timeout, true))
             .map(|(id, _)| id.clone())
             .collect();
         for d in silent {
             self.mark_lost(&d, &format!("silent for more than {timeout} s"));
         }
-        if secs(self.now) - secs(self.last_coverage) >= self.cfg.coverage_interval_s {
+        if elapsed(
+            self.last_coverage,
+            self.now,
+            self.cfg.coverage_interval_s,
+            false,
+        ) {
             self.apply_coverage();
         }
         self.resend_recall();

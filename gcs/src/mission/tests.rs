@@ -1338,3 +1338,143 @@ fn a_drone_envelope_stamped_behind_the_window_is_refused_not_acked_and_counted()
     let e = bad.validate().unwrap_err().to_string();
     assert!(e.contains("mission.stale_after_s"), "{e}");
 }
+
+/// A mission whose coverage and drone timeouts stay out of the way of the timer under test.
+fn quiet_mission(policy: UnattendedPolicy, recall_timeout_s: f64) -> MissionControl {
+    mission_with(MissionConfig {
+        unattended: policy,
+        coverage_interval_s: 3_600.0,
+        drone_timeout_s: 1e6,
+        recall_timeout_s,
+        ..MissionConfig::default()
+    })
+}
+
+#[test]
+fn the_approval_timer_is_due_exactly_at_the_unattended_deadline_and_not_a_millisecond_before() {
+    let mut mc = quiet_mission(UnattendedPolicy::ApproveAfter { after_s: 30.0 }, 900.0);
+    assert_eq!(mc.next_deadline(), (MissionTimer::Coverage, t(3_600.0)));
+    mc.handle(
+        from_drone(1, "uav-3", Message::ClueReport(clue("red_hat_in_water", 1))),
+        t(300.0),
+    );
+    assert_eq!(mc.pending().count(), 1);
+    assert_eq!(mc.next_deadline(), (MissionTimer::Approval, t(330.0)));
+    assert_eq!(mc.poll_timeout(), t(330.0));
+    drain(&mut mc);
+    let events = mc.timeline().len();
+    // A shell that wakes early: the timeout changes nothing.
+    mc.tick(MissionTime::from_millis(329_999));
+    assert_eq!(mc.pending().count(), 1);
+    assert!(drain(&mut mc).is_empty());
+    assert_eq!(mc.timeline().len(), events);
+    assert_eq!(mc.next_deadline(), (MissionTimer::Approval, t(330.0)));
+    // At the deadline the policy decides.
+    mc.tick(mc.poll_timeout());
+    assert_eq!(mc.pending().count(), 0);
+    assert_eq!(mc.counts().unattended_decisions, 1);
+    assert_eq!(mc.active_strategy(), Strategy::Waterways);
+    let (timer, _) = mc.next_deadline();
+    assert_ne!(timer, MissionTimer::Approval, "nothing is waiting any more");
+    assert!(
+        mc.deadlines()
+            .iter()
+            .any(|&(timer, at)| timer == MissionTimer::Approval && at.is_none())
+    );
+}
+
+#[test]
+fn the_recall_timer_sends_home_again_every_30_s_and_then_reports_the_drones_still_out() {
+    let mut mc = quiet_mission(UnattendedPolicy::ApproveAfter { after_s: 0.0 }, 100.0);
+    mc.handle(
+        from_drone(1, "uav-4", Message::ClueReport(person_sighting(1))),
+        t(10.0),
+    );
+    // The find waits for its confirmation, due at once under `approve-after:0`.
+    assert_eq!(mc.next_deadline(), (MissionTimer::Approval, t(10.0)));
+    mc.tick(mc.poll_timeout());
+    assert!(mc.found().is_some());
+    drain(&mut mc);
+    let recalls = |out: &[(String, Envelope)]| {
+        out.iter()
+            .filter(|(_, e)| e.message == Message::MissionCommand(MissionCommand::ReturnHome))
+            .count()
+    };
+    assert_eq!(mc.next_deadline(), (MissionTimer::RecallResend, t(40.0)));
+    mc.tick(MissionTime::from_millis(39_999));
+    assert_eq!(recalls(&drain(&mut mc)), 0, "not a millisecond early");
+    // A shell waking at each deadline: re-sends at 40, 70 and 100 s, overdue at 110 s.
+    let mut woke = Vec::new();
+    while mc.poll_timeout() <= t(110.0) {
+        let (timer, at) = mc.next_deadline();
+        mc.tick(at);
+        woke.push((timer, at, recalls(&drain(&mut mc))));
+    }
+    assert_eq!(
+        woke,
+        vec![
+            (MissionTimer::RecallResend, t(40.0), 7),
+            (MissionTimer::RecallResend, t(70.0), 7),
+            (MissionTimer::RecallResend, t(100.0), 7),
+            (MissionTimer::RecallOverdue, t(110.0), 0),
+        ]
+    );
+    assert_eq!(
+        events_of(&mc, |k| matches!(k, EventKind::DroneOverdue { .. })),
+        7
+    );
+    // Each drone is reported once: the overdue timer is spent, the re-send goes on.
+    assert!(
+        mc.deadlines()
+            .iter()
+            .any(|&(timer, at)| timer == MissionTimer::RecallOverdue && at.is_none())
+    );
+    assert_eq!(mc.next_deadline(), (MissionTimer::RecallResend, t(130.0)));
+}
+
+#[test]
+fn a_silent_drone_is_due_to_be_lost_one_millisecond_past_its_timeout() {
+    let mut mc = mission_with(MissionConfig {
+        coverage_interval_s: 3_600.0,
+        drone_timeout_s: 30.0,
+        ..MissionConfig::default()
+    });
+    // Every drone was last heard at the start: silent *more* than 30 s from 30.001 s.
+    assert_eq!(
+        mc.next_deadline(),
+        (MissionTimer::DroneSilence, MissionTime::from_millis(30_001))
+    );
+    mc.tick(t(30.0));
+    assert_eq!(
+        events_of(&mc, |k| matches!(k, EventKind::DroneLost { .. })),
+        0
+    );
+    mc.tick(mc.poll_timeout());
+    assert_eq!(
+        events_of(&mc, |k| matches!(k, EventKind::DroneLost { .. })),
+        7
+    );
+    assert_eq!(mc.next_deadline(), (MissionTimer::Coverage, t(3_600.0)));
+}
+
+#[test]
+fn each_timer_deadline_is_the_first_millisecond_its_check_holds() {
+    // `f64` seconds put a naive `from + after_s` a millisecond off (0.1 + 10.0 - 0.1 < 10).
+    for from_ms in [0, 1, 100, 333, 12_345, 86_400_123, 3_000_000_007] {
+        let from = MissionTime::from_millis(from_ms);
+        for after_s in [0.0, 0.001, 0.1, 0.3, 10.0, 29.9, 30.0, 900.0, 86_400.0] {
+            for strict in [false, true] {
+                let at = first_elapsed(from, after_s, strict);
+                assert!(
+                    elapsed(from, at, after_s, strict),
+                    "{from_ms} {after_s} {strict}"
+                );
+                let before = MissionTime::from_millis(at.as_millis().saturating_sub(1));
+                assert!(
+                    at == from || !elapsed(from, before, after_s, strict),
+                    "{from_ms} {after_s} {strict}: due at {at:?} already"
+                );
+            }
+        }
+    }
+}
