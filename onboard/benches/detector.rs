@@ -72,7 +72,7 @@ fn stages(c: &mut Criterion) {
         let mut det = Detector::load(
             &DetectorOptions {
                 model: dir.join("best_fp16.onnx"),
-                dylib: None,
+                dylib: std::env::var_os("ORT_DYLIB_PATH").map(Into::into),
                 providers,
                 threads: 0,
             },

@@ -82,7 +82,11 @@ enum LogCmd {
 
 fn load(path: Option<&PathBuf>) -> anyhow::Result<OnboardConfig> {
     let path = path.context("--config FILE is required")?;
-    Ok(OnboardConfig::load(path)?)
+    let mut cfg = OnboardConfig::load(path)?;
+    // The library reads no environment: `ORT_DYLIB_PATH` fills an unset
+    // `perception.ort_dylib_path` here.
+    cfg.perception = cfg.perception.with_paths_from(|k| std::env::var_os(k));
+    Ok(cfg)
 }
 
 fn main() -> anyhow::Result<()> {

@@ -84,7 +84,7 @@ mod real_model {
         Detector::load(
             &DetectorOptions {
                 model: model.to_path_buf(),
-                dylib: None,
+                dylib: std::env::var_os("ORT_DYLIB_PATH").map(Into::into),
                 // TensorRT and CUDA are not in the CPU wheel: this exercises the fallback.
                 providers: vec![Provider::Tensorrt, Provider::Cuda, Provider::Cpu],
                 threads: 0,

@@ -230,7 +230,9 @@ fn agent_detects_the_rendered_person_and_reports_one_clue_over_mqtt() {
     p.transport.service = service;
     p.transport.max_frame_bytes = 640 * 360 * 3;
     // Through TOML, as a user's file would be.
-    let cfg = OnboardConfig::from_toml(&toml::to_string(&cfg).unwrap()).expect("config valid");
+    let mut cfg = OnboardConfig::from_toml(&toml::to_string(&cfg).unwrap()).expect("config valid");
+    // As the `cairn-onboard` binary does: the library reads no environment.
+    cfg.perception = cfg.perception.with_paths_from(|k| std::env::var_os(k));
 
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

@@ -178,7 +178,7 @@ fn flying_past_the_person_gives_one_located_report() {
     let mut detector = Detector::load(
         &DetectorOptions {
             model: dir.join("best_fp16.onnx"),
-            dylib: None,
+            dylib: std::env::var_os("ORT_DYLIB_PATH").map(Into::into),
             providers: cfg.execution_providers.clone(),
             threads: 0,
         },

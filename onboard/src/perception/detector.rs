@@ -51,14 +51,10 @@ fn environment(dylib: &Path) -> Result<&'static ort::environment::Environment, P
     Ok(env)
 }
 
-/// The ONNX Runtime library to load: the configured path, else `ORT_DYLIB_PATH`.
+/// The ONNX Runtime library to load: the configured path (which the binary fills from
+/// `ORT_DYLIB_PATH`, [`super::PerceptionConfig::with_paths_from`]); none is an error.
 pub fn resolve_dylib(configured: Option<&Path>) -> Result<PathBuf, PerceptionError> {
-    let p = match configured {
-        Some(p) => p.to_path_buf(),
-        None => std::env::var_os("ORT_DYLIB_PATH")
-            .map(PathBuf::from)
-            .ok_or(PerceptionError::NoRuntime)?,
-    };
+    let p = configured.ok_or(PerceptionError::NoRuntime)?.to_path_buf();
     if !p.is_file() {
         return Err(PerceptionError::Io {
             path: p,
@@ -72,7 +68,8 @@ pub fn resolve_dylib(configured: Option<&Path>) -> Result<PathBuf, PerceptionErr
 #[derive(Debug, Clone)]
 pub struct DetectorOptions {
     pub model: PathBuf,
-    /// ONNX Runtime library; `None`: `ORT_DYLIB_PATH`.
+    /// ONNX Runtime library; `None` is refused ([`PerceptionError::NoRuntime`]). The library
+    /// reads no environment: a caller that honours `ORT_DYLIB_PATH` looks it up itself.
     pub dylib: Option<PathBuf>,
     /// Tried in order.
     pub providers: Vec<Provider>,
