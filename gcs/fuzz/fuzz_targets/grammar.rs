@@ -105,6 +105,7 @@ fn refine(h: &[u8; 4]) -> Refine {
 /// `Matcher::accepts` and `Matcher::forced` there. Returns the document if it was completed.
 fn drive(g: &Grammar, walk: &[u8]) -> Option<Vec<u8>> {
     let mut m = Matcher::new(g);
+    let mut probe = m.clone();
     let mut out = Vec::new();
     let mut allowed = Vec::new();
     let mut checks = 0;
@@ -133,7 +134,7 @@ fn drive(g: &Grammar, walk: &[u8]) -> Option<Vec<u8>> {
         }
         let next = (0..=255u8)
             .map(|k| b.wrapping_add(k))
-            .find(|&c| m.accepts(&[c]))
+            .find(|&c| m.accepts_on(&[c], &mut probe))
             .unwrap_or_else(|| panic!("dead end after {:?}", String::from_utf8_lossy(&out)));
         assert!(m.feed(next), "accepted byte {next} refused by feed");
         out.push(next);

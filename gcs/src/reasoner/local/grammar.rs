@@ -520,6 +520,14 @@ impl<'g> Matcher<'g> {
         m.feed_all(bytes)
     }
 
+    /// [`Self::accepts`], tried on `probe` (its state is overwritten): a caller testing many
+    /// candidates reuses one probe's stack instead of allocating a clone per candidate.
+    pub fn accepts_on(&self, bytes: &[u8], probe: &mut Matcher<'g>) -> bool {
+        probe.g = self.g;
+        probe.stack.clone_from(&self.stack);
+        probe.feed_all(bytes)
+    }
+
     /// Consumes `bytes`; false (state undefined) if any is not allowed.
     pub fn feed_all(&mut self, bytes: &[u8]) -> bool {
         bytes.iter().all(|&b| self.feed(b))
@@ -528,11 +536,12 @@ impl<'g> Matcher<'g> {
     /// Bytes that must come next whatever is chosen (keys, braces, quotes).
     pub fn forced(&self) -> Vec<u8> {
         let mut m = self.clone();
+        let mut probe = self.clone();
         let mut out = Vec::new();
         while out.len() < 256 {
             let mut only = None;
             for b in 0u8..=255 {
-                if m.accepts(&[b]) {
+                if m.accepts_on(&[b], &mut probe) {
                     if only.is_some() {
                         return out;
                     }
@@ -938,6 +947,7 @@ impl Vocab {
     pub fn mask(&self, m: &Matcher<'_>, allowed: &mut Vec<bool>) {
         allowed.clear();
         allowed.resize(self.tokens.len(), false);
+        let mut probe = m.clone();
         // Free text: a token of plain text bytes fits if the length allows; only tokens
         // that close the string need the full walk.
         if let Some(&Frame::Str {
@@ -962,18 +972,18 @@ impl Vocab {
             }
             for &i in &self.quote_tokens {
                 if let Some(t) = &self.tokens[i as usize] {
-                    allowed[i as usize] = m.accepts(t);
+                    allowed[i as usize] = m.accepts_on(t, &mut probe);
                 }
             }
             return;
         }
         for first in 0u8..=255 {
-            if !m.accepts(&[first]) {
+            if !m.accepts_on(&[first], &mut probe) {
                 continue;
             }
             for &i in &self.by_first_byte[first as usize] {
                 if let Some(t) = &self.tokens[i as usize] {
-                    allowed[i as usize] = m.accepts(t);
+                    allowed[i as usize] = m.accepts_on(t, &mut probe);
                 }
             }
         }
@@ -1024,9 +1034,15 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         for _ in 0..n {
             let mut m = Matcher::new(&g);
+            // One probe for the whole walk: what it held before never leaks into an answer.
+            let mut probe = Matcher::new(&g);
             let mut out = Vec::new();
             while !m.is_done() {
                 let ok: Vec<u8> = (0u8..=255).filter(|b| m.accepts(&[*b])).collect();
+                let on_probe: Vec<u8> = (0u8..=255)
+                    .filter(|b| m.accepts_on(&[*b], &mut probe))
+                    .collect();
+                assert_eq!(ok, on_probe, "after {}", String::from_utf8_lossy(&out));
                 assert!(
                     !ok.is_empty(),
                     "dead end after {}",
