@@ -3,6 +3,7 @@
 //! reads from a recording. The core is deterministic in these inputs and their times, so
 //! the same sequence gives the same belief, decisions and messages.
 
+use cairn_proto::window::Observed;
 use cairn_proto::{ApprovalId, MissionTime, OperatorDecision, Verdict, topics};
 use serde::{Deserialize, Serialize};
 
@@ -94,9 +95,18 @@ impl MissionControl {
                 .map_err(|r| MissionError::Refused(format!("{topic}: {r}")))?;
                 // Before de-duplication and the ack: a stale envelope is not acked, so a live
                 // drone sends it again, stamped afresh.
-                if let Err(stale) = self.window.check(&env, now) {
-                    self.counts.stale += 1;
-                    return Err(MissionError::Refused(format!("{topic}: {stale}")));
+                match self.window.check(&env, now) {
+                    Err(stale) => {
+                        self.counts.stale += 1;
+                        return Err(MissionError::Refused(format!("{topic}: {stale}")));
+                    }
+                    Ok(Observed::SteppedAhead { by_s }) => {
+                        // Followed, not refused; it makes the drone's older envelopes stale,
+                        // so a forged future stamp shows here.
+                        self.counts.clock_steps += 1;
+                        tracing::warn!(sender = %env.sender, by_s, topic, "drone's clock stepped ahead");
+                    }
+                    Ok(_) => {}
                 }
                 let kind = env.message.kind();
                 self.handle(env, now);

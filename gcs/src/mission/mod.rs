@@ -394,6 +394,10 @@ pub struct MissionCounts {
     /// Drone envelopes refused by the time window as stale or replayed.
     #[serde(default)]
     pub stale: u64,
+    /// Drone envelopes stamped more than the window ahead of that drone's learnt clock:
+    /// taken, and the clock followed (`cairn_proto::window::Observed::SteppedAhead`).
+    #[serde(default)]
+    pub clock_steps: u64,
     pub clues: u64,
     pub approvals: u64,
     /// Approvals answered by a person (through [`MissionControl::decide`]).

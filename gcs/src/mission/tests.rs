@@ -1478,3 +1478,34 @@ fn each_timer_deadline_is_the_first_millisecond_its_check_holds() {
         }
     }
 }
+
+#[test]
+fn a_drone_clock_stepping_ahead_beyond_the_window_is_followed_and_counted() {
+    let mut mc = mission(UnattendedPolicy::AlwaysWait);
+    drain(&mut mc);
+    let input = |id: u128, stamp_s: f64, c: ClueReport| {
+        let env = Envelope {
+            mission_time: t(stamp_s),
+            ..from_drone(id, "uav-2", Message::ClueReport(c))
+        };
+        MissionInput::Envelope {
+            topic: "cairn/v1/lost-girl/uav-2/clues".into(),
+            payload: String::from_utf8(cairn_proto::encode(&env)).unwrap(),
+        }
+    };
+    mc.apply(&input(1, 5_000.0, clue("doll", 1)), t(60.0))
+        .unwrap();
+    // A second later uav-2's clock reads 1,000 s further on: taken, and followed.
+    mc.apply(&input(2, 6_001.0, clue("doll", 2)), t(61.0))
+        .unwrap();
+    assert_eq!(mc.counts().clues, 2);
+    assert_eq!(mc.counts().clock_steps, 1);
+    assert_eq!(mc.counts().stale, 0);
+    // A report stamped by the clock it had before is now behind the window.
+    let e = mc
+        .apply(&input(3, 5_002.0, clue("doll", 3)), t(62.0))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("stale or replayed"), "{e}");
+    assert_eq!(mc.counts().stale, 1);
+}
