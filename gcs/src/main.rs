@@ -189,13 +189,16 @@ fn load_config(path: Option<&Path>) -> Result<GcsConfig> {
         .retriever
         .clone()
         .with_paths_from(|k| std::env::var_os(k));
+    // ... the local model's file and the API key too.
+    cfg.local = cfg.local.clone().with_model_from(|k| std::env::var_os(k));
+    cfg.openai = cfg.openai.clone().with_key_from(|k| std::env::var_os(k));
     cfg.pipeline.validate().map_err(anyhow::Error::msg)?;
     cfg.oversight.validate()?;
-    cfg.local.validate().map_err(anyhow::Error::msg)?;
+    cfg.local.validate()?;
     cfg.mqtt.validate()?;
     cfg.mission.validate()?;
     cfg.planner.validate()?;
-    cfg.reasoning.validate().map_err(anyhow::Error::msg)?;
+    cfg.reasoning.validate()?;
     Ok(cfg)
 }
 

@@ -201,7 +201,7 @@ impl ServeSetup {
             mission.unattended = parse_policy(p).map_err(|m| bad("gcs.policy", m))?;
         }
         let reasoner = gcs.reasoner.unwrap_or_else(deterministic);
-        crate::reasoner::check_spec(&reasoner).map_err(|m| bad("gcs.reasoner", m))?;
+        crate::reasoner::check_spec(&reasoner).map_err(|e| bad("gcs.reasoner", e.to_string()))?;
         let map_path = resolve_map(mission_path, &parsed.map, &kb_maps_dir());
         let map_file = map_path.display().to_string();
         let map_text = std::fs::read_to_string(&map_path)
@@ -222,10 +222,10 @@ impl ServeSetup {
 
     /// The reasoner given on a command line, over the mission file's.
     pub fn with_reasoner(mut self, spec: &str) -> Result<ServeSetup, ServeError> {
-        crate::reasoner::check_spec(spec).map_err(|message| ScenarioError {
+        crate::reasoner::check_spec(spec).map_err(|e| ScenarioError {
             file: "--reasoner".into(),
             field: "reasoner".into(),
-            message,
+            message: e.to_string(),
         })?;
         self.reasoner = spec.to_owned();
         Ok(self)
@@ -381,7 +381,7 @@ pub async fn start(
     opts.reasoning
         .calls
         .validate()
-        .map_err(ServeError::Reasoner)?;
+        .map_err(|e| ServeError::Reasoner(e.to_string()))?;
     // Off the async runtime: a blocking HTTP client or a model load may not run on it.
     let backend = {
         let (spec, openai, local) = (
@@ -392,7 +392,7 @@ pub async fn start(
         tokio::task::spawn_blocking(move || crate::reasoner::from_spec(&spec, &openai, &local))
             .await
             .map_err(|e| ServeError::Reasoner(e.to_string()))?
-            .map_err(ServeError::Reasoner)?
+            .map_err(|e| ServeError::Reasoner(e.to_string()))?
     };
     let mc = mission_setup.mission_control_with(
         header.setup.planner.clone(),

@@ -102,7 +102,7 @@ fn a_plan_grammar_never_uses_more_drones_than_the_mission_has() {
 fn gcs_config_out_of_range_periods_are_refused_naming_field_and_range() {
     let text = |name: &str| String::from_utf8(regression("gcs_config", name)).expect("UTF-8");
     let cfg: GcsConfig = toml::from_str(&text("stage_deadline_too_long.toml")).unwrap();
-    let e = cfg.reasoning.validate().unwrap_err();
+    let e = cfg.reasoning.validate().unwrap_err().to_string();
     assert!(
         e.contains("`reasoning.stage_deadline_s`: 1e300 is outside [0.01, 3600] s"),
         "{e}"

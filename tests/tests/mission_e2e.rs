@@ -471,6 +471,11 @@ fn a_local_model_reasons_in_the_live_mission_and_the_girl_is_found() {
     let dir = tempfile::tempdir().unwrap();
     let mut opts = options(dir.path());
     opts.reasoner = Some("local".into());
+    opts.reasoning.local = opts
+        .reasoning
+        .local
+        .clone()
+        .with_model_from(|k| std::env::var_os(k));
     opts.reasoning.calls.stage_deadline_s = 30.0;
     let o = fly(opts);
     assert!(o.found.is_some(), "not found: {}", o.timeline_markdown);

@@ -21,7 +21,7 @@ use rand::SeedableRng;
 use rand::distr::{Distribution, weighted::WeightedIndex};
 use serde::{Deserialize, Serialize};
 
-use super::{Reasoner, ReasonerError, StageRequest};
+use super::{ConfigError, Reasoner, ReasonerError, StageRequest};
 use grammar::{Grammar, Matcher, Refine};
 use tokenizer::ChatTokenizer;
 
@@ -69,46 +69,52 @@ impl Default for LocalConfig {
 }
 
 impl LocalConfig {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field, message| Err(ConfigError::new("local", field, message));
         if self.max_tokens < 16 {
-            return Err("local config: field `max_tokens`: must be >= 16".into());
+            return bad("max_tokens", "must be >= 16".into());
         }
         if self.max_prompt_tokens == 0 || self.max_prompt_tokens + self.max_tokens > MAX_SEQ_LEN {
-            return Err(format!(
-                "local config: field `max_prompt_tokens`: {} + max_tokens {} must be in 1..={MAX_SEQ_LEN}",
-                self.max_prompt_tokens, self.max_tokens
-            ));
+            return bad(
+                "max_prompt_tokens",
+                format!(
+                    "{} + max_tokens {} must be in 1..={MAX_SEQ_LEN}",
+                    self.max_prompt_tokens, self.max_tokens
+                ),
+            );
         }
         if !(0.0..=2.0).contains(&self.temperature) {
-            return Err(format!(
-                "local config: field `temperature`: {} is outside 0..2",
-                self.temperature
-            ));
+            return bad(
+                "temperature",
+                format!("{} is outside 0..2", self.temperature),
+            );
         }
         if !(1..=2000).contains(&self.max_text_chars) {
-            return Err("local config: field `max_text_chars`: must be in 1..=2000".into());
+            return bad("max_text_chars", "must be in 1..=2000".into());
         }
         if self.max_tasks == 0 {
-            return Err("local config: field `max_tasks`: must be >= 1".into());
+            return bad("max_tasks", "must be >= 1".into());
         }
         Ok(())
     }
 
-    /// The model file: `model_path`, else `$CAIRN_SMOLLM2_GGUF`.
-    pub fn resolved_model_path(&self) -> Option<PathBuf> {
-        self.model_path.clone().or_else(|| {
-            std::env::var_os(SMOLLM2_ENV)
+    /// `model_path`, else the file `$CAIRN_SMOLLM2_GGUF` names as `lookup` reads it (the
+    /// library reads no environment: a binary passes `|k| std::env::var_os(k)`).
+    pub fn with_model_from(mut self, lookup: impl Fn(&str) -> Option<std::ffi::OsString>) -> Self {
+        if self.model_path.is_none() {
+            self.model_path = lookup(SMOLLM2_ENV)
                 .filter(|v| !v.is_empty())
-                .map(PathBuf::from)
-        })
+                .map(PathBuf::from);
+        }
+        self
     }
 }
 
 /// Why the model could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum LocalError {
-    #[error("local config: {0}")]
-    Config(String),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
     #[error("no model file: set `[local] model_path`, pass `local:PATH` or set ${SMOLLM2_ENV}")]
     NoModel,
     #[error("{path}: {msg}")]
@@ -237,16 +243,16 @@ fn candle_err(e: candle_core::Error) -> ReasonerError {
 }
 
 impl LocalReasoner {
-    /// Loads the model named by `cfg` (see [`LocalConfig::resolved_model_path`]).
+    /// Loads the model `cfg.model_path` names (see [`LocalConfig::with_model_from`]).
     pub fn new(cfg: LocalConfig) -> Result<LocalReasoner, LocalError> {
-        cfg.validate().map_err(LocalError::Config)?;
-        let path = cfg.resolved_model_path().ok_or(LocalError::NoModel)?;
+        cfg.validate()?;
+        let path = cfg.model_path.clone().ok_or(LocalError::NoModel)?;
         Self::load(&path, cfg)
     }
 
     /// Loads the GGUF file at `path`.
     pub fn load(path: &Path, cfg: LocalConfig) -> Result<LocalReasoner, LocalError> {
-        cfg.validate().map_err(LocalError::Config)?;
+        cfg.validate()?;
         let err = |msg: String| LocalError::Load {
             path: path.to_owned(),
             msg,
@@ -264,11 +270,13 @@ impl LocalReasoner {
                 "architecture `{arch}`: only llama-architecture GGUF files are supported"
             )));
         }
-        let tokenizer = ChatTokenizer::from_gguf(&content).map_err(err)?;
+        let tokenizer = ChatTokenizer::from_gguf(&content).map_err(|e| err(e.to_string()))?;
         let device = Device::Cpu;
         let model =
             ModelWeights::from_gguf(content, &mut file, &device).map_err(|e| err(e.to_string()))?;
-        let system_len = tokenizer.system_len(SYSTEM).map_err(err)?;
+        let system_len = tokenizer
+            .system_len(SYSTEM)
+            .map_err(|e| err(e.to_string()))?;
         tracing::info!(path = %path.display(), vocab = tokenizer.vocab().len(), "local model loaded");
         Ok(LocalReasoner {
             path: path.to_owned(),
@@ -314,7 +322,7 @@ impl LocalReasoner {
             let toks = self
                 .tokenizer
                 .chat(SYSTEM, &text)
-                .map_err(ReasonerError::BadResponse)?;
+                .map_err(|e| ReasonerError::BadResponse(e.to_string()))?;
             if toks.len() <= self.cfg.max_prompt_tokens {
                 return Ok((toks, text));
             }
@@ -361,7 +369,7 @@ impl LocalReasoner {
                 let toks = self
                     .tokenizer
                     .encode(&text)
-                    .map_err(ReasonerError::BadResponse)?;
+                    .map_err(|e| ReasonerError::BadResponse(e.to_string()))?;
                 stats.forced_tokens += toks.len();
                 matcher.feed_all(&forced);
                 out.extend_from_slice(&forced);
@@ -541,6 +549,32 @@ impl Reasoner for LocalReasoner {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_model_file_comes_from_the_config_else_the_binary_s_lookup_and_a_bad_field_is_named() {
+        let lookup = |k: &str| (k == SMOLLM2_ENV).then(|| std::ffi::OsString::from("/m/s.gguf"));
+        let from_env = LocalConfig::default().with_model_from(lookup);
+        assert_eq!(from_env.model_path, Some(PathBuf::from("/m/s.gguf")));
+        let own = LocalConfig {
+            model_path: Some("/own.gguf".into()),
+            ..LocalConfig::default()
+        };
+        assert_eq!(
+            own.with_model_from(lookup).model_path,
+            Some("/own.gguf".into())
+        );
+        let empty = LocalConfig::default().with_model_from(|_| Some(std::ffi::OsString::new()));
+        assert!(matches!(
+            LocalReasoner::new(empty),
+            Err(LocalError::NoModel)
+        ));
+        let bad = LocalConfig {
+            max_tokens: 3,
+            ..LocalConfig::default()
+        };
+        let e = LocalReasoner::new(bad).unwrap_err().to_string();
+        assert_eq!(e, "local config: field `max_tokens`: must be >= 16");
+    }
 
     #[test]
     fn compact_prompt_drops_rules_schema_and_sources() {

@@ -61,13 +61,53 @@ pub enum ReasonerError {
     Unsupported(Stage),
 }
 
+/// A bad field of a backend's settings (`[openai]`, `[local]`, `[reasoning]`).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{section} config: field `{field}`: {message}")]
+pub struct ConfigError {
+    pub section: &'static str,
+    pub field: &'static str,
+    pub message: String,
+}
+
+impl ConfigError {
+    pub fn new(section: &'static str, field: &'static str, message: String) -> Self {
+        ConfigError {
+            section,
+            field,
+            message,
+        }
+    }
+}
+
+/// Why no backend could be built from a name and its settings.
+#[derive(Debug, thiserror::Error)]
+pub enum BackendError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("http client: {0}")]
+    Http(String),
+    #[error("reasoner `{spec}`: {error}")]
+    Local {
+        spec: String,
+        error: local::LocalError,
+    },
+    #[error("reasoner `{0}`: expected deterministic, openai:URL, local or local:PATH")]
+    Unknown(String),
+    #[error(
+        "reasoner `{0}`: expected deterministic, openai:http(s)://HOST:PORT, local or local:PATH"
+    )]
+    BadSpec(String),
+}
+
 /// A backend from its name: `deterministic`, `openai:URL` (with `openai`'s other
-/// settings), `local` (`local`'s `model_path`, else `$CAIRN_SMOLLM2_GGUF`) or `local:PATH`.
+/// settings), `local` (`local`'s `model_path`; a binary sets it from `$CAIRN_SMOLLM2_GGUF`
+/// with [`local::LocalConfig::with_model_from`]) or `local:PATH`.
 pub fn from_spec(
     spec: &str,
     openai: &openai::OpenAiConfig,
     local: &local::LocalConfig,
-) -> Result<std::sync::Arc<dyn Reasoner>, String> {
+) -> Result<std::sync::Arc<dyn Reasoner>, BackendError> {
     use std::sync::Arc;
     if spec == "deterministic" {
         return Ok(Arc::new(Deterministic));
@@ -79,19 +119,21 @@ pub fn from_spec(
         };
         return Ok(Arc::new(openai::OpenAiReasoner::new(oc)?));
     }
+    let local_error = |error| BackendError::Local {
+        spec: spec.to_owned(),
+        error,
+    };
     if spec == "local" {
         return local::LocalReasoner::new(local.clone())
             .map(|r| Arc::new(r) as Arc<dyn Reasoner>)
-            .map_err(|e| format!("reasoner `local`: {e}"));
+            .map_err(local_error);
     }
     if let Some(path) = spec.strip_prefix("local:") {
         return local::LocalReasoner::load(std::path::Path::new(path), local.clone())
             .map(|r| Arc::new(r) as Arc<dyn Reasoner>)
-            .map_err(|e| format!("reasoner `{spec}`: {e}"));
+            .map_err(local_error);
     }
-    Err(format!(
-        "reasoner `{spec}`: expected deterministic, openai:URL, local or local:PATH"
-    ))
+    Err(BackendError::Unknown(spec.to_owned()))
 }
 
 /// The backend a replay builds for a recording made with `spec`: the deterministic
@@ -125,7 +167,7 @@ impl Reasoner for Recorded {
 }
 
 /// Checks a reasoner name without building the backend (no model is loaded).
-pub fn check_spec(spec: &str) -> Result<(), String> {
+pub fn check_spec(spec: &str) -> Result<(), BackendError> {
     let ok = spec == "deterministic"
         || spec == "local"
         || spec.strip_prefix("local:").is_some_and(|p| !p.is_empty())
@@ -135,9 +177,7 @@ pub fn check_spec(spec: &str) -> Result<(), String> {
     if ok {
         Ok(())
     } else {
-        Err(format!(
-            "reasoner `{spec}`: expected deterministic, openai:http(s)://HOST:PORT, local or local:PATH"
-        ))
+        Err(BackendError::BadSpec(spec.to_owned()))
     }
 }
 

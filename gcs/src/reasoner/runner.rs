@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
-use super::{Reasoner, ReasonerError};
+use super::{ConfigError, Reasoner, ReasonerError};
 use crate::pipeline::job::{ModelAnswer, ModelCall};
 
 /// How a live mission calls its model (TOML section `[reasoning]` of `gcs.toml`).
@@ -35,14 +35,16 @@ impl Default for ReasoningConfig {
 }
 
 impl ReasoningConfig {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         // Issue 18: any finite positive value passed, and `deadline()` panicked on 1e300.
-        cairn_proto::time::check_range(self.stage_deadline_s, 0.01, 3600.0, "s")
-            .map_err(|r| format!("reasoning config: field `reasoning.stage_deadline_s`: {r}"))?;
+        cairn_proto::time::check_range(self.stage_deadline_s, 0.01, 3600.0, "s").map_err(|r| {
+            ConfigError::new("reasoning", "reasoning.stage_deadline_s", r.to_string())
+        })?;
         if !(1..=64).contains(&self.max_concurrent_calls) {
-            return Err(format!(
-                "reasoning config: field `reasoning.max_concurrent_calls`: {} is outside [1, 64]",
-                self.max_concurrent_calls
+            return Err(ConfigError::new(
+                "reasoning",
+                "reasoning.max_concurrent_calls",
+                format!("{} is outside [1, 64]", self.max_concurrent_calls),
             ));
         }
         Ok(())
@@ -294,12 +296,22 @@ mod tests {
             stage_deadline_s: 0.0,
             ..ReasoningConfig::default()
         };
-        assert!(bad.validate().unwrap_err().contains("stage_deadline_s"));
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("stage_deadline_s")
+        );
         let bad = ReasoningConfig {
             max_concurrent_calls: 0,
             ..ReasoningConfig::default()
         };
-        assert!(bad.validate().unwrap_err().contains("max_concurrent_calls"));
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("max_concurrent_calls")
+        );
     }
 
     /// Issue 18: `stage_deadline_s = 1e300` passed `validate()` and `deadline()` panicked in
@@ -311,7 +323,7 @@ mod tests {
                 stage_deadline_s: v,
                 ..ReasoningConfig::default()
             };
-            let e = cfg.validate().unwrap_err();
+            let e = cfg.validate().unwrap_err().to_string();
             assert!(
                 e.contains("`reasoning.stage_deadline_s`") && e.contains("[0.01, 3600] s"),
                 "{v}: {e}"
@@ -327,6 +339,6 @@ mod tests {
             max_concurrent_calls: 1_000_000,
             ..ReasoningConfig::default()
         };
-        assert!(many.validate().unwrap_err().contains("[1, 64]"));
+        assert!(many.validate().unwrap_err().to_string().contains("[1, 64]"));
     }
 }

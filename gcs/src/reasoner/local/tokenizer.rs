@@ -42,18 +42,45 @@ impl std::fmt::Debug for ChatTokenizer {
     }
 }
 
-fn md<'a>(c: &'a gguf_file::Content, key: &str) -> Result<&'a gguf_file::Value, String> {
-    c.metadata
-        .get(key)
-        .ok_or_else(|| format!("GGUF metadata has no `{key}`"))
+/// Why the GGUF's tokenizer could not be built, or a text not tokenized.
+#[derive(Debug, thiserror::Error)]
+pub enum TokenizerError {
+    #[error("GGUF metadata has no `{0}`")]
+    Missing(&'static str),
+    #[error("`{key}`: {detail}")]
+    Metadata { key: &'static str, detail: String },
+    #[error("tokenizer.ggml.model `{0}`: only byte-level BPE (`gpt2`) is supported")]
+    Unsupported(String),
+    #[error("the vocabulary has no `{0}` token")]
+    NoToken(&'static str),
+    #[error("merge `{0}` is not `a b`")]
+    Merge(String),
+    #[error("BPE: {0}")]
+    Bpe(String),
+    #[error("tokenizer: {0}")]
+    Encode(String),
 }
 
-fn strings(c: &gguf_file::Content, key: &str) -> Result<Vec<String>, String> {
+fn md<'a>(
+    c: &'a gguf_file::Content,
+    key: &'static str,
+) -> Result<&'a gguf_file::Value, TokenizerError> {
+    c.metadata.get(key).ok_or(TokenizerError::Missing(key))
+}
+
+fn bad_md(key: &'static str) -> impl Fn(candle_core::Error) -> TokenizerError {
+    move |e| TokenizerError::Metadata {
+        key,
+        detail: e.to_string(),
+    }
+}
+
+fn strings(c: &gguf_file::Content, key: &'static str) -> Result<Vec<String>, TokenizerError> {
     md(c, key)?
         .to_vec()
-        .map_err(|e| format!("`{key}`: {e}"))?
+        .map_err(bad_md(key))?
         .iter()
-        .map(|v| v.to_string().cloned().map_err(|e| format!("`{key}`: {e}")))
+        .map(|v| v.to_string().cloned().map_err(bad_md(key)))
         .collect()
 }
 
@@ -80,37 +107,35 @@ fn unicode_to_byte() -> HashMap<char, u8> {
 
 impl ChatTokenizer {
     /// Builds the tokenizer from the GGUF metadata.
-    pub fn from_gguf(c: &gguf_file::Content) -> Result<ChatTokenizer, String> {
+    pub fn from_gguf(c: &gguf_file::Content) -> Result<ChatTokenizer, TokenizerError> {
         let model = md(c, "tokenizer.ggml.model")?
             .to_string()
-            .map_err(|e| e.to_string())?;
+            .map_err(bad_md("tokenizer.ggml.model"))?;
         if model != "gpt2" {
-            return Err(format!(
-                "tokenizer.ggml.model `{model}`: only byte-level BPE (`gpt2`) is supported"
-            ));
+            return Err(TokenizerError::Unsupported(model.clone()));
         }
         let tokens = strings(c, "tokenizer.ggml.tokens")?;
         let merges = strings(c, "tokenizer.ggml.merges")?;
         let types: Vec<i32> = match c.metadata.get("tokenizer.ggml.token_type") {
             Some(v) => v
                 .to_vec()
-                .map_err(|e| e.to_string())?
+                .map_err(bad_md("tokenizer.ggml.token_type"))?
                 .iter()
                 .map(|t| t.to_i32().unwrap_or(1))
                 .collect(),
             None => vec![1; tokens.len()],
         };
-        let id = |name: &str| -> Result<u32, String> {
+        let id = |name: &'static str| -> Result<u32, TokenizerError> {
             tokens
                 .iter()
                 .position(|t| t == name)
                 .and_then(|i| u32::try_from(i).ok())
-                .ok_or_else(|| format!("the vocabulary has no `{name}` token"))
+                .ok_or(TokenizerError::NoToken(name))
         };
         let im_start = id("<|im_start|>")?;
         let im_end = id("<|im_end|>")?;
         let eos = md(c, "tokenizer.ggml.eos_token_id")
-            .and_then(|v| v.to_u32().map_err(|e| e.to_string()))
+            .and_then(|v| v.to_u32().map_err(bad_md("tokenizer.ggml.eos_token_id")))
             .unwrap_or(im_end);
 
         let table = unicode_to_byte();
@@ -135,13 +160,13 @@ impl ChatTokenizer {
             .map(|m| {
                 m.split_once(' ')
                     .map(|(a, b)| (a.to_owned(), b.to_owned()))
-                    .ok_or_else(|| format!("merge `{m}` is not `a b`"))
+                    .ok_or_else(|| TokenizerError::Merge(m.clone()))
             })
             .collect::<Result<_, _>>()?;
         let bpe = BPE::builder()
             .vocab_and_merges(vocab, merges)
             .build()
-            .map_err(|e| format!("BPE: {e}"))?;
+            .map_err(|e| TokenizerError::Bpe(e.to_string()))?;
         let mut tk = Tokenizer::new(bpe);
         tk.with_pre_tokenizer(Some(PreTokenizerWrapper::Sequence(Sequence::new(vec![
             PreTokenizerWrapper::Digits(Digits::new(true)),
@@ -165,22 +190,22 @@ impl ChatTokenizer {
     }
 
     /// Plain text to tokens (control-token text is not special here).
-    pub fn encode(&self, text: &str) -> Result<Vec<u32>, String> {
+    pub fn encode(&self, text: &str) -> Result<Vec<u32>, TokenizerError> {
         self.bpe
             .encode_fast(text, false)
             .map(|e| e.get_ids().to_vec())
-            .map_err(|e| format!("tokenizer: {e}"))
+            .map_err(|e| TokenizerError::Encode(e.to_string()))
     }
 
     /// Tokens of [`ChatTokenizer::chat`]'s output that depend on `system` alone (its system
     /// turn and the next turn's `<|im_start|>`): the prefix all prompts share.
-    pub fn system_len(&self, system: &str) -> Result<usize, String> {
+    pub fn system_len(&self, system: &str) -> Result<usize, TokenizerError> {
         Ok(self.encode(&format!("system\n{system}"))?.len() + self.encode("\n")?.len() + 3)
     }
 
     /// SmolLM2's chat template (ChatML): system and user turns, then the assistant's turn
     /// opened for the answer.
-    pub fn chat(&self, system: &str, user: &str) -> Result<Vec<u32>, String> {
+    pub fn chat(&self, system: &str, user: &str) -> Result<Vec<u32>, TokenizerError> {
         let mut out = vec![self.im_start];
         out.extend(self.encode(&format!("system\n{system}"))?);
         out.push(self.im_end);

@@ -194,7 +194,11 @@ pub fn run(a: MissionArgs) -> anyhow::Result<()> {
                 stage_deadline_s: a.stage_deadline_s,
                 ..Default::default()
             },
-            ..Default::default()
+            // The libraries read no environment: the model file and the API key come from here.
+            openai: cairn_gcs::reasoner::openai::OpenAiConfig::default()
+                .with_key_from(|k| std::env::var_os(k)),
+            local: cairn_gcs::reasoner::local::LocalConfig::default()
+                .with_model_from(|k| std::env::var_os(k)),
         },
         secure: (a.secure || (a.processes && !a.insecure)).then(mission::secure::Secure::default),
         netns: a.netns,
