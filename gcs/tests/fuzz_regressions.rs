@@ -93,6 +93,32 @@ fn a_plan_grammar_never_uses_more_drones_than_the_mission_has() {
     assert_eq!((four.plan_tasks(), four.drones_per_task()), (2, 2));
 }
 
+/// Found by the `grammar` target (input `top_level_number_with_all_fraction_digits`: any
+/// JSON schema, here a top-level `number`): after `-0.000000` no byte was allowed (the
+/// fraction was full and nothing follows a document) yet the matcher did not call the
+/// document done, a dead end. A complete top-level number that cannot grow is the end.
+#[test]
+fn a_top_level_number_that_cannot_grow_is_a_complete_document() {
+    let input = regression("grammar", "top_level_number_with_all_fraction_digits");
+    // The target's header: byte 0 picks "any JSON schema", then the schema up to a NUL.
+    assert_eq!(input[0] % 8, 7);
+    let rest = &input[4..];
+    let nul = rest
+        .iter()
+        .position(|&b| b == 0)
+        .expect("schema, NUL, walk");
+    let schema: serde_json::Value = serde_json::from_slice(&rest[..nul]).expect("JSON schema");
+    assert_eq!(schema["type"], "number");
+    let g = Grammar::from_schema(&schema, &Refine::default()).expect("compiles");
+    let mut m = Matcher::new(&g);
+    assert!(m.feed_all(b"-0.00000"));
+    assert!(!m.is_done(), "a sixth fraction digit may still come");
+    assert!(m.feed_all(b"0"));
+    assert!(m.is_done(), "nothing can follow -0.000000");
+    let mut int = Matcher::new(&g);
+    assert!(int.feed_all(b"12") && !int.is_done(), "12 may still grow");
+}
+
 /// Issue 18 (found by review, the `gcs_config` target's property): `[reasoning]
 /// stage_deadline_s = 1e300` passed `validate()` and `deadline()` panicked in
 /// `Duration::from_secs_f64`; `[mission] unattended.after_s = 1e300` passed and the approval

@@ -511,7 +511,16 @@ impl<'g> Matcher<'g> {
 
     /// Whether the document is complete (nothing more may follow).
     pub fn is_done(&self) -> bool {
-        self.stack.is_empty()
+        match self.stack.as_slice() {
+            [] => true,
+            // A number ends at the byte after it, and after a whole document none comes: a
+            // complete top-level number that no byte can extend is the end (found by the
+            // `grammar` fuzz target: `-0.000000` was a dead end, not a document).
+            [Frame::Num(n)] => {
+                self.num_complete(n) && (0..=255u8).all(|b| self.num_push(n, b).is_none())
+            }
+            _ => false,
+        }
     }
 
     /// Whether `bytes` may come next.
