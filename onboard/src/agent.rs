@@ -20,7 +20,7 @@ use crate::gcs_link::{
     Dedup, GcsLinkConfig, JournalOp, LinkLossMonitor, LinkLossStage, Outbox, OutboxRecord,
 };
 use crate::mission::{
-    FlightConfig, FlightRequest, Mission, MissionOutput, MissionState, PreflightEvent,
+    FlightConfig, FlightRequest, InspectError, Mission, MissionOutput, MissionState, PreflightEvent,
 };
 use crate::planner::{
     DroneSituation, LocalAction, LocalDecision, LocalPlanner, LocalPlannerConfig,
@@ -474,20 +474,20 @@ impl Agent {
     }
 
     /// Asks the mission to inspect `point` (fly over, hover, resume).
-    pub fn request_inspect(&mut self, point: LatLon, now: MissionTime) -> Result<(), String> {
+    pub fn request_inspect(&mut self, point: LatLon, now: MissionTime) -> Result<(), InspectError> {
         self.input(now, AgentInput::Inspect { point });
         let r = self.inspect(point, now);
         self.flush_link(now);
         r
     }
 
-    fn inspect(&mut self, point: LatLon, now: MissionTime) -> Result<(), String> {
+    fn inspect(&mut self, point: LatLon, now: MissionTime) -> Result<(), InspectError> {
         let r = self.mission.inspect(point, now);
         self.log(
             now,
             AgentEvent::Inspect {
                 point,
-                result: r.clone(),
+                result: r.map_err(|e| e.to_string()),
             },
         );
         self.drain_mission(now);
@@ -599,7 +599,7 @@ impl Agent {
         }
         if let (LocalAction::Inspect { point }, Some(track)) = (&d.action, d.track)
             && let Err(why) = self.inspect(*point, now)
-            && let Some(back) = self.planner.inspection_refused(track, &why)
+            && let Some(back) = self.planner.inspection_refused(track, &why.to_string())
         {
             self.carry_out(&back, now);
         }

@@ -103,7 +103,7 @@ impl AutopilotConfig {
     /// the offending field and why.
     pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
         let f = |name: &str| format!("{prefix}.{name}");
-        mavlink_address(&self.url).map_err(|r| (f("url"), r))?;
+        mavlink_address(&self.url).map_err(|r| (f("url"), r.to_string()))?;
         if self.system_id == 0 {
             return Err((f("system_id"), "0 is the broadcast id".into()));
         }
@@ -156,28 +156,41 @@ impl AutopilotConfig {
     }
 }
 
+/// Why a string is not a MAVLink connection address ([`mavlink_address`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum AddressError {
+    #[error("`{url}` has no scheme (udpin:, udpout:, tcp:, tcpin:, serial:)")]
+    NoScheme { url: String },
+    #[error("unknown scheme `{scheme}:` (udpin:, udpout:, tcp:, tcpin:, serial:)")]
+    UnknownScheme { scheme: String },
+    #[error("`{url}` needs HOST:PORT (or DEVICE:BAUD)")]
+    NoPort { url: String },
+    #[error("`{url}` needs HOST:PORT (or DEVICE:BAUD) with a numeric port")]
+    BadPort { url: String },
+}
+
 /// Normalises a connection string to the `mavlink` crate's form (`tcp:` means `tcpout:`),
 /// or says why it is not one.
-pub fn mavlink_address(url: &str) -> Result<String, String> {
-    let (scheme, rest) = url
-        .split_once(':')
-        .ok_or_else(|| format!("`{url}` has no scheme (udpin:, udpout:, tcp:, tcpin:, serial:)"))?;
+pub fn mavlink_address(url: &str) -> Result<String, AddressError> {
+    let (scheme, rest) = url.split_once(':').ok_or_else(|| AddressError::NoScheme {
+        url: url.to_owned(),
+    })?;
     let scheme = match scheme {
         "tcp" | "tcpout" => "tcpout",
         "tcpin" | "udpin" | "udpout" | "udpbcast" | "serial" => scheme,
         other => {
-            return Err(format!(
-                "unknown scheme `{other}:` (udpin:, udpout:, tcp:, tcpin:, serial:)"
-            ));
+            return Err(AddressError::UnknownScheme {
+                scheme: other.to_owned(),
+            });
         }
     };
-    let (host, port) = rest
-        .rsplit_once(':')
-        .ok_or_else(|| format!("`{url}` needs HOST:PORT (or DEVICE:BAUD)"))?;
+    let (host, port) = rest.rsplit_once(':').ok_or_else(|| AddressError::NoPort {
+        url: url.to_owned(),
+    })?;
     if host.is_empty() || port.parse::<u32>().is_err() {
-        return Err(format!(
-            "`{url}` needs HOST:PORT (or DEVICE:BAUD) with a numeric port"
-        ));
+        return Err(AddressError::BadPort {
+            url: url.to_owned(),
+        });
     }
     Ok(format!("{scheme}:{rest}"))
 }

@@ -24,19 +24,50 @@ impl DetectionsConfig {
     /// Checks `sim_feed`; the error names the field.
     pub fn validate(&self) -> Result<(), (String, String)> {
         if let Some(s) = &self.sim_feed {
-            parse_sim_feed(s).map_err(|r| ("detections.sim_feed".to_string(), r))?;
+            parse_sim_feed(s).map_err(|r| ("detections.sim_feed".to_string(), r.to_string()))?;
         }
         Ok(())
     }
 }
 
+/// Why a `[detections] sim_feed` is not `udp:HOST:PORT`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SimFeedError {
+    #[error("`{feed}` must start with `udp:` (udp:HOST:PORT)")]
+    Scheme { feed: String },
+    #[error("`{feed}`: {source} (expected udp:IP:PORT, e.g. udp:127.0.0.1:17601)")]
+    Address {
+        feed: String,
+        source: std::net::AddrParseError,
+    },
+}
+
 /// Parses `udp:HOST:PORT` (HOST an IP address).
-pub fn parse_sim_feed(s: &str) -> Result<SocketAddr, String> {
+pub fn parse_sim_feed(s: &str) -> Result<SocketAddr, SimFeedError> {
     let rest = s
         .strip_prefix("udp:")
-        .ok_or_else(|| format!("`{s}` must start with `udp:` (udp:HOST:PORT)"))?;
+        .ok_or_else(|| SimFeedError::Scheme { feed: s.to_owned() })?;
     rest.parse::<SocketAddr>()
-        .map_err(|e| format!("`{s}`: {e} (expected udp:IP:PORT, e.g. udp:127.0.0.1:17601)"))
+        .map_err(|source| SimFeedError::Address {
+            feed: s.to_owned(),
+            source,
+        })
+}
+
+/// Why a detection datagram was refused ([`decode_detection`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DetectionError {
+    #[error("undecodable detection: {0}")]
+    Undecodable(#[source] cairn_proto::DecodeError),
+    /// Sent by another node than this drone.
+    #[error("detection from {sender}, not for {drone}")]
+    Sender { sender: NodeId, drone: DroneId },
+    /// Not a clue report.
+    #[error("a `{kind}` message is not a detection")]
+    NotADetection { kind: &'static str },
+    /// A clue report of another drone.
+    #[error("detection names drone {named}, this is {drone}")]
+    OtherDrone { named: DroneId, drone: DroneId },
 }
 
 /// Counters of the detection intake.
@@ -51,34 +82,39 @@ pub struct DetectionStats {
 
 impl DetectionStats {
     /// Counts one datagram's outcome.
-    pub fn record(&mut self, r: &Result<ClueReport, String>) {
+    pub fn record(&mut self, r: &Result<ClueReport, DetectionError>) {
         self.received += 1;
         match r {
             Ok(_) => self.accepted += 1,
             Err(e) => {
                 self.rejected += 1;
-                self.last_rejection = Some(e.clone());
+                self.last_rejection = Some(e.to_string());
             }
         }
     }
 }
 
 /// Decodes one datagram meant for `drone`, or says why it is refused.
-pub fn decode_detection(bytes: &[u8], drone: &DroneId) -> Result<ClueReport, String> {
-    let env = cairn_proto::decode(bytes).map_err(|e| format!("undecodable detection: {e}"))?;
+pub fn decode_detection(bytes: &[u8], drone: &DroneId) -> Result<ClueReport, DetectionError> {
+    let env = cairn_proto::decode(bytes).map_err(DetectionError::Undecodable)?;
     match &env.sender {
         NodeId::Drone(d) if d == drone => {}
-        other => return Err(format!("detection from {other}, not for {drone}")),
+        other => {
+            return Err(DetectionError::Sender {
+                sender: other.clone(),
+                drone: drone.clone(),
+            });
+        }
     }
     let kind = env.message.kind();
     let Message::ClueReport(report) = env.message else {
-        return Err(format!("a `{kind}` message is not a detection"));
+        return Err(DetectionError::NotADetection { kind });
     };
     if &report.drone != drone {
-        return Err(format!(
-            "detection names drone {}, this is {drone}",
-            report.drone
-        ));
+        return Err(DetectionError::OtherDrone {
+            named: report.drone,
+            drone: drone.clone(),
+        });
     }
     Ok(report)
 }
@@ -129,31 +165,43 @@ mod tests {
         let other = DroneId::new("uav-2").unwrap();
         let ok = datagram(&me, Message::ClueReport(report(&me)));
         assert_eq!(decode_detection(&ok, &me).unwrap().label, "hat");
-        let e = decode_detection(b"\x00\x01junk", &me).unwrap_err();
+        let e = decode_detection(b"\x00\x01junk", &me)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("undecodable"), "{e}");
         let e = decode_detection(&datagram(&other, Message::ClueReport(report(&other))), &me)
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("not for uav-1"), "{e}");
-        let e =
-            decode_detection(&datagram(&me, Message::ClueReport(report(&other))), &me).unwrap_err();
+        let e = decode_detection(&datagram(&me, Message::ClueReport(report(&other))), &me)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("names drone uav-2"), "{e}");
         let presence = Message::Presence(Presence {
             drone: me.clone(),
             online: true,
             reason: "x".into(),
         });
-        let e = decode_detection(&datagram(&me, presence), &me).unwrap_err();
+        let e = decode_detection(&datagram(&me, presence), &me)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("not a detection"), "{e}");
         // A future schema version is refused by the codec with a clear error.
         let v2 = String::from_utf8(ok)
             .unwrap()
             .replacen("\"schema\":1", "\"schema\":2", 1);
-        let e = decode_detection(v2.as_bytes(), &me).unwrap_err();
+        let e = decode_detection(v2.as_bytes(), &me)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("schema"), "{e}");
         let mut stats = DetectionStats::default();
-        stats.record(&Err("x".into()));
+        stats.record(&Err(DetectionError::NotADetection { kind: "x" }));
         stats.record(&Ok(report(&me)));
         assert_eq!((stats.received, stats.accepted, stats.rejected), (2, 1, 1));
+        assert_eq!(
+            stats.last_rejection.as_deref(),
+            Some("a `x` message is not a detection")
+        );
     }
 
     #[test]

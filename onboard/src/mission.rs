@@ -5,9 +5,10 @@
 //! transitions (each with a cause), flight requests (which the agent passes through the
 //! [`SafetyEnvelope`] before anything reaches the flight controller) and task status reports.
 
-use crate::safety::{FailsafeAction, SafetyEnvelope};
+use crate::safety::{FailsafeAction, Refusal, SafetyEnvelope};
 use crate::vehicle_state::{LandedState, VehicleState};
-use cairn_proto::sweep;
+use cairn_proto::geometry::PolygonError;
+use cairn_proto::sweep::{self, SweepError};
 use cairn_proto::{
     DroneId, Enu, EnuFrame, GeoPoint, GpsFix, LatLon, MissionCommand, MissionTime, TaskAssignment,
     TaskId, TaskKind, TaskState, TaskStatus,
@@ -372,6 +373,7 @@ impl Mission {
         if let (Some(env), Some(from)) = (envelope, state.position)
             && let Err(reason) = plan_and_vet(&task.kind, env, &from, &self.cfg)
         {
+            let reason = reason.to_string();
             self.status(&task.task, TaskState::Rejected { reason }, None);
             return;
         }
@@ -454,7 +456,10 @@ impl Mission {
                 return;
             };
             match plan_and_vet(&task.kind, env, &from, &self.cfg) {
-                Err(reason) => self.status(&task.task, TaskState::Rejected { reason }, None),
+                Err(reason) => {
+                    let reason = reason.to_string();
+                    self.status(&task.task, TaskState::Rejected { reason }, None)
+                }
                 Ok(route) => {
                     let speed = task_speed(&task.kind).unwrap_or(self.cfg.cruise_speed_m_s);
                     let hold_for = match task.kind {
@@ -589,9 +594,9 @@ impl Mission {
     }
 
     /// Hook for the Local Planner / perception (issues 6, 7): look closer at `point`.
-    pub fn inspect(&mut self, point: LatLon, _now: MissionTime) -> Result<(), String> {
+    pub fn inspect(&mut self, point: LatLon, _now: MissionTime) -> Result<(), InspectError> {
         if !point.is_valid() {
-            return Err("inspect point is not a valid WGS84 position".into());
+            return Err(InspectError::InvalidPoint);
         }
         match self.state {
             MissionState::Transit | MissionState::ExecutingTask | MissionState::AwaitingTask => {
@@ -607,7 +612,7 @@ impl Mission {
                 );
                 Ok(())
             }
-            s => Err(format!("cannot inspect while {}", s.as_str())),
+            state => Err(InspectError::NotNow { state }),
         }
     }
 
@@ -970,15 +975,43 @@ fn at(frame: &EnuFrame, e: f64, n: f64, alt_rel_m: f64) -> GeoPoint {
     g
 }
 
+/// Why a task has no route to fly: its geometry is unusable ([`plan`]) or the envelope
+/// refused the route ([`plan_and_vet`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("waypoint path has no waypoints")]
+    NoWaypoints,
+    #[error("sweep area: {0}")]
+    SweepArea(#[source] PolygonError),
+    #[error(transparent)]
+    Sweep(#[from] SweepError),
+    #[error("orbit needs a positive radius and number of turns")]
+    Orbit,
+    #[error("line needs at least 2 points")]
+    ShortLine,
+    /// The safety envelope refused the planned route.
+    #[error("{0}")]
+    Refused(Refusal),
+}
+
+/// Why the mission did not take an inspection ([`Mission::inspect`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum InspectError {
+    #[error("inspect point is not a valid WGS84 position")]
+    InvalidPoint,
+    #[error("cannot inspect while {}", state.as_str())]
+    NotNow { state: MissionState },
+}
+
 /// Plans the route of a task and has the envelope vet it from `from`.
 pub fn plan_and_vet(
     kind: &TaskKind,
     env: &SafetyEnvelope,
     from: &GeoPoint,
     cfg: &FlightConfig,
-) -> Result<Vec<GeoPoint>, String> {
+) -> Result<Vec<GeoPoint>, PlanError> {
     let route = plan(kind, env.frame(), from, cfg)?;
-    env.check_path(from, &route).map_err(|r| r.to_string())
+    env.check_path(from, &route).map_err(PlanError::Refused)
 }
 
 /// The waypoints that fly a task, in the frame's ENU geometry (altitudes relative to home).
@@ -987,11 +1020,11 @@ pub fn plan(
     frame: &EnuFrame,
     from: &GeoPoint,
     cfg: &FlightConfig,
-) -> Result<Vec<GeoPoint>, String> {
+) -> Result<Vec<GeoPoint>, PlanError> {
     match kind {
         TaskKind::WaypointPath { waypoints, .. } => {
             if waypoints.is_empty() {
-                return Err("waypoint path has no waypoints".into());
+                return Err(PlanError::NoWaypoints);
             }
             let home_amsl = frame.origin().alt_amsl_m;
             Ok(waypoints
@@ -1005,8 +1038,8 @@ pub fn plan(
             altitude_rel_m,
             ..
         } => {
-            area.check().map_err(|e| format!("sweep area: {e}"))?;
-            let pts = sweep::track_enu(frame, area, pattern).map_err(|e| e.to_string())?;
+            area.check().map_err(PlanError::SweepArea)?;
+            let pts = sweep::track_enu(frame, area, pattern)?;
             Ok(pts
                 .into_iter()
                 .map(|(e, n)| at(frame, e, n, *altitude_rel_m))
@@ -1019,7 +1052,7 @@ pub fn plan(
             turns,
         } => {
             if !(radius_m.is_finite() && *radius_m > 0.0 && turns.is_finite() && *turns > 0.0) {
-                return Err("orbit needs a positive radius and number of turns".into());
+                return Err(PlanError::Orbit);
             }
             let c = frame.latlon_to_enu(center);
             let f = frame.latlon_to_enu(&from.latlon());
@@ -1044,7 +1077,7 @@ pub fn plan(
             ..
         } => {
             if line.len() < 2 {
-                return Err("line needs at least 2 points".into());
+                return Err(PlanError::ShortLine);
             }
             let pts: Vec<(f64, f64)> = line
                 .iter()

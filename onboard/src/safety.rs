@@ -512,6 +512,11 @@ impl ApprovedMission {
     }
 }
 
+/// Why the latched failsafe was not cleared: a breach (the first found) is still active.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("breach still active: {0}")]
+pub struct BreachActive(pub Breach);
+
 /// One way the vehicle is (or is about to be) outside the envelope.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -1217,15 +1222,19 @@ impl SafetyEnvelope {
 
     /// Clears the latched failsafe (operator resume) if no breach is active now. Battery
     /// breaches can never be cleared in flight.
-    pub fn clear_failsafe(&mut self, state: &VehicleState, now: MissionTime) -> Result<(), String> {
+    pub fn clear_failsafe(
+        &mut self,
+        state: &VehicleState,
+        now: MissionTime,
+    ) -> Result<(), BreachActive> {
         let was = self.failsafe.take();
-        let status = self.check(state, now);
+        let mut status = self.check(state, now);
         if status.breaches.is_empty() {
             self.failsafe = None;
             Ok(())
         } else {
             self.failsafe = was.or(self.failsafe.take());
-            Err(format!("breach still active: {}", status.breaches[0]))
+            Err(BreachActive(status.breaches.swap_remove(0)))
         }
     }
 

@@ -26,6 +26,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
 
+use crate::mission::InspectError;
+
 #[derive(Debug, thiserror::Error)]
 pub enum ShellError {
     #[error("config: {0}")]
@@ -47,6 +49,16 @@ pub enum ShellError {
     /// `[perception]` is enabled but cannot start (model, class map, ONNX Runtime, source).
     #[error("perception: {0}")]
     Perception(String),
+}
+
+/// Why [`AgentHandle::inspect`] started no inspection.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum InspectRequestError {
+    #[error("agent stopped")]
+    Stopped,
+    /// The mission did not take it.
+    #[error(transparent)]
+    Refused(#[from] InspectError),
 }
 
 /// The mission clock of proto: monotonic, scaled by a fixed factor.
@@ -276,7 +288,7 @@ pub struct AgentStatus {
 
 enum Control {
     Clue(Box<ClueReport>, oneshot::Sender<MessageId>),
-    Inspect(LatLon, oneshot::Sender<Result<(), String>>),
+    Inspect(LatLon, oneshot::Sender<Result<(), InspectError>>),
     Shutdown,
 }
 
@@ -294,12 +306,12 @@ impl AgentHandle {
         self.tx.send(Control::Clue(Box::new(clue), tx)).ok()?;
         rx.await.ok()
     }
-    pub async fn inspect(&self, point: LatLon) -> Result<(), String> {
+    pub async fn inspect(&self, point: LatLon) -> Result<(), InspectRequestError> {
         let (tx, rx) = oneshot::channel();
         self.tx
             .send(Control::Inspect(point, tx))
-            .map_err(|_| "agent stopped".to_string())?;
-        rx.await.map_err(|_| "agent stopped".to_string())?
+            .map_err(|_| InspectRequestError::Stopped)?;
+        Ok(rx.await.map_err(|_| InspectRequestError::Stopped)??)
     }
     pub fn status(&self) -> Option<AgentStatus> {
         self.status.lock().ok().and_then(|s| s.clone())
@@ -413,7 +425,7 @@ fn bind_detections(feed: &str) -> Result<std::net::UdpSocket, ShellError> {
         addr: feed.to_owned(),
         reason,
     };
-    let addr = detections::parse_sim_feed(feed).map_err(err)?;
+    let addr = detections::parse_sim_feed(feed).map_err(|e| err(e.to_string()))?;
     let s = std::net::UdpSocket::bind(addr).map_err(|e| err(e.to_string()))?;
     s.set_nonblocking(true).map_err(|e| err(e.to_string()))?;
     tracing::info!(%addr, "listening for simulated detections");
@@ -537,8 +549,8 @@ pub fn spawn(
     cfg: OnboardConfig,
 ) -> Result<(AgentHandle, tokio::task::JoinHandle<Result<(), ShellError>>), ShellError> {
     cfg.validate()?;
-    let address =
-        crate::autopilot::mavlink_address(&cfg.autopilot.url).map_err(ShellError::Mavlink)?;
+    let address = crate::autopilot::mavlink_address(&cfg.autopilot.url)
+        .map_err(|e| ShellError::Mavlink(e.to_string()))?;
     let clock = AgentClock::new(cfg.clock_speedup);
     let detections = match &cfg.detections.sim_feed {
         Some(feed) => Some(bind_detections(feed)?),
@@ -758,7 +770,9 @@ async fn run_loop(
                         Ok(report) => {
                             agent.handle_detection(report, clock.now());
                         }
-                        Err(reason) => tracing::warn!(reason, "rejected detection datagram"),
+                        Err(reason) => {
+                            tracing::warn!(%reason, "rejected detection datagram");
+                        }
                     }
                 }
                 Err(e) => tracing::debug!(error = %e, "detection socket error"),

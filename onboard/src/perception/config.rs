@@ -5,6 +5,8 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+use super::{PerceptionConfigError, bad};
+
 use super::geoloc::{CameraIntrinsics, GimbalMount, Uncertainty};
 use super::pipeline::ThumbnailConfig;
 use super::track::TrackerConfig;
@@ -235,40 +237,45 @@ impl PerceptionConfig {
         self
     }
 
-    /// [`Self::validate`] split into (field, reason), as `OnboardConfig::validate` reports it.
+    /// [`Self::validate`] as (field, reason), as `OnboardConfig::validate` reports it.
     pub fn validate_field(&self) -> Result<(), (String, String)> {
-        self.validate().map_err(|e| match e.split_once(": ") {
-            Some((f, r)) => (f.to_owned(), r.to_owned()),
-            None => ("perception".to_owned(), e),
-        })
+        self.validate().map_err(|e| (e.field, e.reason))
     }
 
     /// Checks every field; the error names it (`perception.<field>`).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), PerceptionConfigError> {
         if self.enabled && self.model_path.is_none() {
-            return Err("perception.model_path: required when perception.enabled = true".into());
+            return Err(bad(
+                "perception.model_path",
+                "required when perception.enabled = true",
+            ));
         }
         if self.execution_providers.is_empty() {
-            return Err(
-                "perception.execution_providers: name at least one (e.g. [\"cpu\"])".into(),
-            );
+            return Err(bad(
+                "perception.execution_providers",
+                "name at least one (e.g. [\"cpu\"])",
+            ));
         }
         if self.threads > 256 {
-            return Err(format!(
-                "perception.threads: {} is outside [0, 256]",
-                self.threads
+            return Err(bad(
+                "perception.threads",
+                format!("{} is outside [0, 256]", self.threads),
             ));
         }
         let c = &self.camera;
         for (name, v) in [("hfov_deg", c.hfov_deg), ("vfov_deg", c.vfov_deg)] {
             if !(v.is_finite() && (1.0..=170.0).contains(&v)) {
-                return Err(format!("perception.camera.{name}: {v} is outside [1, 170]"));
+                return Err(bad(
+                    format!("perception.camera.{name}"),
+                    format!("{v} is outside [1, 170]"),
+                ));
             }
         }
         for (name, v) in [("width", c.width), ("height", c.height)] {
             if !(16..=16384).contains(&v) {
-                return Err(format!(
-                    "perception.camera.{name}: {v} is outside [16, 16384]"
+                return Err(bad(
+                    format!("perception.camera.{name}"),
+                    format!("{v} is outside [16, 16384]"),
                 ));
             }
         }
@@ -282,8 +289,9 @@ impl PerceptionConfig {
                 360.0
             };
             if !(v.is_finite() && v.abs() <= lim) {
-                return Err(format!(
-                    "perception.camera.{name}: {v} is outside [-{lim}, {lim}]"
+                return Err(bad(
+                    format!("perception.camera.{name}"),
+                    format!("{v} is outside [-{lim}, {lim}]"),
                 ));
             }
         }
@@ -292,33 +300,32 @@ impl PerceptionConfig {
         self.thumbnail.validate("perception.thumbnail.")?;
         let t = &self.transport;
         if t.service.trim().is_empty() {
-            return Err("perception.transport.service: empty".into());
+            return Err(bad("perception.transport.service", "empty"));
         }
         if !(1024..=64 * 1024 * 1024).contains(&t.max_frame_bytes) {
-            return Err(format!(
-                "perception.transport.max_frame_bytes: {} is outside [1024, 67108864]",
-                t.max_frame_bytes
+            return Err(bad(
+                "perception.transport.max_frame_bytes",
+                format!("{} is outside [1024, 67108864]", t.max_frame_bytes),
             ));
         }
         if !(1..=64).contains(&t.subscriber_buffer) {
-            return Err(format!(
-                "perception.transport.subscriber_buffer: {} is outside [1, 64]",
-                t.subscriber_buffer
+            return Err(bad(
+                "perception.transport.subscriber_buffer",
+                format!("{} is outside [1, 64]", t.subscriber_buffer),
             ));
         }
         let src = &self.source;
         // At least 0.01 Hz: `1 / frame_hz` becomes a `Duration` (1e-300 Hz panicked there).
         if let Err(r) = cairn_proto::time::check_range(src.frame_hz, 0.01, 120.0, "Hz") {
-            return Err(format!("perception.source.frame_hz: {r}"));
+            return Err(bad("perception.source.frame_hz", r.to_string()));
         }
         if src.kind != SourceKind::Iceoryx2
             && src.path.as_deref().is_none_or(|p| p.trim().is_empty())
         {
-            return Err(format!(
-                "perception.source.path: required for source kind `{:?}`",
-                src.kind
-            )
-            .to_lowercase());
+            return Err(bad(
+                "perception.source.path",
+                format!("required for source kind `{:?}`", src.kind).to_lowercase(),
+            ));
         }
         if src.kind == SourceKind::Device
             && src
@@ -326,25 +333,29 @@ impl PerceptionConfig {
                 .as_deref()
                 .is_some_and(|p| p.trim().parse::<i32>().is_err())
         {
-            return Err("perception.source.path: a device is its number, e.g. \"0\"".into());
+            return Err(bad(
+                "perception.source.path",
+                "a device is its number, e.g. \"0\"",
+            ));
         }
         if !(self.max_pose_age_s.is_finite() && (0.01..=60.0).contains(&self.max_pose_age_s)) {
-            return Err(format!(
-                "perception.max_pose_age_s: {} is outside [0.01, 60]",
-                self.max_pose_age_s
+            return Err(bad(
+                "perception.max_pose_age_s",
+                format!("{} is outside [0.01, 60]", self.max_pose_age_s),
             ));
         }
         if let Some(g) = self.ground_amsl_m
             && !(g.is_finite() && (-500.0..=9000.0).contains(&g))
         {
-            return Err(format!(
-                "perception.ground_amsl_m: {g} is outside [-500, 9000]"
+            return Err(bad(
+                "perception.ground_amsl_m",
+                format!("{g} is outside [-500, 9000]"),
             ));
         }
         if !(1..=1024).contains(&self.report_queue) {
-            return Err(format!(
-                "perception.report_queue: {} is outside [1, 1024]",
-                self.report_queue
+            return Err(bad(
+                "perception.report_queue",
+                format!("{} is outside [1, 1024]", self.report_queue),
             ));
         }
         Ok(())
@@ -402,12 +413,18 @@ mod tests {
             enabled: true,
             ..Default::default()
         };
-        assert!(c.validate().unwrap_err().contains("perception.model_path"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("perception.model_path")
+        );
         c.model_path = Some("m.onnx".into());
         c.camera.hfov_deg = 0.0;
         assert!(
             c.validate()
                 .unwrap_err()
+                .to_string()
                 .contains("perception.camera.hfov_deg")
         );
         c.camera.hfov_deg = 70.0;
@@ -415,17 +432,24 @@ mod tests {
         assert!(
             c.validate()
                 .unwrap_err()
+                .to_string()
                 .contains("perception.tracker.min_frames")
         );
         c.tracker.min_frames = 2;
         c.source.kind = SourceKind::Folder;
-        assert!(c.validate().unwrap_err().contains("perception.source.path"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("perception.source.path")
+        );
         c.source.path = Some("frames/".into());
         c.validate().unwrap();
         c.report_queue = 0;
         assert!(
             c.validate()
                 .unwrap_err()
+                .to_string()
                 .contains("perception.report_queue")
         );
         assert!(toml::from_str::<PerceptionConfig>("bogus = 1").is_err());

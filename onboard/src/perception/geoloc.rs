@@ -14,6 +14,8 @@
 use cairn_proto::{Enu, EnuFrame, GeoPoint, LatLon};
 use serde::{Deserialize, Serialize};
 
+use super::{PerceptionConfigError, bad};
+
 /// √χ²₂(0.95): the 95 % radius of a 2-D Gaussian per σ of its largest axis.
 pub const CHI2_2_95_SQRT: f64 = 2.447_746_830_680_816;
 
@@ -142,7 +144,7 @@ impl Default for Uncertainty {
 
 impl Uncertainty {
     /// Checks ranges; the error names the field.
-    pub fn validate(&self, prefix: &str) -> Result<(), String> {
+    pub fn validate(&self, prefix: &str) -> Result<(), PerceptionConfigError> {
         for (name, v) in [
             ("tilt_deg", self.tilt_deg),
             ("yaw_deg", self.yaw_deg),
@@ -152,7 +154,10 @@ impl Uncertainty {
             ("pixel", self.pixel),
         ] {
             if !(v.is_finite() && (0.0..=100.0).contains(&v)) {
-                return Err(format!("{prefix}{name}: {v} is outside [0, 100]"));
+                return Err(bad(
+                    format!("{prefix}{name}"),
+                    format!("{v} is outside [0, 100]"),
+                ));
             }
         }
         Ok(())
@@ -182,6 +187,20 @@ impl Terrain for FlatGround {
     }
 }
 
+/// Why a [`TerrainGrid`] cannot be made.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum TerrainGridError {
+    /// Fewer than 2 × 2 posts, or not `rows × cols` heights.
+    #[error("terrain grid: {heights} heights for {cols} x {rows} posts")]
+    Posts {
+        heights: usize,
+        cols: usize,
+        rows: usize,
+    },
+    #[error("terrain grid: cell size and heights must be finite")]
+    NotFinite,
+}
+
 /// A regular elevation grid in a local ENU frame (e.g. from a DEM tile), bilinear between
 /// posts.
 #[derive(Debug, Clone, PartialEq)]
@@ -205,15 +224,16 @@ impl TerrainGrid {
         cols: usize,
         rows: usize,
         heights: Vec<f64>,
-    ) -> Result<TerrainGrid, String> {
+    ) -> Result<TerrainGrid, TerrainGridError> {
         if cols < 2 || rows < 2 || heights.len() != cols * rows {
-            return Err(format!(
-                "terrain grid: {} heights for {cols} x {rows} posts",
-                heights.len()
-            ));
+            return Err(TerrainGridError::Posts {
+                heights: heights.len(),
+                cols,
+                rows,
+            });
         }
         if !(cell_m.is_finite() && cell_m > 0.0) || heights.iter().any(|h| !h.is_finite()) {
-            return Err("terrain grid: cell size and heights must be finite".into());
+            return Err(TerrainGridError::NotFinite);
         }
         Ok(TerrainGrid {
             frame,

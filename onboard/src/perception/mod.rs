@@ -79,6 +79,21 @@ pub enum PerceptionError {
     Transport(String),
 }
 
+/// A bad `[perception]` value, naming the field (e.g. `perception.tracker.min_frames`).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: {reason}")]
+pub struct PerceptionConfigError {
+    pub field: String,
+    pub reason: String,
+}
+
+fn bad(field: impl Into<String>, reason: impl Into<String>) -> PerceptionConfigError {
+    PerceptionConfigError {
+        field: field.into(),
+        reason: reason.into(),
+    }
+}
+
 /// Counters of the detector thread, in the agent's status.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct WorkerStats {

@@ -14,6 +14,7 @@ use super::decode::RawDetection;
 use super::geoloc::{CameraState, Geolocator, Terrain};
 use super::image::Image;
 use super::track::{ClueTracker, Observation};
+use super::{PerceptionConfigError, bad};
 
 /// Thumbnail settings (TOML `[perception.thumbnail]`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -41,27 +42,33 @@ impl Default for ThumbnailConfig {
 }
 
 impl ThumbnailConfig {
-    pub fn validate(&self, prefix: &str) -> Result<(), String> {
+    pub fn validate(&self, prefix: &str) -> Result<(), PerceptionConfigError> {
         if !(16..=1024).contains(&self.max_side_px) {
-            return Err(format!(
-                "{prefix}max_side_px: {} is outside [16, 1024]",
-                self.max_side_px
+            return Err(bad(
+                format!("{prefix}max_side_px"),
+                format!("{} is outside [16, 1024]", self.max_side_px),
             ));
         }
         if !(self.margin.is_finite() && (0.0..=2.0).contains(&self.margin)) {
-            return Err(format!("{prefix}margin: {} is outside [0, 2]", self.margin));
+            return Err(bad(
+                format!("{prefix}margin"),
+                format!("{} is outside [0, 2]", self.margin),
+            ));
         }
         if !(1..=100).contains(&self.quality) {
-            return Err(format!(
-                "{prefix}quality: {} is outside [1, 100]",
-                self.quality
+            return Err(bad(
+                format!("{prefix}quality"),
+                format!("{} is outside [1, 100]", self.quality),
             ));
         }
         if !(1024..=Thumbnail::MAX_BYTES).contains(&self.max_bytes) {
-            return Err(format!(
-                "{prefix}max_bytes: {} is outside [1024, {}]",
-                self.max_bytes,
-                Thumbnail::MAX_BYTES
+            return Err(bad(
+                format!("{prefix}max_bytes"),
+                format!(
+                    "{} is outside [1024, {}]",
+                    self.max_bytes,
+                    Thumbnail::MAX_BYTES
+                ),
             ));
         }
         Ok(())

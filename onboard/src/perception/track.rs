@@ -16,6 +16,8 @@ use std::time::Duration;
 use cairn_proto::{BoundingBox, ClueId, ClueReport, DroneId, GeoPoint, MissionTime, Thumbnail};
 use serde::{Deserialize, Serialize};
 
+use super::{PerceptionConfigError, bad};
+
 /// One located detection in one frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observation {
@@ -59,9 +61,9 @@ impl Default for TrackerConfig {
 
 impl TrackerConfig {
     /// Checks ranges; the error names the field.
-    pub fn validate(&self, prefix: &str) -> Result<(), String> {
+    pub fn validate(&self, prefix: &str) -> Result<(), PerceptionConfigError> {
         if self.min_frames == 0 {
-            return Err(format!("{prefix}min_frames: must be at least 1"));
+            return Err(bad(format!("{prefix}min_frames"), "must be at least 1"));
         }
         for (name, v, lo, hi) in [
             ("close_after_s", self.close_after_s, 0.0, 3600.0),
@@ -70,7 +72,10 @@ impl TrackerConfig {
             ("forget_after_s", self.forget_after_s, 0.0, 86_400.0),
         ] {
             if !(v.is_finite() && v >= lo && v <= hi) {
-                return Err(format!("{prefix}{name}: {v} is outside [{lo}, {hi}]"));
+                return Err(bad(
+                    format!("{prefix}{name}"),
+                    format!("{v} is outside [{lo}, {hi}]"),
+                ));
             }
         }
         Ok(())
@@ -365,6 +370,8 @@ mod tests {
             close_after_s: -1.0,
             ..TrackerConfig::default()
         };
-        assert!(c.validate("t.").unwrap_err().contains("t.close_after_s"));
+        let e = c.validate("t.").unwrap_err();
+        assert_eq!(e.field, "t.close_after_s");
+        assert_eq!(e.to_string(), "t.close_after_s: -1 is outside [0, 3600]");
     }
 }
