@@ -19,7 +19,9 @@ use cairn_proto::{ClueId, DroneId, Envelope, Message, MessageId, MissionTime, No
 use serde::{Deserialize, Serialize};
 
 use crate::autopilot::VehicleTruth;
-use crate::world::{CameraModel, CameraPose, CameraSpec, DetectionSource, World, WorldObjectKind};
+use crate::world::{
+    CameraConfigError, CameraModel, CameraPose, CameraSpec, DetectionSource, World, WorldObjectKind,
+};
 
 /// Camera feed settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -51,20 +53,20 @@ impl Default for CameraFeedConfig {
 
 impl CameraFeedConfig {
     /// Checks every field; the error names it.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), CameraConfigError> {
         // At least 0.01 Hz: `1 / frame_hz` becomes a `Duration` (1e-300 panicked there).
         cairn_proto::time::check_range(self.frame_hz, 0.01, 30.0, "Hz")
-            .map_err(|r| format!("camera_feed.frame_hz: {r}"))?;
+            .map_err(|r| CameraConfigError::new("camera_feed.frame_hz", r.to_string()))?;
         if !(-90.0..=0.0).contains(&self.gimbal_pitch_deg) {
-            return Err(format!(
-                "camera_feed.gimbal_pitch_deg: {} must be in [-90, 0]",
-                self.gimbal_pitch_deg
+            return Err(CameraConfigError::new(
+                "camera_feed.gimbal_pitch_deg",
+                format!("{} must be in [-90, 0]", self.gimbal_pitch_deg),
             ));
         }
         if !(self.min_alt_rel_m.is_finite() && self.min_alt_rel_m >= 0.0) {
-            return Err(format!(
-                "camera_feed.min_alt_rel_m: {} must be >= 0",
-                self.min_alt_rel_m
+            return Err(CameraConfigError::new(
+                "camera_feed.min_alt_rel_m",
+                format!("{} must be >= 0", self.min_alt_rel_m),
             ));
         }
         self.camera.validate()
@@ -113,7 +115,7 @@ impl CameraFeed {
         cfg: CameraFeedConfig,
         world: Arc<World>,
         targets: Vec<FeedTarget>,
-    ) -> Result<CameraFeed, String> {
+    ) -> Result<CameraFeed, CameraConfigError> {
         cfg.validate()?;
         let targets = targets
             .into_iter()
@@ -274,7 +276,7 @@ mod tests {
                 frame_hz: hz,
                 ..CameraFeedConfig::default()
             };
-            let e = c.validate().unwrap_err();
+            let e = c.validate().unwrap_err().to_string();
             assert!(
                 e.starts_with("camera_feed.frame_hz:") && e.contains("[0.01, 30] Hz"),
                 "{hz}: {e}"

@@ -20,7 +20,7 @@ use cairn_proto::{DroneId, MissionTime};
 use serde::{Deserialize, Serialize};
 
 use crate::autopilot::VehicleTruth;
-use crate::world::{CameraPose, CameraSpec, Renderer, Sprite, World};
+use crate::world::{CameraConfigError, CameraPose, CameraSpec, Renderer, Sprite, World};
 
 /// Rendered-camera settings (e.g. a harness's `[camera_frames]` TOML section).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -71,34 +71,35 @@ impl Default for CameraFramesConfig {
 
 impl CameraFramesConfig {
     /// Checks every field; the error names it.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), CameraConfigError> {
         // At least 0.01 Hz: `1 / frame_hz` becomes a `Duration` (1e-300 panicked there).
         cairn_proto::time::check_range(self.frame_hz, 0.01, 10.0, "Hz")
-            .map_err(|r| format!("camera_frames.frame_hz: {r}"))?;
+            .map_err(|r| CameraConfigError::new("camera_frames.frame_hz", r.to_string()))?;
         if !(-90.0..=0.0).contains(&self.gimbal_pitch_deg) {
-            return Err(format!(
-                "camera_frames.gimbal_pitch_deg: {} must be in [-90, 0]",
-                self.gimbal_pitch_deg
+            return Err(CameraConfigError::new(
+                "camera_frames.gimbal_pitch_deg",
+                format!("{} must be in [-90, 0]", self.gimbal_pitch_deg),
             ));
         }
         if !(self.min_alt_rel_m.is_finite() && self.min_alt_rel_m >= 0.0) {
-            return Err(format!(
-                "camera_frames.min_alt_rel_m: {} must be >= 0",
-                self.min_alt_rel_m
+            return Err(CameraConfigError::new(
+                "camera_frames.min_alt_rel_m",
+                format!("{} must be >= 0", self.min_alt_rel_m),
             ));
         }
         if self.service.trim().is_empty() {
-            return Err("camera_frames.service: empty".into());
+            return Err(CameraConfigError::new("camera_frames.service", "empty"));
         }
         if !(1..=64).contains(&self.subscriber_buffer) {
-            return Err(format!(
-                "camera_frames.subscriber_buffer: {} must be in [1, 64]",
-                self.subscriber_buffer
+            return Err(CameraConfigError::new(
+                "camera_frames.subscriber_buffer",
+                format!("{} must be in [1, 64]", self.subscriber_buffer),
             ));
         }
-        self.camera
-            .validate()
-            .map_err(|e| format!("camera_frames.{e}"))
+        self.camera.validate().map_err(|e| CameraConfigError {
+            field: format!("camera_frames.{}", e.field),
+            reason: e.reason,
+        })
     }
 
     /// The service name for one drone.
@@ -133,7 +134,10 @@ pub struct CameraFrames {
 }
 
 impl CameraFrames {
-    pub fn new(cfg: CameraFramesConfig, targets: Vec<FrameTarget>) -> Result<CameraFrames, String> {
+    pub fn new(
+        cfg: CameraFramesConfig,
+        targets: Vec<FrameTarget>,
+    ) -> Result<CameraFrames, CameraConfigError> {
         cfg.validate()?;
         Ok(CameraFrames {
             cfg,
@@ -355,13 +359,13 @@ mod tests {
             frame_hz: 0.0,
             ..c.clone()
         };
-        assert!(bad.validate().unwrap_err().contains("frame_hz"));
+        assert_eq!(bad.validate().unwrap_err().field, "camera_frames.frame_hz");
         // Issue 18: 1e-300 Hz passed and `1 / frame_hz` panicked `Duration::from_secs_f64`.
         let bad = CameraFramesConfig {
             frame_hz: 1e-300,
             ..CameraFramesConfig::default()
         };
-        let e = bad.validate().unwrap_err();
+        let e = bad.validate().unwrap_err().to_string();
         assert!(
             e.contains("camera_frames.frame_hz: 1e-300 is outside [0.01, 10] Hz"),
             "{e}"

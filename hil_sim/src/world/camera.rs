@@ -61,14 +61,35 @@ impl Default for CameraSpec {
     }
 }
 
+/// A camera (or camera process) setting out of range, naming the field (`camera.hfov_deg`,
+/// `camera_frames.frame_hz`).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: {reason}")]
+pub struct CameraConfigError {
+    pub field: String,
+    pub reason: String,
+}
+
+impl CameraConfigError {
+    pub(crate) fn new(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        CameraConfigError {
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
 impl CameraSpec {
     /// Checks ranges; the error names the field.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), CameraConfigError> {
         let check = |name: &str, v: f64, lo: f64, hi: f64| {
             if v.is_finite() && v >= lo && v <= hi {
                 Ok(())
             } else {
-                Err(format!("camera.{name}: {v} is outside [{lo}, {hi}]"))
+                Err(CameraConfigError::new(
+                    format!("camera.{name}"),
+                    format!("{v} is outside [{lo}, {hi}]"),
+                ))
             }
         };
         check("hfov_deg", self.hfov_deg, 1.0, 170.0)?;

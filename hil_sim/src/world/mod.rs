@@ -22,7 +22,9 @@ pub mod render;
 /// The scenario format lives in the knowledge base too; re-exported here.
 pub use cairn_kb::scenario_file as scenario;
 
-pub use camera::{CameraModel, CameraPose, CameraSpec, Detection, DetectionSource, InView};
+pub use camera::{
+    CameraConfigError, CameraModel, CameraPose, CameraSpec, Detection, DetectionSource, InView,
+};
 pub use generator::{GeneratedMission, GeneratorConfig, MissionGenerator};
 pub use map::{Cover, ElevationGrid, MapData, MapError, MapFeature, StructureCategory};
 pub use model::{World, WorldError, WorldObject, WorldObjectKind};

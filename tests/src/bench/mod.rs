@@ -128,7 +128,9 @@ impl BenchConfig {
                 self.operator_delay_s
             ));
         }
-        self.camera.validate().map_err(BenchError::Config)?;
+        self.camera
+            .validate()
+            .map_err(|e| BenchError::Config(e.to_string()))?;
         self.fidelity.validate()
     }
 
