@@ -21,6 +21,15 @@ enum Segment {
     Var(String),
 }
 
+/// Why a prompt template does not parse ([`Template::parse`]); names the line.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum TemplateError {
+    #[error("line {line}: `{{{{` without a closing `}}}}`")]
+    Unclosed { line: usize },
+    #[error("line {line}: placeholder `{{{{{placeholder}}}}}` must be a name of a-z, 0-9 and `_`")]
+    BadPlaceholder { line: usize, placeholder: String },
+}
+
 /// A parsed prompt template.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Template {
@@ -30,7 +39,7 @@ pub struct Template {
 
 impl Template {
     /// Parses `text`; `name` is used in error messages.
-    pub fn parse(name: &str, text: &str) -> Result<Template, String> {
+    pub fn parse(name: &str, text: &str) -> Result<Template, TemplateError> {
         let mut segments = Vec::new();
         let mut rest = text;
         while let Some(open) = rest.find("{{") {
@@ -38,11 +47,8 @@ impl Template {
                 segments.push(Segment::Text(rest[..open].to_owned()));
             }
             let after = &rest[open + 2..];
-            let close = after.find("}}").ok_or_else(|| {
-                format!(
-                    "line {}: `{{{{` without a closing `}}}}`",
-                    line_at(text, rest, open)
-                )
+            let close = after.find("}}").ok_or_else(|| TemplateError::Unclosed {
+                line: line_at(text, rest, open),
             })?;
             let var = after[..close].trim();
             if var.is_empty()
@@ -50,11 +56,10 @@ impl Template {
                     .chars()
                     .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
             {
-                return Err(format!(
-                    "line {}: placeholder `{{{{{}}}}}` must be a name of a-z, 0-9 and `_`",
-                    line_at(text, rest, open),
-                    &after[..close]
-                ));
+                return Err(TemplateError::BadPlaceholder {
+                    line: line_at(text, rest, open),
+                    placeholder: after[..close].to_owned(),
+                });
             }
             segments.push(Segment::Var(var.to_owned()));
             rest = &after[close + 2..];
@@ -186,9 +191,9 @@ pub struct Prompts {
 
 impl Prompts {
     pub(crate) fn insert(&mut self, file: &str, name: &str, text: &str) -> Result<(), KbError> {
-        let t = Template::parse(name, text).map_err(|message| KbError::Syntax {
+        let t = Template::parse(name, text).map_err(|e| KbError::Syntax {
             file: file.to_owned(),
-            message,
+            message: e.to_string(),
         })?;
         self.templates.insert(name.to_owned(), t);
         Ok(())
@@ -276,8 +281,11 @@ mod tests {
     #[test]
     fn malformed_templates_are_rejected_with_line() {
         let err = Template::parse("t", "ok\n{{open").unwrap_err();
-        assert!(err.contains("line 2"), "{err}");
+        assert_eq!(err.to_string(), "line 2: `{{` without a closing `}}`");
         let err = Template::parse("t", "{{Bad Name}}").unwrap_err();
-        assert!(err.contains("Bad Name"), "{err}");
+        assert_eq!(
+            err.to_string(),
+            "line 1: placeholder `{{Bad Name}}` must be a name of a-z, 0-9 and `_`"
+        );
     }
 }

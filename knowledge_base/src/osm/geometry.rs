@@ -168,11 +168,23 @@ pub fn coast_pieces(bbox: &Bbox, chains: &[LineString<f64>]) -> Vec<LineString<f
         .collect()
 }
 
+/// Why no sea polygon can be drawn ([`sea`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SeaError {
+    /// A coastline piece ends inside the bbox: the extract cuts it.
+    #[error(
+        "the coastline ends inside the bbox at {lat:.6}, {lon:.6} (lat, lon): the extract cuts it"
+    )]
+    CoastlineEnds { lat: f64, lon: f64 },
+    #[error("no coastline crosses the bbox")]
+    NoCoastline,
+}
+
 /// The sea inside the bbox from coastline pieces (land on the left of the coastline): land
 /// polygons are the pieces joined by walking the bbox boundary counter-clockwise from each
 /// exit to the next entry, and closed islands; the sea is the bbox less the land. `Err` says
 /// why no sea can be drawn (a coastline ending inside the bbox, or none crossing it).
-pub fn sea(bbox: &Bbox, pieces: &[LineString<f64>]) -> Result<MultiPolygon<f64>, String> {
+pub fn sea(bbox: &Bbox, pieces: &[LineString<f64>]) -> Result<MultiPolygon<f64>, SeaError> {
     let perimeter = 2.0 * (bbox.east - bbox.west) + 2.0 * (bbox.north - bbox.south);
     let eps = 1e-9 * (1.0 + perimeter);
     let mut islands = Vec::new();
@@ -185,16 +197,13 @@ pub fn sea(bbox: &Bbox, pieces: &[LineString<f64>]) -> Result<MultiPolygon<f64>,
         }
         for q in [a, b] {
             if bbox.boundary_param(q, eps).is_none() {
-                return Err(format!(
-                    "the coastline ends inside the bbox at {:.6}, {:.6} (lat, lon): the extract cuts it",
-                    q.y, q.x
-                ));
+                return Err(SeaError::CoastlineEnds { lat: q.y, lon: q.x });
             }
         }
         crossing.push(p);
     }
     if crossing.is_empty() && islands.is_empty() {
-        return Err("no coastline crosses the bbox".into());
+        return Err(SeaError::NoCoastline);
     }
     let t = |c: Coord<f64>| bbox.boundary_param(c, eps).unwrap_or(0.0);
     let corners = bbox.corners_ccw();

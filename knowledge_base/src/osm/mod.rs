@@ -124,6 +124,21 @@ impl fmt::Display for Bbox {
     }
 }
 
+/// Why four numbers are not a bbox ([`Bbox::new`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BboxError {
+    #[error("{side} {value} is not a latitude (-90..90)")]
+    Latitude { side: &'static str, value: f64 },
+    #[error("{side} {value} is not a longitude (-180..180)")]
+    Longitude { side: &'static str, value: f64 },
+    #[error("south {south} must be below north {north}")]
+    SouthNorth { south: f64, north: f64 },
+    #[error(
+        "west {west} must be less than east {east} (a bbox across the antimeridian is not supported)"
+    )]
+    WestEast { west: f64, east: f64 },
+}
+
 impl Bbox {
     /// Parses `S,W,N,E`.
     pub fn parse(text: &str) -> Result<Bbox, OsmError> {
@@ -144,28 +159,26 @@ impl Bbox {
                 .filter(|x| x.is_finite())
                 .ok_or_else(|| bad(format!("{} `{p}` is not a number", names[i])))?;
         }
-        Bbox::new(v[0], v[1], v[2], v[3]).map_err(bad)
+        Bbox::new(v[0], v[1], v[2], v[3]).map_err(|e| bad(e.to_string()))
     }
 
     /// Checks the ranges and order.
-    pub fn new(south: f64, west: f64, north: f64, east: f64) -> Result<Bbox, String> {
-        for (name, lat) in [("south", south), ("north", north)] {
-            if !(-90.0..=90.0).contains(&lat) {
-                return Err(format!("{name} {lat} is not a latitude (-90..90)"));
+    pub fn new(south: f64, west: f64, north: f64, east: f64) -> Result<Bbox, BboxError> {
+        for (side, value) in [("south", south), ("north", north)] {
+            if !(-90.0..=90.0).contains(&value) {
+                return Err(BboxError::Latitude { side, value });
             }
         }
-        for (name, lon) in [("west", west), ("east", east)] {
-            if !(-180.0..=180.0).contains(&lon) {
-                return Err(format!("{name} {lon} is not a longitude (-180..180)"));
+        for (side, value) in [("west", west), ("east", east)] {
+            if !(-180.0..=180.0).contains(&value) {
+                return Err(BboxError::Longitude { side, value });
             }
         }
         if south >= north {
-            return Err(format!("south {south} must be below north {north}"));
+            return Err(BboxError::SouthNorth { south, north });
         }
         if west >= east {
-            return Err(format!(
-                "west {west} must be less than east {east} (a bbox across the antimeridian is not supported)"
-            ));
+            return Err(BboxError::WestEast { west, east });
         }
         Ok(Bbox {
             south,
