@@ -229,13 +229,15 @@ impl OpenAiReasoner {
         });
         match format {
             FORMAT_JSON_SCHEMA => {
+                let schema = inline_root_ref(req.schema);
                 body["response_format"] = json!({
                     "type": "json_schema",
-                    "json_schema": {"name": req.schema_name, "schema": req.schema, "strict": false}
+                    "json_schema": {"name": req.schema_name, "schema": schema, "strict": false}
                 });
             }
             FORMAT_JSON_OBJECT => {
-                body["response_format"] = json!({"type": "json_object", "schema": req.schema});
+                let schema = inline_root_ref(req.schema);
+                body["response_format"] = json!({"type": "json_object", "schema": schema});
             }
             _ => {}
         }
@@ -332,9 +334,45 @@ impl Reasoner for OpenAiReasoner {
     }
 }
 
+/// The schema with a root `$ref` into `$defs` replaced by what it names (`$defs` kept for
+/// the references inside). schemars writes the advocates' schemas as a root `$ref`;
+/// llama-cpp-python's schema-to-grammar then never visits `$defs` and fails on the nested
+/// `#/$defs/Vote` (its server falls back to any JSON), and OpenAI wants an object at the root.
+fn inline_root_ref(schema: &serde_json::Value) -> serde_json::Value {
+    let root = schema.as_object();
+    let target = root
+        .and_then(|o| o.get("$ref")?.as_str()?.strip_prefix("#/$defs/"))
+        .and_then(|name| schema.get("$defs")?.get(name)?.as_object());
+    let (Some(root), Some(target)) = (root, target) else {
+        return schema.clone();
+    };
+    let mut out = target.clone();
+    for (k, v) in root {
+        if k != "$ref" && !out.contains_key(k) {
+            out.insert(k.clone(), v.clone());
+        }
+    }
+    serde_json::Value::Object(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_root_ref_is_inlined_and_the_nested_refs_still_resolve() {
+        let schema = crate::pipeline::types::schema_of::<crate::pipeline::types::SafetyOpinion>();
+        assert!(schema.get("$ref").is_some(), "schemars writes a root $ref");
+        let inlined = inline_root_ref(&schema);
+        assert_eq!(inlined.get("$ref"), None);
+        assert_eq!(inlined["type"], "object");
+        assert_eq!(inlined["properties"]["vote"]["$ref"], "#/$defs/Vote");
+        assert!(inlined["$defs"]["Vote"]["enum"].is_array());
+        assert_eq!(inlined["required"], json!(["vote", "rationale"]));
+        // A schema without a root $ref is sent as it is.
+        let plan = crate::pipeline::types::schema_of::<crate::pipeline::types::PlanOutput>();
+        assert_eq!(inline_root_ref(&plan), plan);
+    }
 
     #[test]
     fn the_api_key_comes_from_the_named_variable_through_the_lookup_and_debug_hides_it() {
