@@ -190,6 +190,21 @@ pub struct ElevationGrid {
     pub elevations_m: Vec<f64>,
 }
 
+/// Bilinear interpolation in a row-major grid of `cols` columns (at least 2 × 2), at
+/// fractional column `fx` and row `fy` inside it.
+pub fn bilinear(z: &[f64], cols: usize, fx: f64, fy: f64) -> f64 {
+    let rows = z.len() / cols;
+    let (c0, r0) = (
+        (fx.floor() as usize).min(cols - 2),
+        (fy.floor() as usize).min(rows - 2),
+    );
+    let (tx, ty) = (fx - c0 as f64, fy - r0 as f64);
+    let at = |r: usize, c: usize| z[r * cols + c];
+    let south = at(r0, c0) * (1.0 - tx) + at(r0, c0 + 1) * tx;
+    let north = at(r0 + 1, c0) * (1.0 - tx) + at(r0 + 1, c0 + 1) * tx;
+    south * (1.0 - ty) + north * ty
+}
+
 impl ElevationGrid {
     /// Elevation at a point, `None` outside the grid.
     pub fn elevation_at(&self, p: LatLon) -> Option<f64> {
@@ -199,15 +214,7 @@ impl ElevationGrid {
         {
             return None;
         }
-        let (c0, r0) = (
-            (fx.floor() as usize).min(self.cols - 2),
-            (fy.floor() as usize).min(self.rows - 2),
-        );
-        let (tx, ty) = (fx - c0 as f64, fy - r0 as f64);
-        let z = |r: usize, c: usize| self.elevations_m[r * self.cols + c];
-        let south = z(r0, c0) * (1.0 - tx) + z(r0, c0 + 1) * tx;
-        let north = z(r0 + 1, c0) * (1.0 - tx) + z(r0 + 1, c0 + 1) * tx;
-        Some(south * (1.0 - ty) + north * ty)
+        Some(bilinear(&self.elevations_m, self.cols, fx, fy))
     }
 
     pub fn contains(&self, p: LatLon) -> bool {

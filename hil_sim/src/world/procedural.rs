@@ -780,15 +780,7 @@ impl Grid {
         let m = (self.n - 1) as f64;
         let fx = ((p.0 + self.h) / self.step).clamp(0.0, m);
         let fy = ((p.1 + self.h) / self.step).clamp(0.0, m);
-        let (c0, r0) = (
-            (fx.floor() as usize).min(self.n - 2),
-            (fy.floor() as usize).min(self.n - 2),
-        );
-        let (tx, ty) = (fx - c0 as f64, fy - r0 as f64);
-        let z = |r: usize, c: usize| self.z[r * self.n + c];
-        let s = z(r0, c0) * (1.0 - tx) + z(r0, c0 + 1) * tx;
-        let n = z(r0 + 1, c0) * (1.0 - tx) + z(r0 + 1, c0 + 1) * tx;
-        s * (1.0 - ty) + n * ty
+        cairn_kb::map::bilinear(&self.z, self.n, fx, fy)
     }
 }
 
