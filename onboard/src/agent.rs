@@ -28,7 +28,7 @@ use crate::planner::{
 use crate::safety::{ApprovedCommand, FailsafeAction, Refusal, SafetyConfig, SafetyEnvelope};
 use crate::vehicle_state::{TelemetryUpdate, VehicleState};
 use cairn_proto::topics::{self, Channel};
-use cairn_proto::window::TimeWindow;
+use cairn_proto::window::{Observed, TimeWindow};
 use cairn_proto::{
     Alert, ApprovalRequest, ApprovalSubject, ClueReport, DroneId, Envelope, GeoPoint, LatLon,
     Message, MessageId, MissionCommand, MissionId, MissionTime, NodeId, Presence, Severity,
@@ -111,6 +111,9 @@ pub struct AgentStats {
     pub mqtt_rejected: u64,
     /// GCS envelopes refused as stale or replayed by the receiver's time window.
     pub mqtt_stale: u64,
+    /// GCS envelopes stamped more than the window ahead of the GCS's learnt clock: taken,
+    /// and the clock followed (`cairn_proto::window::Observed::SteppedAhead`).
+    pub mqtt_clock_steps: u64,
     pub mqtt_duplicates: u64,
     pub commands_approved: u64,
     pub commands_refused: u64,
@@ -1053,9 +1056,25 @@ impl Agent {
             Ok((_, env)) => env,
             Err(e) => return self.reject_mqtt(topic, e.to_string(), now),
         };
-        if let Err(stale) = self.window.check(&env, now) {
-            self.stats.mqtt_stale += 1;
-            return self.reject_mqtt(topic, stale.to_string(), now);
+        match self.window.check(&env, now) {
+            Err(stale) => {
+                self.stats.mqtt_stale += 1;
+                return self.reject_mqtt(topic, stale.to_string(), now);
+            }
+            Ok(Observed::SteppedAhead { by_s }) => {
+                // Followed, not refused (a step forward cannot replay anything), but it makes
+                // the sender's older envelopes stale: a forged future stamp would show here.
+                self.stats.mqtt_clock_steps += 1;
+                tracing::warn!(sender = %env.sender, by_s, topic, "sender's clock stepped ahead");
+                self.log(
+                    now,
+                    AgentEvent::ClockStepped {
+                        sender: env.sender.clone(),
+                        by_s,
+                    },
+                );
+            }
+            Ok(_) => {}
         }
         if !self.dedup.first_time(env.id) {
             self.stats.mqtt_duplicates += 1;
@@ -1554,6 +1573,34 @@ mod tests {
         let (t, p) = gcs_ack(&a, 3, s(2_200_000), kept);
         a.handle_mqtt(&t, &p, s(1_240_000));
         assert_eq!(a.outbox_len(), 0);
+        assert_eq!(a.stats().mqtt_stale, 1);
+    }
+
+    #[test]
+    fn a_gcs_clock_stepping_ahead_beyond_the_window_is_followed_counted_and_logged() {
+        let mut a = agent();
+        let s = MissionTime::from_millis;
+        let record = stored(&a, 7, 1, s(0));
+        let kept = record.id;
+        a.restore_outbox(vec![record], s(0));
+        let (t, p) = gcs_ack(&a, 1, s(1_000_000), MessageId::from_u128(99));
+        a.handle_mqtt(&t, &p, s(40_000));
+        assert_eq!(a.stats().mqtt_clock_steps, 0);
+        // One second later on our clock, the GCS's reads 1,000 s further: taken, not refused.
+        let (t, p) = gcs_ack(&a, 2, s(2_001_000), kept);
+        a.handle_mqtt(&t, &p, s(41_000));
+        assert_eq!(a.outbox_len(), 0, "the stepped ack was refused");
+        assert_eq!(a.stats().mqtt_clock_steps, 1);
+        assert_eq!(a.stats().mqtt_stale, 0);
+        let logged: Vec<TimedEvent> = std::iter::from_fn(|| a.poll_event()).collect();
+        assert!(
+            logged.iter().any(|e| matches!(&e.event,
+                AgentEvent::ClockStepped { sender: NodeId::Gcs, by_s } if (*by_s - 1000.0).abs() < 1e-6)),
+            "{logged:?}"
+        );
+        // The clock is followed: an envelope stamped by the old clock is now stale.
+        let (t, p) = gcs_ack(&a, 3, s(1_002_000), MessageId::from_u128(98));
+        a.handle_mqtt(&t, &p, s(42_000));
         assert_eq!(a.stats().mqtt_stale, 1);
     }
 

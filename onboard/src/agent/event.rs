@@ -12,7 +12,7 @@ use crate::safety::{Approved, Breach, FailsafeAction, Refusal};
 use crate::vehicle_state::{Flavour, VehicleState};
 use cairn_proto::{
     ApprovalId, ClueId, ClueReport, GeoPoint, LatLon, Message, MessageId, MissionId, MissionTime,
-    TaskId, Verdict,
+    NodeId, TaskId, Verdict,
 };
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MavlinkVersion, Message as _};
@@ -200,6 +200,9 @@ pub enum AgentEvent {
         message: Option<String>,
         reason: String,
     },
+    /// A sender's envelope was stamped more than the time window ahead of its learnt clock;
+    /// it was taken and the clock followed (`/link`).
+    ClockStepped { sender: NodeId, by_s: f64 },
     /// The broker connection went up or down (`/link`).
     MqttLink { up: bool, outbox: usize },
     /// The flight controller's HEARTBEAT was (re)gained (`/link`).
@@ -303,7 +306,9 @@ impl AgentEvent {
             MqttIn { .. } | MqttDuplicate { .. } => "/mqtt/in",
             MqttOut { .. } => "/mqtt/out",
             Rejected { .. } => "/rejected",
-            MqttLink { .. } | MavlinkUp { .. } | MavlinkLost { .. } => "/link",
+            MqttLink { .. } | MavlinkUp { .. } | MavlinkLost { .. } | ClockStepped { .. } => {
+                "/link"
+            }
             OutboxRestored { .. } => "/gcs/link",
             GcsLinkLoss { .. } => "/gcs/link_loss",
             Clue { .. } => "/clues",
@@ -360,6 +365,9 @@ impl AgentEvent {
                 (None, Some(m)) => json!({ "link": link, "message": m, "reason": reason }),
                 (None, None) => json!({ "link": link, "reason": reason }),
             },
+            ClockStepped { sender, by_s } => {
+                json!({ "link": "mqtt", "event": "clock_stepped", "sender": sender, "by_s": by_s })
+            }
             MqttLink { up, outbox } => {
                 json!({ "link": "mqtt", "event": if *up { "up" } else { "down" }, "outbox": outbox })
             }
