@@ -163,6 +163,21 @@ pub struct MissionContext {
     pub subject_facts: SubjectFacts,
 }
 
+/// A mission context the GCS cannot rely on, naming the field (`zones[2] (north).polygon`).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: {reason}")]
+pub struct ContextError {
+    pub field: String,
+    pub reason: String,
+}
+
+fn bad(field: impl Into<String>, reason: impl Into<String>) -> ContextError {
+    ContextError {
+        field: field.into(),
+        reason: reason.into(),
+    }
+}
+
 impl MissionContext {
     /// The polygon tasks must stay inside, if any.
     pub fn area(&self) -> Option<&GeoPolygon> {
@@ -172,54 +187,58 @@ impl MissionContext {
     }
 
     /// Checks the parts the GCS relies on; the error names the field.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ContextError> {
         if let Some(a) = self.area() {
-            a.check().map_err(|e| format!("mission_area: {e}"))?;
+            a.check().map_err(|e| bad("mission_area", e.to_string()))?;
         }
         for (i, z) in self.zones.iter().enumerate() {
             z.polygon
                 .check()
-                .map_err(|e| format!("zones[{i}] ({}).polygon: {e}", z.name))?;
+                .map_err(|e| bad(format!("zones[{i}] ({}).polygon", z.name), e.to_string()))?;
         }
         for (i, f) in self.map.features.iter().enumerate() {
             if let Some(p) = &f.polygon {
-                p.check()
-                    .map_err(|e| format!("map.features[{i}] ({}).polygon: {e}", f.name))?;
+                p.check().map_err(|e| {
+                    bad(
+                        format!("map.features[{i}] ({}).polygon", f.name),
+                        e.to_string(),
+                    )
+                })?;
             }
             if f.polygon.is_none() && f.line.is_empty() {
-                return Err(format!(
-                    "map.features[{i}] ({}): needs a polygon or a line",
-                    f.name
+                return Err(bad(
+                    format!("map.features[{i}] ({})", f.name),
+                    "needs a polygon or a line",
                 ));
             }
             if let Some(j) = f.line.iter().position(|p| !p.is_valid()) {
-                return Err(format!(
-                    "map.features[{i}] ({}).line[{j}]: not a valid WGS84 position",
-                    f.name
+                return Err(bad(
+                    format!("map.features[{i}] ({}).line[{j}]", f.name),
+                    "not a valid WGS84 position",
                 ));
             }
         }
         let o = &self.operations;
         if !(o.vlos_range_m.is_finite() && o.vlos_range_m > 0.0) {
-            return Err(format!(
-                "operations.vlos_range_m: {} must be > 0",
-                o.vlos_range_m
+            return Err(bad(
+                "operations.vlos_range_m",
+                format!("{} must be > 0", o.vlos_range_m),
             ));
         }
         if !(o.max_altitude_agl_m.is_finite() && o.max_altitude_agl_m > 0.0) {
-            return Err(format!(
-                "operations.max_altitude_agl_m: {} must be > 0",
-                o.max_altitude_agl_m
+            return Err(bad(
+                "operations.max_altitude_agl_m",
+                format!("{} must be > 0", o.max_altitude_agl_m),
             ));
         }
         if !(o.max_wind_m_s.is_finite() && o.max_wind_m_s > 0.0) {
-            return Err(format!(
-                "operations.max_wind_m_s: {} must be > 0",
-                o.max_wind_m_s
+            return Err(bad(
+                "operations.max_wind_m_s",
+                format!("{} must be > 0", o.max_wind_m_s),
             ));
         }
         if !self.briefing.lkp.is_valid() {
-            return Err("briefing.lkp: not a valid WGS84 position".into());
+            return Err(bad("briefing.lkp", "not a valid WGS84 position"));
         }
         Ok(())
     }

@@ -48,15 +48,21 @@ impl Default for GuardrailConfig {
     }
 }
 
+/// A `[pipeline.guardrails]` value out of range, naming the field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("guardrails config: field `{field}`: {value} is out of range")]
+pub struct GuardrailConfigError {
+    pub field: &'static str,
+    pub value: f64,
+}
+
 impl GuardrailConfig {
-    pub fn validate(&self) -> Result<(), String> {
-        let check = |field: &str, v: f64, ok: bool| {
+    pub fn validate(&self) -> Result<(), GuardrailConfigError> {
+        let check = |field: &'static str, value: f64, ok: bool| {
             if ok {
                 Ok(())
             } else {
-                Err(format!(
-                    "guardrails config: field `{field}`: {v} is out of range"
-                ))
+                Err(GuardrailConfigError { field, value })
             }
         };
         check(
@@ -608,7 +614,12 @@ mod tests {
             adapt_delta: 2.0,
             ..GuardrailConfig::default()
         };
-        assert!(bad.validate().unwrap_err().contains("`adapt_delta`"));
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("`adapt_delta`")
+        );
         GuardrailConfig::default().validate().unwrap();
     }
 }

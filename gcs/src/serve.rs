@@ -98,17 +98,42 @@ pub fn resume_offset(
     (start + cairn_proto::time::secs(elapsed_s * speedup)).max(last_input)
 }
 
+/// Why a string is not an unattended policy ([`parse_policy`]); names the string.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PolicyError {
+    #[error("`{text}`: expected approve-after:SECS or wait")]
+    Syntax { text: String },
+    #[error("`{text}`: {source}")]
+    Number {
+        text: String,
+        source: std::num::ParseFloatError,
+    },
+    #[error("`{text}`: seconds: {source}")]
+    Range {
+        text: String,
+        source: cairn_proto::time::RangeError,
+    },
+}
+
 /// Parses `approve-after:SECS` or `wait`.
-pub fn parse_policy(s: &str) -> Result<UnattendedPolicy, String> {
+pub fn parse_policy(s: &str) -> Result<UnattendedPolicy, PolicyError> {
     if s == "wait" {
         return Ok(UnattendedPolicy::AlwaysWait);
     }
+    let text = || s.to_owned();
     let secs = s
         .strip_prefix("approve-after:")
-        .ok_or_else(|| format!("`{s}`: expected approve-after:SECS or wait"))?;
-    let after_s: f64 = secs.parse().map_err(|e| format!("`{s}`: {e}"))?;
-    cairn_proto::time::check_range(after_s, 0.0, cairn_proto::time::MAX_PERIOD_S, "s")
-        .map_err(|r| format!("`{s}`: seconds: {r}"))?;
+        .ok_or_else(|| PolicyError::Syntax { text: text() })?;
+    let after_s: f64 = secs.parse().map_err(|source| PolicyError::Number {
+        text: text(),
+        source,
+    })?;
+    cairn_proto::time::check_range(after_s, 0.0, cairn_proto::time::MAX_PERIOD_S, "s").map_err(
+        |source| PolicyError::Range {
+            text: text(),
+            source,
+        },
+    )?;
     Ok(UnattendedPolicy::ApproveAfter { after_s })
 }
 
@@ -198,7 +223,7 @@ impl ServeSetup {
         }
         let gcs = gcs_section(&file, &mission_text)?;
         if let Some(p) = &gcs.policy {
-            mission.unattended = parse_policy(p).map_err(|m| bad("gcs.policy", m))?;
+            mission.unattended = parse_policy(p).map_err(|m| bad("gcs.policy", m.to_string()))?;
         }
         let reasoner = gcs.reasoner.unwrap_or_else(deterministic);
         crate::reasoner::check_spec(&reasoner).map_err(|e| bad("gcs.reasoner", e.to_string()))?;

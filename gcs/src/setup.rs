@@ -85,7 +85,7 @@ impl MissionSetup {
             operations: Default::default(),
             subject_facts: Default::default(),
         };
-        ctx.validate().map_err(|m| bad("briefing", m))?;
+        ctx.validate().map_err(|m| bad("briefing", m.to_string()))?;
         let rings = rings(&ctx, &map, kb).map_err(|m| bad("briefing.profile", m))?;
         Ok(MissionSetup {
             scenario: mission.id,

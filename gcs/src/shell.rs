@@ -79,8 +79,8 @@ impl MqttConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |field: &'static str, message: String| Err(ConfigError { field, message });
         if let Some(url) = &self.url {
-            if let Err(message) = parse_url(url) {
-                return bad("url", message);
+            if let Err(e) = parse_url(url) {
+                return bad("url", e.to_string());
             }
             match (is_tls_url(url), self.tls.is_some()) {
                 (true, false) => {
@@ -166,15 +166,32 @@ pub fn is_tls_url(url: &str) -> bool {
     url.starts_with("mqtts://")
 }
 
+/// Why a string is not a broker URL ([`parse_url`]); names the string.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum UrlError {
+    #[error("`{url}`: expected mqtt://HOST:PORT or mqtts://HOST:PORT")]
+    Expected { url: String },
+    #[error("`{url}`: port: {source}")]
+    Port {
+        url: String,
+        source: std::num::ParseIntError,
+    },
+}
+
 /// Parses `mqtt://HOST:PORT` or `mqtts://HOST:PORT`.
-pub fn parse_url(url: &str) -> Result<(String, u16), String> {
-    let expected = || format!("`{url}`: expected mqtt://HOST:PORT or mqtts://HOST:PORT");
+pub fn parse_url(url: &str) -> Result<(String, u16), UrlError> {
+    let expected = || UrlError::Expected {
+        url: url.to_owned(),
+    };
     let rest = url
         .strip_prefix("mqtt://")
         .or_else(|| url.strip_prefix("mqtts://"))
         .ok_or_else(expected)?;
     let (host, port) = rest.rsplit_once(':').ok_or_else(expected)?;
-    let port: u16 = port.parse().map_err(|e| format!("`{url}`: port: {e}"))?;
+    let port: u16 = port.parse().map_err(|source| UrlError::Port {
+        url: url.to_owned(),
+        source,
+    })?;
     if host.is_empty() || port == 0 {
         return Err(expected());
     }

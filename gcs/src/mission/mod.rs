@@ -563,7 +563,8 @@ impl MissionControl {
         now: MissionTime,
     ) -> Result<MissionControl, MissionError> {
         cfg.validate()?;
-        ctx.validate().map_err(MissionError::Config)?;
+        ctx.validate()
+            .map_err(|e| MissionError::Config(e.to_string()))?;
         let drones = ctx
             .briefing
             .drones

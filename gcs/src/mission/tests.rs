@@ -1283,7 +1283,9 @@ fn an_unattended_wait_beyond_a_day_is_refused_and_its_deadline_never_overflows()
             "{after_s}: {e}"
         );
     }
-    let e = crate::serve::parse_policy("approve-after:1e300").unwrap_err();
+    let e = crate::serve::parse_policy("approve-after:1e300")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("[0, 86400] s"), "{e}");
     assert_eq!(
         crate::serve::parse_policy("approve-after:86400"),

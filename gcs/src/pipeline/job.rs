@@ -218,7 +218,8 @@ impl Pipeline {
     /// Starts assessing a clue; nothing is asked until [`Pipeline::step`].
     pub fn begin(&self, input: &AssessInput<'_>) -> Result<ClueJob, PipelineError> {
         let ctx = input.ctx;
-        ctx.validate().map_err(PipelineError::Context)?;
+        ctx.validate()
+            .map_err(|e| PipelineError::Context(e.to_string()))?;
         let clue = input.clue;
         let active = input.active.unwrap_or_else(|| input.belief.dominant());
         let profile = self.kb.profile(&ctx.briefing.subject.profile);

@@ -67,26 +67,38 @@ impl Default for PipelineConfig {
     }
 }
 
+/// A bad `[pipeline]` value: one of its own fields, the guardrails' or the retriever's.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineConfigError {
+    #[error("pipeline config: field `{field}`: {reason}")]
+    Field { field: &'static str, reason: String },
+    #[error(transparent)]
+    Guardrails(#[from] crate::guardrails::GuardrailConfigError),
+    #[error(transparent)]
+    Retriever(#[from] cairn_kb::KbError),
+}
+
 impl PipelineConfig {
-    pub fn validate(&self) -> Result<(), String> {
-        let pos = |field: &str, v: f64| {
+    pub fn validate(&self) -> Result<(), PipelineConfigError> {
+        let bad = |field, reason: String| Err(PipelineConfigError::Field { field, reason });
+        let pos = |field, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(format!("pipeline config: field `{field}`: {v} must be > 0"))
+                bad(field, format!("{v} must be > 0"))
             }
         };
         if self.max_attempts == 0 {
-            return Err("pipeline config: field `max_attempts`: must be >= 1".into());
+            return bad("max_attempts", "must be >= 1".into());
         }
         if self.retrieval_k == 0 {
-            return Err("pipeline config: field `retrieval_k`: must be >= 1".into());
+            return bad("retrieval_k", "must be >= 1".into());
         }
         pos("cruise_speed_m_s", self.cruise_speed_m_s)?;
         pos("sweep_spacing_m", self.sweep_spacing_m)?;
         pos("battery_pct_per_minute", self.battery_pct_per_minute)?;
         self.guardrails.validate()?;
-        self.retriever.validate().map_err(|e| e.to_string())
+        Ok(self.retriever.validate()?)
     }
 }
 
@@ -285,7 +297,9 @@ impl Pipeline {
         backend: std::sync::Arc<dyn Reasoner>,
         config: PipelineConfig,
     ) -> Result<Pipeline, PipelineError> {
-        config.validate().map_err(PipelineError::Config)?;
+        config
+            .validate()
+            .map_err(|e| PipelineError::Config(e.to_string()))?;
         let retriever = Retriever::new(&kb, config.retriever.clone());
         Ok(Pipeline {
             kb,
