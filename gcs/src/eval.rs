@@ -19,9 +19,9 @@ use cairn_proto::{
 };
 use serde::Deserialize;
 
-use crate::belief::{Belief, BeliefModel};
+use crate::belief::{Belief, BeliefError, BeliefModel};
 use crate::context::{FeatureKind, MapFacts, MapFeature, MissionContext, Terrain};
-use crate::pipeline::{AssessInput, DroneState, Pipeline};
+use crate::pipeline::{AssessInput, DroneState, Pipeline, PipelineError};
 
 /// One evaluation case, as written in `knowledge_base/eval/<profile>.toml`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -63,7 +63,7 @@ struct EvalFile {
     case: Vec<EvalCase>,
 }
 
-/// Why the set could not be read.
+/// Why the set could not be read ([`load_cases`]) or a case could not be run ([`run`]).
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
     #[error("{path}: {message}")]
@@ -74,6 +74,12 @@ pub enum EvalError {
         case: String,
         message: String,
     },
+    /// A case's mission gives no prior belief.
+    #[error("{case}: {source}")]
+    Belief { case: String, source: BeliefError },
+    /// The pipeline failed on a case's clue.
+    #[error("{case}: {source}")]
+    Pipeline { case: String, source: PipelineError },
 }
 
 /// Reads every `*.toml` under `dir`, in file-name order.
@@ -327,13 +333,16 @@ pub fn run(
     pipeline: &Pipeline,
     model: &BeliefModel,
     cases: &[EvalCase],
-) -> Result<Vec<CaseResult>, String> {
+) -> Result<Vec<CaseResult>, EvalError> {
     let mut out = Vec::new();
     for c in cases {
         let (ctx, clue) = case_mission(c);
-        let evidence = model.evidence(&ctx).map_err(|e| format!("{}: {e}", c.id))?;
-        let belief = Belief::initial(model, evidence, MissionTime::ZERO)
-            .map_err(|e| format!("{}: {e}", c.id))?;
+        let belief_err = |source| EvalError::Belief {
+            case: c.id.clone(),
+            source,
+        };
+        let evidence = model.evidence(&ctx).map_err(belief_err)?;
+        let belief = Belief::initial(model, evidence, MissionTime::ZERO).map_err(belief_err)?;
         let a = pipeline
             .assess(&AssessInput {
                 ctx: &ctx,
@@ -342,7 +351,10 @@ pub fn run(
                 active: None,
                 drone: DroneState::default(),
             })
-            .map_err(|e| format!("{}: {e}", c.id))?;
+            .map_err(|source| EvalError::Pipeline {
+                case: c.id.clone(),
+                source,
+            })?;
         out.push(CaseResult {
             id: c.id.clone(),
             profile: c.profile.clone(),

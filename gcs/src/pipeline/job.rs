@@ -182,7 +182,7 @@ fn check(
         raw: &str,
         vcx: &ValidationContext<'_>,
     ) -> Result<(serde_json::Value, Vec<Fix>), String> {
-        let (value, fixes) = repair::repair(raw)?;
+        let (value, fixes) = repair::repair(raw).map_err(|e| e.to_string())?;
         let v: T =
             serde_json::from_value(value).map_err(|e| format!("does not match the schema: {e}"))?;
         v.validate(vcx)?;

@@ -28,9 +28,17 @@ const ENUM_KEYS: [&str; 8] = [
     "likelihood",
 ];
 
+/// A model answer that is not JSON even after repair; carries the parse error of the first
+/// attempt (as text: the error stays comparable, for the fuzz target's fixed-point check).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("not JSON: {parse_error}")]
+pub struct NotJson {
+    pub parse_error: String,
+}
+
 /// Parses `raw` into JSON, repairing what it can. `Err` carries the parse error of the best
 /// attempt.
-pub fn repair(raw: &str) -> Result<(Value, Vec<Fix>), String> {
+pub fn repair(raw: &str) -> Result<(Value, Vec<Fix>), NotJson> {
     let mut fixes = Vec::new();
     let mut text = raw.trim().to_owned();
     // Well-formed JSON needs no unwrapping: a fence or brace inside one of its strings (a
@@ -71,7 +79,11 @@ pub fn repair(raw: &str) -> Result<(Value, Vec<Fix>), String> {
                     }
                     v
                 }
-                Err(_) => return Err(format!("not JSON: {first}")),
+                Err(_) => {
+                    return Err(NotJson {
+                        parse_error: first.to_string(),
+                    });
+                }
             }
         }
     };

@@ -375,7 +375,9 @@ impl GlobalPlanner {
         cfg: PlannerConfig,
     ) -> Result<GlobalPlanner, PlannerError> {
         cfg.validate()?;
-        rings.check().map_err(PlannerError::Briefing)?;
+        rings
+            .check()
+            .map_err(|e| PlannerError::Briefing(e.to_string()))?;
         if !briefing.lkp.is_valid() {
             return Err(PlannerError::Briefing("lkp: not a WGS84 position".into()));
         }

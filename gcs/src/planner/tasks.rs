@@ -38,13 +38,21 @@ impl RingDistances {
         })
     }
 
-    pub(crate) fn check(&self) -> Result<(), String> {
+    pub(crate) fn check(&self) -> Result<(), RingsError> {
         let v = [self.p25_m, self.p50_m, self.p75_m, self.p95_m];
         if v.iter().any(|x| !(x.is_finite() && *x > 0.0)) || v.windows(2).any(|w| w[1] < w[0]) {
-            return Err(format!("rings must be positive and increasing: {v:?}"));
+            return Err(RingsError { rings_m: v });
         }
         Ok(())
     }
+}
+
+/// Distance rings that are not positive and increasing (p25 <= p50 <= p75 <= p95).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("rings must be positive and increasing: {rings_m:?}")]
+pub struct RingsError {
+    /// p25, p50, p75, p95, metres.
+    pub rings_m: [f64; 4],
 }
 
 /// A task before it has a drone.
