@@ -49,8 +49,62 @@ use serde::Serialize;
 /// The scenarios `--scenario` knows by name (files under `knowledge_base/scenarios/missions`).
 pub const SCENARIOS: [(&str, &str); 1] = [("lost-girl", "lost_girl_bear_lake.toml")];
 
+/// A bad `cairn mission` option, naming it (`--scenario`, `--speedup`, `--policy`, ...).
+#[derive(Debug, thiserror::Error)]
+pub enum OptionError {
+    #[error("--scenario `{name}`: not a known scenario ({known}) nor a file")]
+    UnknownScenario { name: String, known: String },
+    #[error("--broker {0}")]
+    Broker(#[source] cairn_gcs::shell::UrlError),
+    #[error("--policy {0}")]
+    Policy(#[source] serve::PolicyError),
+    #[error("console: {0}")]
+    Console(#[source] cairn_gcs::oversight::OversightError),
+    /// `option` is the option with its value (`--speedup 0`).
+    #[error("{option}: {reason}")]
+    Invalid { option: String, reason: String },
+}
+
+fn invalid(option: impl Into<String>, reason: impl Into<String>) -> OptionError {
+    OptionError::Invalid {
+        option: option.into(),
+        reason: reason.into(),
+    }
+}
+
+/// Why `cairn mission --map` could not write a mission on the map ([`scenario_on_map`]).
+#[derive(Debug, thiserror::Error)]
+pub enum MapScenarioError {
+    #[error(transparent)]
+    Kb(#[from] cairn_kb::KbError),
+    #[error("--map: {0}")]
+    Map(#[source] cairn_sim::world::MapError),
+    #[error("--map {}: {source}", path.display())]
+    MapPath {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("--profile `{id}`: not a knowledge-base profile ({known})")]
+    UnknownProfile { id: String, known: String },
+    #[error("the knowledge base has no profiles")]
+    NoProfiles,
+    #[error("--map {}: no {profile} mission fits this map: {source}", map.display())]
+    NoMission {
+        map: PathBuf,
+        profile: String,
+        source: cairn_sim::world::generator::GenError,
+    },
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Toml(#[from] toml::ser::Error),
+}
+
 /// Resolves `--scenario`: a known name or a path to a scenario TOML.
-pub fn scenario_path(name: &str) -> Result<PathBuf, String> {
+pub fn scenario_path(name: &str) -> Result<PathBuf, OptionError> {
     if let Some((_, file)) = SCENARIOS.iter().find(|(n, _)| *n == name) {
         return Ok(Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../knowledge_base/scenarios/missions")
@@ -60,10 +114,10 @@ pub fn scenario_path(name: &str) -> Result<PathBuf, String> {
     if p.is_file() {
         Ok(p)
     } else {
-        Err(format!(
-            "--scenario `{name}`: not a known scenario ({}) nor a file",
-            SCENARIOS.map(|s| s.0).join(", ")
-        ))
+        Err(OptionError::UnknownScenario {
+            name: name.to_owned(),
+            known: SCENARIOS.map(|s| s.0).join(", "),
+        })
     }
 }
 
@@ -77,26 +131,29 @@ pub fn scenario_on_map(
     seed: u64,
     drones: Option<u8>,
     dir: &Path,
-) -> Result<PathBuf, String> {
+) -> Result<PathBuf, MapScenarioError> {
     use cairn_sim::world::{GeneratorConfig, MapData, MissionGenerator, World};
-    let kb = KnowledgeBase::embedded().map_err(|e| e.to_string())?;
-    let data = MapData::load(map).map_err(|e| format!("--map: {e}"))?;
-    let abs = std::fs::canonicalize(map).map_err(|e| format!("--map {}: {e}", map.display()))?;
+    let kb = KnowledgeBase::embedded()?;
+    let data = MapData::load(map).map_err(MapScenarioError::Map)?;
+    let abs = std::fs::canonicalize(map).map_err(|source| MapScenarioError::MapPath {
+        path: map.to_owned(),
+        source,
+    })?;
     let profiles = kb.profiles();
     let chosen = match profile {
         Some(id) => profiles.iter().find(|p| p.id == id).ok_or_else(|| {
-            format!(
-                "--profile `{id}`: not a knowledge-base profile ({})",
-                profiles
+            MapScenarioError::UnknownProfile {
+                id: id.to_owned(),
+                known: profiles
                     .iter()
                     .map(|p| p.id.as_str())
                     .collect::<Vec<_>>()
-                    .join(", ")
-            )
+                    .join(", "),
+            }
         })?,
         None => profiles
             .get((seed as usize) % profiles.len().max(1))
-            .ok_or("the knowledge base has no profiles")?,
+            .ok_or(MapScenarioError::NoProfiles)?,
     };
     let world = World::new(data);
     let cfg = GeneratorConfig {
@@ -104,18 +161,23 @@ pub fn scenario_on_map(
         ..GeneratorConfig::default()
     };
     let generator = MissionGenerator::new(&world, &kb, cfg.fence_margin_m);
-    let mut g = generator.generate(chosen, &cfg, seed).map_err(|e| {
-        format!(
-            "--map {}: no {} mission fits this map: {e}",
-            map.display(),
-            chosen.id
-        )
-    })?;
+    let mut g =
+        generator
+            .generate(chosen, &cfg, seed)
+            .map_err(|source| MapScenarioError::NoMission {
+                map: map.to_owned(),
+                profile: chosen.id.clone(),
+                source,
+            })?;
     g.scenario.map = abs.display().to_string();
-    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let io = |path: &Path| {
+        let path = path.to_owned();
+        move |source| MapScenarioError::Io { path, source }
+    };
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
     let out = dir.join("scenario.toml");
-    let text = toml::to_string_pretty(&g.scenario).map_err(|e| e.to_string())?;
-    std::fs::write(&out, text).map_err(|e| format!("{}: {e}", out.display()))?;
+    let text = toml::to_string_pretty(&g.scenario)?;
+    std::fs::write(&out, text).map_err(io(&out))?;
     Ok(out)
 }
 
@@ -132,8 +194,8 @@ pub enum BrokerChoice {
 
 impl BrokerChoice {
     /// Parses `mqtt://host:port`.
-    pub fn parse(url: &str) -> Result<BrokerChoice, String> {
-        let (host, port) = cairn_gcs::shell::parse_url(url).map_err(|e| format!("--broker {e}"))?;
+    pub fn parse(url: &str) -> Result<BrokerChoice, OptionError> {
+        let (host, port) = cairn_gcs::shell::parse_url(url).map_err(OptionError::Broker)?;
         Ok(BrokerChoice::External { host, port })
     }
 }
@@ -186,43 +248,49 @@ pub struct MissionOptions {
 }
 
 impl MissionOptions {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), OptionError> {
         if !(self.speedup.is_finite() && self.speedup >= 0.1 && self.speedup <= 200.0) {
-            return Err(format!("--speedup {}: must be in [0.1, 200]", self.speedup));
+            return Err(invalid(
+                format!("--speedup {}", self.speedup),
+                "must be in [0.1, 200]",
+            ));
         }
         if let Some(n) = self.drones
             && !(1..=32).contains(&n)
         {
-            return Err(format!("--drones {n}: must be in 1..=32"));
+            return Err(invalid(format!("--drones {n}"), "must be in 1..=32"));
         }
         if self.time_limit.is_zero() {
-            return Err("--time-limit-min: must be > 0".into());
+            return Err(invalid("--time-limit-min", "must be > 0"));
         }
         if self.recall_timeout.is_zero() {
-            return Err("--recall-timeout-min: must be > 0".into());
+            return Err(invalid("--recall-timeout-min", "must be > 0"));
         }
         if let UnattendedPolicy::ApproveAfter { after_s } = self.policy
             && !(after_s.is_finite() && after_s >= 0.0)
         {
-            return Err(format!("--policy approve-after:{after_s}: must be >= 0"));
+            return Err(invalid(
+                format!("--policy approve-after:{after_s}"),
+                "must be >= 0",
+            ));
         }
         if self.policy == UnattendedPolicy::AlwaysWait && self.console.is_none() {
-            return Err(
-                "--policy wait: nobody could answer an approval; add --console ADDR (the GCS HTTP API)"
-                    .into(),
-            );
+            return Err(invalid(
+                "--policy wait",
+                "nobody could answer an approval; add --console ADDR (the GCS HTTP API)",
+            ));
         }
         if let Some(c) = &self.console {
-            c.validate().map_err(|e| format!("console: {e}"))?;
+            c.validate().map_err(OptionError::Console)?;
         }
         if self.netns
             && let Some(r) = &self.reasoner
             && ["127.", "localhost", "[::1]"].iter().any(|h| r.contains(h))
         {
-            return Err(format!(
-                "--reasoner {r} with --netns: the GCS runs in its own network namespace and \
-                 cannot reach this machine's loopback; give the backend's address on another \
-                 interface"
+            return Err(invalid(
+                format!("--reasoner {r} with --netns"),
+                "the GCS runs in its own network namespace and cannot reach this machine's \
+                 loopback; give the backend's address on another interface",
             ));
         }
         Ok(())
@@ -230,8 +298,8 @@ impl MissionOptions {
 }
 
 /// Parses `--policy`: `approve-after:SECS` or `wait`.
-pub fn parse_policy(s: &str) -> Result<UnattendedPolicy, String> {
-    serve::parse_policy(s).map_err(|e| format!("--policy {e}"))
+pub fn parse_policy(s: &str) -> Result<UnattendedPolicy, OptionError> {
+    serve::parse_policy(s).map_err(OptionError::Policy)
 }
 
 /// What the runner tells the terminal as it goes.
@@ -1067,4 +1135,34 @@ pub(crate) fn breaches(
     }
     out.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
     out
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod option_tests {
+    use super::*;
+
+    #[test]
+    fn option_errors_name_the_option_as_before() {
+        let e = scenario_path("nowhere").unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "--scenario `nowhere`: not a known scenario (lost-girl) nor a file"
+        );
+        let e = BrokerChoice::parse("tcp://x:1").unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "--broker `tcp://x:1`: expected mqtt://HOST:PORT or mqtts://HOST:PORT"
+        );
+        assert_eq!(
+            BrokerChoice::parse("mqtt://h:1883").unwrap(),
+            BrokerChoice::External {
+                host: "h".into(),
+                port: 1883
+            }
+        );
+        let e = parse_policy("approve-after:x").unwrap_err().to_string();
+        assert_eq!(e, "--policy `approve-after:x`: invalid float literal");
+        assert_eq!(parse_policy("wait").unwrap(), UnattendedPolicy::AlwaysWait);
+    }
 }
