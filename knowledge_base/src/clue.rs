@@ -158,8 +158,8 @@ impl ClueTemplate {
 
     pub(crate) fn validate(&self, file: &str) -> Result<(), KbError> {
         let bad = |field: &str, msg: String| KbError::invalid(file, &self.id, field, msg);
-        check_id(&self.id).map_err(|m| bad("id", m))?;
-        check_id(&self.label).map_err(|m| bad("label", m))?;
+        check_id(&self.id).map_err(|m| bad("id", m.to_string()))?;
+        check_id(&self.label).map_err(|m| bad("label", m.to_string()))?;
         if self.description.split_whitespace().count() < 5 {
             return Err(bad(
                 "description",
@@ -262,7 +262,7 @@ impl Scenario {
         profile_exists: impl Fn(&str) -> bool,
     ) -> Result<(), KbError> {
         let bad = |field: &str, msg: String| KbError::invalid(file, &self.id, field, msg);
-        check_id(&self.id).map_err(|m| bad("id", m))?;
+        check_id(&self.id).map_err(|m| bad("id", m.to_string()))?;
         if !profile_exists(&self.profile) {
             return Err(bad(
                 "profile",

@@ -80,12 +80,12 @@ impl GuidanceEntry {
 
     pub(crate) fn validate(&self, file: &str) -> Result<(), KbError> {
         let bad = |field: &str, msg: String| KbError::invalid(file, &self.id, field, msg);
-        check_id(&self.id).map_err(|m| bad("id", m))?;
+        check_id(&self.id).map_err(|m| bad("id", m.to_string()))?;
         if self.tags.is_empty() {
             return Err(bad("tags", "at least one tag path is required".into()));
         }
         for (i, tag) in self.tags.iter().enumerate() {
-            check_tag(tag).map_err(|m| bad(&format!("tags[{i}]"), m))?;
+            check_tag(tag).map_err(|m| bad(&format!("tags[{i}]"), m.to_string()))?;
         }
         if self.stages.is_empty() {
             return Err(bad("stages", "at least one stage is required".into()));
@@ -103,29 +103,45 @@ impl GuidanceEntry {
     }
 }
 
+/// Why an id or a tag path is malformed ([`check_id`], [`check_tag`]); the message of a
+/// [`crate::KbError::Invalid`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub(crate) enum NameError {
+    #[error("must not be empty")]
+    EmptyId,
+    #[error("`{id}` contains `{c}`; ids use a-z, 0-9, `_`, `.`, `-`")]
+    IdChar { id: String, c: char },
+    #[error("tag `{tag}` needs at least two segments, e.g. `tactics/water`")]
+    TagSegments { tag: String },
+    #[error("tag `{tag}`: segments use a-z, 0-9 and `_`, separated by `/`")]
+    TagChars { tag: String },
+    #[error("tag `{tag}`: root must be one of {}", TAG_ROOTS.join(", "))]
+    TagRoot { tag: String },
+}
+
 /// Ids: non-empty, lowercase ASCII letters, digits, `_`, `.`, `-`.
-pub(crate) fn check_id(id: &str) -> Result<(), String> {
+pub(crate) fn check_id(id: &str) -> Result<(), NameError> {
     if id.is_empty() {
-        return Err("must not be empty".into());
+        return Err(NameError::EmptyId);
     }
     if let Some(c) = id
         .chars()
         .find(|c| !(c.is_ascii_lowercase() || c.is_ascii_digit() || matches!(c, '_' | '.' | '-')))
     {
-        return Err(format!(
-            "`{id}` contains `{c}`; ids use a-z, 0-9, `_`, `.`, `-`"
-        ));
+        return Err(NameError::IdChar {
+            id: id.to_owned(),
+            c,
+        });
     }
     Ok(())
 }
 
 /// Tag paths: two or more `/`-separated segments of `[a-z0-9_]`, rooted in [`TAG_ROOTS`].
-pub(crate) fn check_tag(tag: &str) -> Result<(), String> {
+pub(crate) fn check_tag(tag: &str) -> Result<(), NameError> {
     let segments: Vec<&str> = tag.split('/').collect();
+    let tag_owned = || tag.to_owned();
     if segments.len() < 2 {
-        return Err(format!(
-            "tag `{tag}` needs at least two segments, e.g. `tactics/water`"
-        ));
+        return Err(NameError::TagSegments { tag: tag_owned() });
     }
     if segments.iter().any(|s| {
         s.is_empty()
@@ -133,15 +149,10 @@ pub(crate) fn check_tag(tag: &str) -> Result<(), String> {
                 .chars()
                 .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
     }) {
-        return Err(format!(
-            "tag `{tag}`: segments use a-z, 0-9 and `_`, separated by `/`"
-        ));
+        return Err(NameError::TagChars { tag: tag_owned() });
     }
     if !TAG_ROOTS.contains(&segments[0]) {
-        return Err(format!(
-            "tag `{tag}`: root must be one of {}",
-            TAG_ROOTS.join(", ")
-        ));
+        return Err(NameError::TagRoot { tag: tag_owned() });
     }
     Ok(())
 }
@@ -179,5 +190,17 @@ mod tests {
         assert!(check_tag("Tactics/water").is_err());
         assert!(check_tag("tactics//water").is_err());
         assert!(check_tag("weather/rain").is_err());
+        assert_eq!(
+            check_tag("weather/rain").unwrap_err().to_string(),
+            format!(
+                "tag `weather/rain`: root must be one of {}",
+                TAG_ROOTS.join(", ")
+            )
+        );
+        assert_eq!(
+            check_id("a b").unwrap_err().to_string(),
+            "`a b` contains ` `; ids use a-z, 0-9, `_`, `.`, `-`"
+        );
+        assert_eq!(check_id("").unwrap_err().to_string(), "must not be empty");
     }
 }

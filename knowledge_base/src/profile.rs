@@ -263,7 +263,7 @@ impl Profile {
 
     pub(crate) fn validate(&self, file: &str) -> Result<(), KbError> {
         let bad = |field: &str, msg: String| KbError::invalid(file, &self.id, field, msg);
-        check_id(&self.id).map_err(|m| bad("id", m))?;
+        check_id(&self.id).map_err(|m| bad("id", m.to_string()))?;
         for (field, v) in [
             ("name", &self.name),
             ("summary", &self.summary),

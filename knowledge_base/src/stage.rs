@@ -71,15 +71,40 @@ impl fmt::Display for Stage {
     }
 }
 
+/// A name that is no pipeline stage.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown stage `{name}`: expected one of {}", Stage::ALL.map(Stage::as_str).join(", "))]
+pub struct UnknownStage {
+    pub name: String,
+}
+
 impl std::str::FromStr for Stage {
-    type Err = String;
+    type Err = UnknownStage;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Stage::ALL
             .into_iter()
             .find(|st| st.as_str() == s)
-            .ok_or_else(|| {
-                let names: Vec<&str> = Stage::ALL.iter().map(|s| s.as_str()).collect();
-                format!("unknown stage `{s}`: expected one of {}", names.join(", "))
-            })
+            .ok_or_else(|| UnknownStage { name: s.to_owned() })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stages_parse_by_name_and_an_unknown_one_lists_them() {
+        for st in Stage::ALL {
+            assert_eq!(st.as_str().parse::<Stage>(), Ok(st));
+        }
+        let e = "stage9".parse::<Stage>().unwrap_err().to_string();
+        let names: Vec<&str> = Stage::ALL.iter().map(|s| s.as_str()).collect();
+        assert_eq!(
+            e,
+            format!(
+                "unknown stage `stage9`: expected one of {}",
+                names.join(", ")
+            )
+        );
     }
 }

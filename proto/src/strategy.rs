@@ -58,15 +58,22 @@ impl fmt::Display for Strategy {
     }
 }
 
+/// A name that is none of the five strategies.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown strategy `{name}`: expected one of trail, shelter, waterways, contour, region")]
+pub struct UnknownStrategy {
+    pub name: String,
+}
+
 impl std::str::FromStr for Strategy {
-    type Err = String;
+    type Err = UnknownStrategy;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let lower = s.trim().to_ascii_lowercase();
         let word = lower.trim_end_matches(" search");
         Strategy::ALL
             .into_iter()
             .find(|st| st.as_str() == word)
-            .ok_or_else(|| format!("unknown strategy `{s}`: expected one of trail, shelter, waterways, contour, region"))
+            .ok_or_else(|| UnknownStrategy { name: s.to_owned() })
     }
 }
 
@@ -244,7 +251,10 @@ mod tests {
             "Waterways Search".parse::<Strategy>(),
             Ok(Strategy::Waterways)
         );
-        assert!("lake".parse::<Strategy>().is_err());
+        assert_eq!(
+            "lake".parse::<Strategy>().unwrap_err().to_string(),
+            "unknown strategy `lake`: expected one of trail, shelter, waterways, contour, region"
+        );
     }
 
     #[test]
