@@ -21,15 +21,22 @@ pub enum Flavour {
     ArduPilot,
 }
 
+/// A name that is neither autopilot flavour (as given, lower-cased).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown flavour '{name}' (expected px4 or ardupilot)")]
+pub struct UnknownFlavour {
+    pub name: String,
+}
+
 impl std::str::FromStr for Flavour {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownFlavour;
+    fn from_str(s: &str) -> Result<Self, UnknownFlavour> {
         match s.to_ascii_lowercase().as_str() {
             "px4" => Ok(Flavour::Px4),
             "ardupilot" | "apm" | "arducopter" => Ok(Flavour::ArduPilot),
-            other => Err(format!(
-                "unknown flavour '{other}' (expected px4 or ardupilot)"
-            )),
+            other => Err(UnknownFlavour {
+                name: other.to_owned(),
+            }),
         }
     }
 }
@@ -647,6 +654,16 @@ mod tests {
         assert_eq!(c.vehicles, 4);
         assert_eq!(c.flavour_of(3), Flavour::ArduPilot);
         assert_eq!(c.gps.dropouts.len(), 1);
+    }
+
+    #[test]
+    fn flavours_parse_by_name_and_alias() {
+        assert_eq!("PX4".parse::<Flavour>(), Ok(Flavour::Px4));
+        assert_eq!("apm".parse::<Flavour>(), Ok(Flavour::ArduPilot));
+        assert_eq!(
+            "Betaflight".parse::<Flavour>().unwrap_err().to_string(),
+            "unknown flavour 'betaflight' (expected px4 or ardupilot)"
+        );
     }
 
     #[test]
