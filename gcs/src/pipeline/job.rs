@@ -185,7 +185,7 @@ fn check(
         let (value, fixes) = repair::repair(raw).map_err(|e| e.to_string())?;
         let v: T =
             serde_json::from_value(value).map_err(|e| format!("does not match the schema: {e}"))?;
-        v.validate(vcx)?;
+        v.validate(vcx).map_err(|e| e.to_string())?;
         let v = serde_json::to_value(&v).map_err(|e| e.to_string())?;
         Ok((v, fixes))
     }

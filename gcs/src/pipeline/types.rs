@@ -37,29 +37,72 @@ pub struct ValidationContext<'a> {
     pub max_drones: usize,
 }
 
+/// Why a stage output that parsed is refused ([`StageOutput::validate`]); names the field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum OutputError {
+    #[error("`{field}` is empty")]
+    Empty { field: &'static str },
+    #[error("`{field}` is longer than {max} characters")]
+    TooLong { field: &'static str, max: usize },
+    #[error("`cited` lists more than 12 entries")]
+    TooManyCited,
+    #[error("`cited`: `{id}` is not a knowledge-base entry id")]
+    NotCitable { id: String },
+    #[error("`tasks` is empty")]
+    NoTasks,
+    #[error("`tasks` has more than 8 tasks")]
+    TooManyTasks,
+    #[error("the tasks use {total} drones, the mission has {max}")]
+    TooManyDrones { total: usize, max: usize },
+    #[error("`tasks[{index}]`: {problem}")]
+    Task { index: usize, problem: TaskProblem },
+    #[error("`concerns` has more than 10 items")]
+    TooManyConcerns,
+}
+
+/// What is wrong with one planned task ([`OutputError::Task`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TaskProblem {
+    #[error("({lat}, {lon}) is not a valid position")]
+    Position { lat: f64, lon: f64 },
+    #[error("radius_m {0} is outside 10..2000")]
+    Radius(f64),
+    #[error("altitude_m {0} is outside 10..120")]
+    Altitude(f64),
+    #[error("drones must be at least 1")]
+    NoDrones,
+    /// `known`: the map's feature names, comma-separated.
+    #[error("feature `{name}` is not on the map ({known})")]
+    Feature { name: String, known: String },
+    #[error("centre is outside the mission area")]
+    CentreOutside,
+    #[error("the {radius_m} m circle leaves the mission area")]
+    CircleLeaves { radius_m: f64 },
+}
+
 /// A stage's typed output.
 pub trait StageOutput: Serialize + DeserializeOwned + JsonSchema + Clone + std::fmt::Debug {
     const STAGE: Stage;
-    fn validate(&self, cx: &ValidationContext<'_>) -> Result<(), String>;
+    fn validate(&self, cx: &ValidationContext<'_>) -> Result<(), OutputError>;
 }
 
-fn check_text(field: &str, s: &str, max: usize) -> Result<(), String> {
+fn check_text(field: &'static str, s: &str, max: usize) -> Result<(), OutputError> {
     if s.trim().is_empty() {
-        return Err(format!("`{field}` is empty"));
+        return Err(OutputError::Empty { field });
     }
     if s.chars().count() > max {
-        return Err(format!("`{field}` is longer than {max} characters"));
+        return Err(OutputError::TooLong { field, max });
     }
     Ok(())
 }
 
-fn check_cited(cited: &[String], kb: &KnowledgeBase) -> Result<(), String> {
+fn check_cited(cited: &[String], kb: &KnowledgeBase) -> Result<(), OutputError> {
     if cited.len() > 12 {
-        return Err("`cited` lists more than 12 entries".into());
+        return Err(OutputError::TooManyCited);
     }
     for id in cited {
         if kb.entry(id).is_none() {
-            return Err(format!("`cited`: `{id}` is not a knowledge-base entry id"));
+            return Err(OutputError::NotCitable { id: id.clone() });
         }
     }
     Ok(())
@@ -80,7 +123,7 @@ pub struct ReclassifyOutput {
 
 impl StageOutput for ReclassifyOutput {
     const STAGE: Stage = Stage::Reclassify;
-    fn validate(&self, _cx: &ValidationContext<'_>) -> Result<(), String> {
+    fn validate(&self, _cx: &ValidationContext<'_>) -> Result<(), OutputError> {
         check_text("label", &self.label, 64)?;
         check_text("description", &self.description, 1000)
     }
@@ -106,7 +149,7 @@ pub struct RelevanceOutput {
 
 impl StageOutput for RelevanceOutput {
     const STAGE: Stage = Stage::Relevance;
-    fn validate(&self, cx: &ValidationContext<'_>) -> Result<(), String> {
+    fn validate(&self, cx: &ValidationContext<'_>) -> Result<(), OutputError> {
         check_text("rationale", &self.rationale, 2000)?;
         check_cited(&self.cited, cx.kb)
     }
@@ -130,7 +173,7 @@ pub struct TacticsOutput {
 
 impl StageOutput for TacticsOutput {
     const STAGE: Stage = Stage::Tactics;
-    fn validate(&self, cx: &ValidationContext<'_>) -> Result<(), String> {
+    fn validate(&self, cx: &ValidationContext<'_>) -> Result<(), OutputError> {
         check_text("implication", &self.implication, 2000)?;
         check_cited(&self.cited, cx.kb)
     }
@@ -203,55 +246,57 @@ pub struct PlanOutput {
 
 impl StageOutput for PlanOutput {
     const STAGE: Stage = Stage::Plan;
-    fn validate(&self, cx: &ValidationContext<'_>) -> Result<(), String> {
+    fn validate(&self, cx: &ValidationContext<'_>) -> Result<(), OutputError> {
         check_text("rationale", &self.rationale, 2000)?;
         check_cited(&self.cited, cx.kb)?;
         if self.tasks.is_empty() {
-            return Err("`tasks` is empty".into());
+            return Err(OutputError::NoTasks);
         }
         if self.tasks.len() > 8 {
-            return Err("`tasks` has more than 8 tasks".into());
+            return Err(OutputError::TooManyTasks);
         }
         let total: usize = self.tasks.iter().map(|t| t.drones as usize).sum();
         if total > cx.max_drones.max(1) {
-            return Err(format!(
-                "the tasks use {total} drones, the mission has {}",
-                cx.max_drones
-            ));
+            return Err(OutputError::TooManyDrones {
+                total,
+                max: cx.max_drones,
+            });
         }
         let area = cx.area.map(GeoPolygon::to_geo);
-        for (i, t) in self.tasks.iter().enumerate() {
-            let f = |m: String| format!("`tasks[{i}]`: {m}");
+        for (index, t) in self.tasks.iter().enumerate() {
+            let f = |problem| OutputError::Task { index, problem };
             if !t.center().is_valid() {
-                return Err(f(format!("({}, {}) is not a valid position", t.lat, t.lon)));
+                return Err(f(TaskProblem::Position {
+                    lat: t.lat,
+                    lon: t.lon,
+                }));
             }
             if !(10.0..=2000.0).contains(&t.radius_m) {
-                return Err(f(format!("radius_m {} is outside 10..2000", t.radius_m)));
+                return Err(f(TaskProblem::Radius(t.radius_m)));
             }
             if !(10.0..=120.0).contains(&t.altitude_m) {
-                return Err(f(format!("altitude_m {} is outside 10..120", t.altitude_m)));
+                return Err(f(TaskProblem::Altitude(t.altitude_m)));
             }
             if t.drones == 0 {
-                return Err(f("drones must be at least 1".into()));
+                return Err(f(TaskProblem::NoDrones));
             }
             if let Some(name) = &t.feature
                 && !cx.feature_names.contains(&name.as_str())
             {
-                return Err(f(format!(
-                    "feature `{name}` is not on the map ({})",
-                    cx.feature_names.join(", ")
-                )));
+                return Err(f(TaskProblem::Feature {
+                    name: name.clone(),
+                    known: cx.feature_names.join(", "),
+                }));
             }
             if let Some(area) = &area {
                 use geo::Contains;
                 if !area.contains(&t.center().to_geo()) {
-                    return Err(f("centre is outside the mission area".into()));
+                    return Err(f(TaskProblem::CentreOutside));
                 }
                 if t.ring(16).iter().any(|p| !area.contains(&p.to_geo())) {
-                    return Err(f(format!(
-                        "the {} m circle leaves the mission area",
-                        t.radius_m
-                    )));
+                    return Err(f(TaskProblem::CircleLeaves {
+                        radius_m: t.radius_m,
+                    }));
                 }
             }
         }
@@ -288,10 +333,10 @@ macro_rules! advocate_output {
 
         impl StageOutput for $name {
             const STAGE: Stage = $stage;
-            fn validate(&self, cx: &ValidationContext<'_>) -> Result<(), String> {
+            fn validate(&self, cx: &ValidationContext<'_>) -> Result<(), OutputError> {
                 check_text("rationale", &self.0.rationale, 2000)?;
                 if self.0.concerns.len() > 10 {
-                    return Err("`concerns` has more than 10 items".into());
+                    return Err(OutputError::TooManyConcerns);
                 }
                 check_cited(&self.0.cited, cx.kb)
             }
@@ -306,4 +351,34 @@ advocate_output!(RegulatoryOpinion, Stage::AdvocateRegulatory);
 /// The JSON schema of a stage's output, as sent to the model.
 pub fn schema_of<T: StageOutput>() -> serde_json::Value {
     serde_json::to_value(schemars::schema_for!(T)).unwrap_or(serde_json::Value::Null)
+}
+
+#[cfg(test)]
+mod output_error_tests {
+    use super::*;
+
+    #[test]
+    fn output_errors_read_as_the_refusal_reasons_did() {
+        let e = OutputError::Task {
+            index: 2,
+            problem: TaskProblem::Radius(5.0),
+        };
+        assert_eq!(e.to_string(), "`tasks[2]`: radius_m 5 is outside 10..2000");
+        let e = OutputError::TooLong {
+            field: "rationale",
+            max: 2000,
+        };
+        assert_eq!(e.to_string(), "`rationale` is longer than 2000 characters");
+        let e = OutputError::Task {
+            index: 0,
+            problem: TaskProblem::Feature {
+                name: "pond".into(),
+                known: "lake, trail".into(),
+            },
+        };
+        assert_eq!(
+            e.to_string(),
+            "`tasks[0]`: feature `pond` is not on the map (lake, trail)"
+        );
+    }
 }
