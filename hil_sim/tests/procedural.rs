@@ -41,7 +41,10 @@ fn kinds_parse_and_print_their_names() {
         "park-shore".parse::<MapKind>().unwrap(),
         MapKind::UrbanParkShore
     );
-    assert!("moon".parse::<MapKind>().is_err());
+    assert_eq!(
+        "moon".parse::<MapKind>().unwrap_err().to_string(),
+        "unknown map kind `moon`: expected mountain-forest, farmland-water or park-shore"
+    );
 }
 
 #[test]

@@ -169,17 +169,20 @@ impl fmt::Display for MapKind {
     }
 }
 
+/// A name that is no procedural map kind.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown map kind `{name}`: expected mountain-forest, farmland-water or park-shore")]
+pub struct UnknownMapKind {
+    pub name: String,
+}
+
 impl FromStr for MapKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<MapKind, String> {
+    type Err = UnknownMapKind;
+    fn from_str(s: &str) -> Result<MapKind, UnknownMapKind> {
         MapKind::ALL
             .into_iter()
             .find(|k| k.as_str() == s)
-            .ok_or_else(|| {
-                format!(
-                    "unknown map kind `{s}`: expected mountain-forest, farmland-water or park-shore"
-                )
-            })
+            .ok_or_else(|| UnknownMapKind { name: s.to_owned() })
     }
 }
 

@@ -836,7 +836,7 @@ mod tests {
             assert_eq!(m.name().parse::<Method>(), Ok(m));
             assert!(!m.describe().is_empty());
         }
-        let e = "greedy".parse::<Method>().unwrap_err();
+        let e = "greedy".parse::<Method>().unwrap_err().to_string();
         for m in Method::ALL {
             assert!(e.contains(m.name()), "{e}");
         }

@@ -104,13 +104,20 @@ impl Method {
     }
 }
 
+/// A name that is no bench method; the text lists them all.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown method `{name}` ({})", Method::names())]
+pub struct UnknownMethod {
+    pub name: String,
+}
+
 impl std::str::FromStr for Method {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownMethod;
+    fn from_str(s: &str) -> Result<Self, UnknownMethod> {
         Method::ALL
             .into_iter()
             .find(|m| m.name() == s)
-            .ok_or_else(|| format!("unknown method `{s}` ({})", Method::names()))
+            .ok_or_else(|| UnknownMethod { name: s.to_owned() })
     }
 }
 

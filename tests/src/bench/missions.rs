@@ -59,21 +59,39 @@ impl Serialize for MapSpec {
     }
 }
 
+/// Why a `--maps` value is no map spec; names the value.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MapSpecError {
+    #[error("--maps {spec}: {source}")]
+    Kind {
+        spec: String,
+        source: cairn_sim::world::procedural::UnknownMapKind,
+    },
+    #[error("--maps {spec}: the count `{count}` is not in 1..=1000")]
+    Count { spec: String, count: String },
+}
+
 impl std::str::FromStr for MapSpec {
-    type Err = String;
+    type Err = MapSpecError;
     /// `builtin`, `procedural:KIND[:N]`, or a path.
-    fn from_str(s: &str) -> Result<Self, String> {
+    fn from_str(s: &str) -> Result<Self, MapSpecError> {
         if s == "builtin" {
             return Ok(MapSpec::Builtin);
         }
         if let Some(rest) = s.strip_prefix("procedural:") {
             let (kind, count) = rest.split_once(':').unwrap_or((rest, "3"));
-            let kind: MapKind = kind.parse().map_err(|e| format!("--maps {s}: {e}"))?;
+            let kind: MapKind = kind.parse().map_err(|source| MapSpecError::Kind {
+                spec: s.to_owned(),
+                source,
+            })?;
             let count: u64 = count
                 .parse()
                 .ok()
                 .filter(|n| (1..=1000).contains(n))
-                .ok_or_else(|| format!("--maps {s}: the count `{count}` is not in 1..=1000"))?;
+                .ok_or_else(|| MapSpecError::Count {
+                    spec: s.to_owned(),
+                    count: count.to_owned(),
+                })?;
             return Ok(MapSpec::Procedural { kind, count });
         }
         Ok(MapSpec::Path(PathBuf::from(s)))
