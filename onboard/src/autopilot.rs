@@ -210,6 +210,18 @@ pub enum ExecuteError {
     Stale { age_ms: u64, ttl_ms: u64 },
 }
 
+/// Why a mission upload did not start ([`AutopilotLink::upload_mission`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum UploadError {
+    #[error("flight-controller link is down")]
+    LinkDown,
+    #[error("a mission upload is already in progress")]
+    InProgress,
+    /// More waypoints than the mission protocol counts (u16).
+    #[error("too many mission items")]
+    TooManyItems,
+}
+
 /// ArduPilot Copter custom modes.
 pub mod ardupilot_mode {
     pub const STABILIZE: u32 = 0;
@@ -1000,15 +1012,15 @@ impl AutopilotLink {
         &mut self,
         mission: &ApprovedMission,
         now: MissionTime,
-    ) -> Result<(), String> {
+    ) -> Result<(), UploadError> {
         if !self.link_up {
-            return Err("flight-controller link is down".into());
+            return Err(UploadError::LinkDown);
         }
         if self.upload.is_some() {
-            return Err("a mission upload is already in progress".into());
+            return Err(UploadError::InProgress);
         }
         let items = mission.waypoints().to_vec();
-        let count = u16::try_from(items.len()).map_err(|_| "too many mission items")?;
+        let count = u16::try_from(items.len()).map_err(|_| UploadError::TooManyItems)?;
         let (ts, tc) = self.target_ids();
         self.tx
             .push_back(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
