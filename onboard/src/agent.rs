@@ -16,6 +16,7 @@ pub mod replay;
 pub use event::{AgentEvent, AgentInput, Bytes, LinkKind, LogRecord, MavFrame, TimedEvent};
 
 use crate::autopilot::{AutopilotConfig, AutopilotEvent, AutopilotLink, message_name};
+use crate::field_error::FieldError;
 use crate::gcs_link::{
     Dedup, GcsLinkConfig, JournalOp, LinkLossMonitor, LinkLossStage, Outbox, OutboxRecord,
 };
@@ -71,22 +72,22 @@ impl AgentConfig {
 
     /// Checks every section (each core's own `validate`) and what spans two of them; returns
     /// the offending field (e.g. `gcs.link_loss.hold_s`) and why.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    pub fn validate(&self) -> Result<(), FieldError> {
         self.autopilot.validate("autopilot")?;
         self.gcs.validate("gcs")?;
         self.safety
             .validate("safety")
-            .map_err(|e| (e.field, e.reason))?;
+            .map_err(|e| FieldError::new(e.field, e.reason))?;
         self.flight.validate("flight")?;
         if self.flight.takeoff_alt_m > self.safety.max_alt_rel_m {
-            return Err((
-                "flight.takeoff_alt_m".into(),
-                "above safety.max_alt_rel_m".into(),
+            return Err(FieldError::new(
+                "flight.takeoff_alt_m",
+                "above safety.max_alt_rel_m",
             ));
         }
         self.planner
             .validate("planner")
-            .map_err(|e| (e.field, e.reason))?;
+            .map_err(|e| FieldError::new(e.field, e.reason))?;
         Ok(())
     }
 }

@@ -21,6 +21,7 @@
 // for SET_POSITION_TARGET_GLOBAL_INT; MISSION_REQUEST is still sent by older autopilots.
 #![allow(deprecated)]
 
+use crate::field_error::FieldError;
 use crate::safety::{Approved, ApprovedCommand, ApprovedMission, FailsafeAction};
 use crate::vehicle_state::{
     Attitude, EstimatorFlags, EstimatorSource, Flavour, FlightMode, LandedState, SensorBits,
@@ -101,18 +102,18 @@ impl Default for AutopilotConfig {
 impl AutopilotConfig {
     /// Checks every field; `prefix` is prepended to field names (e.g. `autopilot`). Returns
     /// the offending field and why.
-    pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
+    pub fn validate(&self, prefix: &str) -> Result<(), FieldError> {
         let f = |name: &str| format!("{prefix}.{name}");
-        mavlink_address(&self.url).map_err(|r| (f("url"), r.to_string()))?;
+        mavlink_address(&self.url).map_err(|r| FieldError::new(f("url"), r.to_string()))?;
         if self.system_id == 0 {
-            return Err((f("system_id"), "0 is the broadcast id".into()));
+            return Err(FieldError::new(f("system_id"), "0 is the broadcast id"));
         }
         if self.component_id == 0 {
-            return Err((f("component_id"), "0 is the broadcast id".into()));
+            return Err(FieldError::new(f("component_id"), "0 is the broadcast id"));
         }
         self.signing.validate(&f("signing"))?;
         if !(self.setpoint_rate_hz.is_finite() && self.setpoint_rate_hz > 2.0) {
-            return Err((
+            return Err(FieldError::new(
                 f("setpoint_rate_hz"),
                 format!(
                     "{} must be above 2 Hz (PX4 OFFBOARD)",
@@ -150,7 +151,7 @@ impl AutopilotConfig {
         }
         for (name, v, lo, hi, unit) in ranges {
             cairn_proto::time::check_range(v, lo, hi, unit)
-                .map_err(|r| (f(name), r.to_string()))?;
+                .map_err(|r| FieldError::new(f(name), r.to_string()))?;
         }
         Ok(())
     }

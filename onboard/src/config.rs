@@ -18,6 +18,7 @@
 
 pub use crate::agent::AgentConfig;
 pub use crate::autopilot::AutopilotConfig;
+use crate::field_error::FieldError;
 pub use crate::gcs_link::{GcsLinkConfig, LinkLossPolicy};
 pub use crate::mission::FlightConfig;
 use crate::planner::LocalPlannerConfig;
@@ -45,8 +46,10 @@ fn field_err<T>(field: &str, reason: impl Into<String>) -> Result<T, ConfigError
     })
 }
 
-fn field((field, reason): (String, String)) -> ConfigError {
-    ConfigError::Field { field, reason }
+impl From<FieldError> for ConfigError {
+    fn from(FieldError { field, reason }: FieldError) -> Self {
+        ConfigError::Field { field, reason }
+    }
 }
 
 /// The accepted `clock_speedup` range.
@@ -243,9 +246,9 @@ impl OnboardConfig {
                     reason: format!("`{}`: {}", e.path, e.reason),
                 })?;
         }
-        self.agent().validate().map_err(field)?;
-        self.detections.validate().map_err(field)?;
-        self.perception.validate_field().map_err(field)?;
+        self.agent().validate()?;
+        self.detections.validate()?;
+        self.perception.validate_field()?;
         Ok(())
     }
 
@@ -316,7 +319,9 @@ impl OnboardConfig {
         self.agent()
             .validate()
             .err()
-            .map(|(field, reason)| format!("the agent's part is invalid: `{field}`: {reason}"))
+            .map(|FieldError { field, reason }| {
+                format!("the agent's part is invalid: `{field}`: {reason}")
+            })
     }
 }
 

@@ -7,6 +7,7 @@
 //!
 //! Config: the `[detections]` section ([`DetectionsConfig`]); off unless `sim_feed` is set.
 
+use crate::field_error::FieldError;
 use cairn_proto::{ClueReport, DroneId, Message, NodeId};
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
@@ -22,9 +23,9 @@ pub struct DetectionsConfig {
 
 impl DetectionsConfig {
     /// Checks `sim_feed`; the error names the field.
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    pub fn validate(&self) -> Result<(), FieldError> {
         if let Some(s) = &self.sim_feed {
-            parse_sim_feed(s).map_err(|r| ("detections.sim_feed".to_string(), r.to_string()))?;
+            parse_sim_feed(s).map_err(|r| FieldError::new("detections.sim_feed", r.to_string()))?;
         }
         Ok(())
     }
@@ -212,7 +213,7 @@ mod tests {
         let c = DetectionsConfig {
             sim_feed: Some("udp:nope".into()),
         };
-        assert_eq!(c.validate().unwrap_err().0, "detections.sim_feed");
+        assert_eq!(c.validate().unwrap_err().field, "detections.sim_feed");
         assert!(DetectionsConfig::default().validate().is_ok());
     }
 }

@@ -8,6 +8,7 @@
 //! `Ack`. Replaying the journal after a restart restores the outbox. Receivers de-duplicate by
 //! message id, so at-least-once delivery becomes exactly-once processing.
 
+use crate::field_error::FieldError;
 use crate::safety::FailsafeAction;
 use cairn_proto::time::{MAX_PERIOD_S, check_range, secs};
 use cairn_proto::{MessageId, MissionTime};
@@ -40,10 +41,10 @@ impl Default for LinkLossPolicy {
 
 impl LinkLossPolicy {
     /// Checks every field; `prefix` is prepended to field names (e.g. `gcs.link_loss`).
-    pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
+    pub fn validate(&self, prefix: &str) -> Result<(), FieldError> {
         for (name, v) in [("continue_s", self.continue_s), ("hold_s", self.hold_s)] {
             check_range(v, 0.0, MAX_PERIOD_S, "s")
-                .map_err(|r| (format!("{prefix}.{name}"), r.to_string()))?;
+                .map_err(|r| FieldError::new(format!("{prefix}.{name}"), r.to_string()))?;
         }
         Ok(())
     }
@@ -79,7 +80,7 @@ impl Default for GcsLinkConfig {
 
 impl GcsLinkConfig {
     /// Checks every field; `prefix` is prepended to field names (e.g. `gcs`).
-    pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
+    pub fn validate(&self, prefix: &str) -> Result<(), FieldError> {
         for (name, v, lo, hi, unit) in [
             (
                 "resend_after_s",
@@ -98,7 +99,7 @@ impl GcsLinkConfig {
             ("stale_after_s", self.stale_after_s, 1.0, MAX_PERIOD_S, "s"),
         ] {
             check_range(v, lo, hi, unit)
-                .map_err(|r| (format!("{prefix}.{name}"), r.to_string()))?;
+                .map_err(|r| FieldError::new(format!("{prefix}.{name}"), r.to_string()))?;
         }
         self.link_loss.validate(&format!("{prefix}.link_loss"))
     }

@@ -17,6 +17,8 @@
 //! - [`perception`]: camera frames → detector → geolocated, merged clue reports (stage 1).
 //! - [`signing`]: MAVLink 2 signing of the flight-controller link (signer with the
 //!   persisted timestamp, verifier with the replay rule; key and timestamp files).
+//! - [`field_error`]: [`field_error::FieldError`], the field and reason a core's config
+//!   validator returns (a leaf: imports nothing from the crate).
 //!
 //! Thin shells: [`shell`] (tokio: MAVLink over UDP/TCP/serial, MQTT via rumqttc, the journal
 //! file and the flight log), [`flight_log`] (MCAP), [`config`] (TOML).
@@ -26,6 +28,7 @@ pub mod autopilot;
 pub mod config;
 pub mod detections;
 pub mod fc_clock;
+pub mod field_error;
 pub mod flight_log;
 pub mod gcs_link;
 pub mod mission;

@@ -5,6 +5,7 @@
 //! transitions (each with a cause), flight requests (which the agent passes through the
 //! [`SafetyEnvelope`] before anything reaches the flight controller) and task status reports.
 
+use crate::field_error::FieldError;
 use crate::safety::{FailsafeAction, Refusal, SafetyEnvelope};
 use crate::vehicle_state::{LandedState, VehicleState};
 use cairn_proto::geometry::PolygonError;
@@ -62,7 +63,7 @@ impl FlightConfig {
     /// Checks every field; `prefix` is prepended to field names (e.g. `flight`). Returns the
     /// offending field and why. (That the takeoff altitude is within the envelope's altitude
     /// band is checked by [`crate::agent::AgentConfig::validate`], which sees both sections.)
-    pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
+    pub fn validate(&self, prefix: &str) -> Result<(), FieldError> {
         // Issue 18: any finite positive value passed (the periods become `Duration`s, and
         // 1e300 s panicked there; a swath of 1e-300 m would make a sweep of countless legs).
         for (name, v, lo, hi, unit) in [
@@ -87,7 +88,7 @@ impl FlightConfig {
             ("return_alt_m", self.return_alt_m, 1.0, 1000.0, "m"),
         ] {
             cairn_proto::time::check_range(v, lo, hi, unit)
-                .map_err(|r| (format!("{prefix}.{name}"), r.to_string()))?;
+                .map_err(|r| FieldError::new(format!("{prefix}.{name}"), r.to_string()))?;
         }
         Ok(())
     }

@@ -27,6 +27,7 @@ use std::collections::HashMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use crate::field_error::FieldError;
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message};
 use serde::{Deserialize, Serialize};
@@ -58,17 +59,17 @@ pub struct SigningConfig {
 
 impl SigningConfig {
     /// Checks the fields; `prefix` names the table (e.g. `autopilot.signing`).
-    pub fn validate(&self, prefix: &str) -> Result<(), (String, String)> {
+    pub fn validate(&self, prefix: &str) -> Result<(), FieldError> {
         if self.key_file.is_none() && self.timestamp_file.is_some() {
-            return Err((
+            return Err(FieldError::new(
                 format!("{prefix}.timestamp_file"),
-                "is set but key_file is not (signing is off)".into(),
+                "is set but key_file is not (signing is off)",
             ));
         }
         if let Some(p) = &self.key_file
             && p.as_os_str().is_empty()
         {
-            return Err((format!("{prefix}.key_file"), "is empty".into()));
+            return Err(FieldError::new(format!("{prefix}.key_file"), "is empty"));
         }
         Ok(())
     }
@@ -620,7 +621,7 @@ mod tests {
             timestamp_file: Some("t".into()),
             ..Default::default()
         };
-        let (field, _) = bad.validate("autopilot.signing").unwrap_err();
-        assert_eq!(field, "autopilot.signing.timestamp_file");
+        let e = bad.validate("autopilot.signing").unwrap_err();
+        assert_eq!(e.field, "autopilot.signing.timestamp_file");
     }
 }

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 use super::{PerceptionConfigError, bad};
+use crate::field_error::FieldError;
 
 use super::geoloc::{CameraIntrinsics, GimbalMount, Uncertainty};
 use super::pipeline::ThumbnailConfig;
@@ -237,9 +238,10 @@ impl PerceptionConfig {
         self
     }
 
-    /// [`Self::validate`] as (field, reason), as `OnboardConfig::validate` reports it.
-    pub fn validate_field(&self) -> Result<(), (String, String)> {
-        self.validate().map_err(|e| (e.field, e.reason))
+    /// [`Self::validate`] as a [`FieldError`], as `OnboardConfig::validate` reports it.
+    pub fn validate_field(&self) -> Result<(), FieldError> {
+        self.validate()
+            .map_err(|e| FieldError::new(e.field, e.reason))
     }
 
     /// Checks every field; the error names it (`perception.<field>`).
