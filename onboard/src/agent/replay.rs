@@ -3,7 +3,7 @@
 //! (time, topic, JSON body) in order; `flight_log::read_records` reads them from MCAP files.
 //!
 //! The log holds every input in full (`/agent/input`, [`AgentInput`]), each before its
-//! effects: `start` (the core's [`AgentConfig`] and id nonce) rebuilds the core, every other
+//! effects: `start` (the core's [`AgentConfig`](crate::agent::AgentConfig) and id nonce) rebuilds the core, every other
 //! input is given to it at its logged time, and `outbox_send` takes the next record from its
 //! outbox at that time, as the shell's `poll_mqtt` did. After each input, the records the
 //! replayed core logs are compared, one by one, with the records that follow that input in
