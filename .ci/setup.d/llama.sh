@@ -3,8 +3,10 @@
 # (gcs/tests/openai_server.rs), the speed comparison with the in-process candle backend
 # (gcs/benches/llama_cpp_compare.py) and scoring Gemma 3 270M (issue 16). Opt-in, because
 # PyPI has llama.cpp only as source: llama-cpp-python==0.3.38 is an sdist that compiles
-# llama.cpp with cmake (CPU only, -DGGML_NATIVE=ON), 24 min 27 s cold on the loaded 2-core box (beside a cargo build),
-# too much for CI's budget. CI therefore skips the real-server test (it prints why).
+# llama.cpp with cmake (CPU only, -DGGML_NATIVE=ON), 14 min cold on the loaded 2-core box
+# (beside cargo builds; only llama-cpp-python itself is fetched as source, its build tools
+# as wheels), too much for CI's budget. CI therefore skips the real-server test (it prints
+# why).
 #
 #   CAIRN_LLAMA=1 . .ci/setup     builds llama-cpp-python[server] into $CAIRN_LLAMA_VENV
 #                                 (default target/llama-venv, its own venv: the server's
@@ -39,7 +41,7 @@ llama_stamp="$CAIRN_LLAMA_VENV/.cairn-llama-cpp-python-$llama_version"
 
 if [ "${CAIRN_LLAMA:-0}" = 1 ] && [ ! -f "$llama_stamp" ]; then
   llama_tmp="$(mktemp -d)"
-  "${CAIRN_VENV:-$llama_root/target/venv}/bin/pip" download --quiet --no-deps --no-binary :all: \
+  "${CAIRN_VENV:-$llama_root/target/venv}/bin/pip" download --quiet --no-deps --no-binary llama-cpp-python \
     -d "$llama_tmp" "llama-cpp-python==$llama_version"
   llama_sdist="$llama_tmp/llama_cpp_python-$llama_version.tar.gz"
   if [ "$(sha256sum "$llama_sdist" | cut -d' ' -f1)" != "$llama_sdist_sha" ]; then
@@ -64,7 +66,7 @@ if [ -f "$llama_stamp" ]; then
   export CAIRN_LLAMA_PYTHON
   echo "llama.sh: CAIRN_LLAMA_PYTHON=$CAIRN_LLAMA_PYTHON"
 else
-  echo "llama.sh: llama.cpp server not installed (opt-in: CAIRN_LLAMA=1 . .ci/setup, ~25 min cold)"
+  echo "llama.sh: llama.cpp server not installed (opt-in: CAIRN_LLAMA=1 . .ci/setup, ~15 min cold)"
 fi
 
 gemma_dir="$CAIRN_MODELS/gemma3"
