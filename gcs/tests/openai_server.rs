@@ -7,7 +7,8 @@
 //! (every answer is one JSON object), and the assessment is complete and valid.
 //!
 //! Skipped with a printed reason when the server or the model file is missing (CI does not
-//! build llama.cpp: a cold build took 24 min on the loaded 2-core box), unless `CAIRN_REQUIRE_LLAMA_SERVER=1`.
+//! build llama.cpp: a cold build took 14 min on the loaded 2-core box), unless
+//! `CAIRN_REQUIRE_LLAMA_SERVER=1`.
 //! What that server does differently from OpenAI (`response_format` of type `json_schema`
 //! refused with HTTP 500; `json_object` with a `schema` accepted and decoded under a grammar)
 //! is also emulated over real HTTP by a fake here, so CI checks the client's fallback.
@@ -48,7 +49,7 @@ fn server_parts() -> Option<(PathBuf, PathBuf)> {
     };
     let parts = file(
         "CAIRN_LLAMA_PYTHON",
-        "llama.cpp's server is opt-in: `CAIRN_LLAMA=1 . .ci/setup` builds llama-cpp-python, ~25 min cold",
+        "llama.cpp's server is opt-in: `CAIRN_LLAMA=1 . .ci/setup` builds llama-cpp-python, ~15 min cold",
     )
     .and_then(|py| {
         file("CAIRN_SMOLLM2_GGUF", "run .ci/setup.d/llm.sh").map(|gguf| (py, gguf))
