@@ -1547,16 +1547,24 @@ mod tests {
         (topic, cairn_proto::encode(&env))
     }
 
-    #[test]
-    fn a_gcs_envelope_stamped_behind_the_window_is_refused_and_logged() {
+    /// An agent with one record in its outbox (its id returned) that has heard the GCS once,
+    /// stamped 1,000 s on the GCS's clock at 40 s on its own.
+    fn agent_hearing_the_gcs_at_1000_s() -> (Agent, MessageId) {
         let mut a = agent();
         let s = MissionTime::from_millis;
         let record = stored(&a, 7, 1, s(0));
         let kept = record.id;
         a.restore_outbox(vec![record], s(0));
-        // The GCS's clock reads 1,000 s when ours reads 40 s.
         let (t, p) = gcs_ack(&a, 1, s(1_000_000), MessageId::from_u128(99));
         a.handle_mqtt(&t, &p, s(40_000));
+        (a, kept)
+    }
+
+    #[test]
+    fn a_gcs_envelope_stamped_behind_the_window_is_refused_and_logged() {
+        let s = MissionTime::from_millis;
+        // One record in the outbox; the GCS's clock reads 1,000 s when ours reads 40 s.
+        let (mut a, kept) = agent_hearing_the_gcs_at_1000_s();
         // Twenty minutes later, an ack stamped back then (kept, or forged from a capture).
         let (t, p) = gcs_ack(&a, 2, s(1_000_000), kept);
         a.handle_mqtt(&t, &p, s(1_240_000));
@@ -1579,13 +1587,9 @@ mod tests {
 
     #[test]
     fn a_gcs_clock_stepping_ahead_beyond_the_window_is_followed_counted_and_logged() {
-        let mut a = agent();
         let s = MissionTime::from_millis;
-        let record = stored(&a, 7, 1, s(0));
-        let kept = record.id;
-        a.restore_outbox(vec![record], s(0));
-        let (t, p) = gcs_ack(&a, 1, s(1_000_000), MessageId::from_u128(99));
-        a.handle_mqtt(&t, &p, s(40_000));
+        // One record in the outbox; the GCS's clock reads 1,000 s when ours reads 40 s.
+        let (mut a, kept) = agent_hearing_the_gcs_at_1000_s();
         assert_eq!(a.stats().mqtt_clock_steps, 0);
         // One second later on our clock, the GCS's reads 1,000 s further: taken, not refused.
         let (t, p) = gcs_ack(&a, 2, s(2_001_000), kept);

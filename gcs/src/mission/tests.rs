@@ -1299,27 +1299,29 @@ fn an_unattended_wait_beyond_a_day_is_refused_and_its_deadline_never_overflows()
     assert_eq!(mc.deadline(at), Some(MissionTime::from_millis(u64::MAX)));
 }
 
+/// uav-2's clue report `c` as it arrives on its topic, stamped `stamp_s` on uav-2's clock.
+fn uav2_clue(id: u128, stamp_s: f64, c: ClueReport) -> MissionInput {
+    let env = Envelope {
+        mission_time: t(stamp_s),
+        ..from_drone(id, "uav-2", Message::ClueReport(c))
+    };
+    MissionInput::Envelope {
+        topic: "cairn/v1/lost-girl/uav-2/clues".into(),
+        payload: String::from_utf8(cairn_proto::encode(&env)).unwrap(),
+    }
+}
+
 #[test]
 fn a_drone_envelope_stamped_behind_the_window_is_refused_not_acked_and_counted() {
     let mut mc = mission(UnattendedPolicy::AlwaysWait);
     drain(&mut mc);
-    let input = |id: u128, stamp_s: f64, c: ClueReport| {
-        let env = Envelope {
-            mission_time: t(stamp_s),
-            ..from_drone(id, "uav-2", Message::ClueReport(c))
-        };
-        MissionInput::Envelope {
-            topic: "cairn/v1/lost-girl/uav-2/clues".into(),
-            payload: String::from_utf8(cairn_proto::encode(&env)).unwrap(),
-        }
-    };
     // uav-2's clock (its flight controller's, from its boot) reads 5,000 s at our 60 s.
-    mc.apply(&input(1, 5_000.0, clue("doll", 1)), t(60.0))
+    mc.apply(&uav2_clue(1, 5_000.0, clue("doll", 1)), t(60.0))
         .unwrap();
     assert_eq!(mc.counts().clues, 1);
     drain(&mut mc);
     // Twenty minutes on, a report stamped back then: refused, not acked, not assessed.
-    let late = input(2, 5_000.0, clue("doll", 2));
+    let late = uav2_clue(2, 5_000.0, clue("doll", 2));
     let e = mc.apply(&late, t(1_300.0)).unwrap_err().to_string();
     assert!(e.contains("1240.0 s behind uav-2's clock"), "{e}");
     assert!(e.contains("stale or replayed"), "{e}");
@@ -1327,7 +1329,7 @@ fn a_drone_envelope_stamped_behind_the_window_is_refused_not_acked_and_counted()
     assert_eq!(mc.counts().clues, 1);
     assert!(drain(&mut mc).is_empty(), "a stale envelope is not acked");
     // The drone sends it again, stamped afresh: taken and acked.
-    mc.apply(&input(2, 6_240.0, clue("doll", 2)), t(1_300.0))
+    mc.apply(&uav2_clue(2, 6_240.0, clue("doll", 2)), t(1_300.0))
         .unwrap();
     assert_eq!(mc.counts().clues, 2);
     assert!(drain(&mut mc).iter().any(|(topic, e)| topic.ends_with("uav-2/acks")
@@ -1485,27 +1487,17 @@ fn each_timer_deadline_is_the_first_millisecond_its_check_holds() {
 fn a_drone_clock_stepping_ahead_beyond_the_window_is_followed_and_counted() {
     let mut mc = mission(UnattendedPolicy::AlwaysWait);
     drain(&mut mc);
-    let input = |id: u128, stamp_s: f64, c: ClueReport| {
-        let env = Envelope {
-            mission_time: t(stamp_s),
-            ..from_drone(id, "uav-2", Message::ClueReport(c))
-        };
-        MissionInput::Envelope {
-            topic: "cairn/v1/lost-girl/uav-2/clues".into(),
-            payload: String::from_utf8(cairn_proto::encode(&env)).unwrap(),
-        }
-    };
-    mc.apply(&input(1, 5_000.0, clue("doll", 1)), t(60.0))
+    mc.apply(&uav2_clue(1, 5_000.0, clue("doll", 1)), t(60.0))
         .unwrap();
     // A second later uav-2's clock reads 1,000 s further on: taken, and followed.
-    mc.apply(&input(2, 6_001.0, clue("doll", 2)), t(61.0))
+    mc.apply(&uav2_clue(2, 6_001.0, clue("doll", 2)), t(61.0))
         .unwrap();
     assert_eq!(mc.counts().clues, 2);
     assert_eq!(mc.counts().clock_steps, 1);
     assert_eq!(mc.counts().stale, 0);
     // A report stamped by the clock it had before is now behind the window.
     let e = mc
-        .apply(&input(3, 5_002.0, clue("doll", 3)), t(62.0))
+        .apply(&uav2_clue(3, 5_002.0, clue("doll", 3)), t(62.0))
         .unwrap_err()
         .to_string();
     assert!(e.contains("stale or replayed"), "{e}");
