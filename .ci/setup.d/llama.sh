@@ -3,7 +3,8 @@
 # (gcs/tests/openai_server.rs), the speed comparison with the in-process candle backend
 # (gcs/benches/llama_cpp_compare.py) and scoring Gemma 3 270M (issue 16). Opt-in, because
 # PyPI has llama.cpp only as source: llama-cpp-python==0.3.38 is an sdist that compiles
-# llama.cpp with cmake (CPU only, -DGGML_NATIVE=ON), 14 min cold on the loaded 2-core box
+# llama.cpp with cmake (CPU only, -DGGML_NATIVE=OFF: a -march=native build segfaulted in
+# llama_decode on this VM's CPU, session 11), 8-14 min cold on the loaded 2-core box
 # (beside cargo builds; only llama-cpp-python itself is fetched as source, its build tools
 # as wheels), too much for CI's budget. CI therefore skips the real-server test (it prints
 # why).
@@ -37,7 +38,8 @@ llama_pins=(
   python-dotenv==1.2.4 pyyaml==6.0.5 sse-starlette==4.0.1 starlette==1.10.0
   starlette-context==0.3.6 typing-extensions==4.16.0 typing-inspection==0.4.5 uvicorn==0.58.0
 )
-llama_stamp="$CAIRN_LLAMA_VENV/.cairn-llama-cpp-python-$llama_version"
+# The stamp names the build: a venv from the earlier native build is rebuilt.
+llama_stamp="$CAIRN_LLAMA_VENV/.cairn-llama-cpp-python-$llama_version-portable"
 
 if [ "${CAIRN_LLAMA:-0}" = 1 ] && [ ! -f "$llama_stamp" ]; then
   llama_tmp="$(mktemp -d)"
@@ -49,11 +51,14 @@ if [ "${CAIRN_LLAMA:-0}" = 1 ] && [ ! -f "$llama_stamp" ]; then
     rm -rf "$llama_tmp"
     return 1 2>/dev/null || exit 1
   fi
-  [ -x "$CAIRN_LLAMA_VENV/bin/python" ] || python3 -m venv "$CAIRN_LLAMA_VENV"
+  # No stamp: a missing, half-built or other build's venv; start it afresh (pip would keep
+  # an installed llama-cpp-python of the same version).
+  if [ -f "$CAIRN_LLAMA_VENV/pyvenv.cfg" ]; then rm -rf "$CAIRN_LLAMA_VENV"; fi
+  python3 -m venv "$CAIRN_LLAMA_VENV"
   "$CAIRN_LLAMA_VENV/bin/pip" install --quiet --disable-pip-version-check --upgrade pip==25.3
   llama_start=$(date +%s)
   echo "llama.sh: building llama-cpp-python $llama_version (llama.cpp from source, minutes)"
-  CMAKE_ARGS="-DGGML_NATIVE=ON -DLLAMA_CURL=OFF -DLLAMA_BUILD_TESTS=OFF -DLLAMA_BUILD_EXAMPLES=OFF" \
+  CMAKE_ARGS="-DGGML_NATIVE=OFF -DLLAMA_CURL=OFF -DLLAMA_BUILD_TESTS=OFF -DLLAMA_BUILD_EXAMPLES=OFF" \
     CMAKE_BUILD_PARALLEL_LEVEL="$(nproc)" \
     "$CAIRN_LLAMA_VENV/bin/pip" install --quiet --disable-pip-version-check --no-cache-dir \
     "${llama_sdist}[server]" "${llama_pins[@]}"
