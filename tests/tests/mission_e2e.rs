@@ -170,7 +170,10 @@ fn lost_girl_is_found_over_real_sockets() {
     let replayed =
         cairn_gcs::replay::replay(&cairn_gcs::recording::read(rec).unwrap(), &kb).unwrap();
     assert!(replayed.identical(), "{replayed}");
-    assert!(replayed.events > 20 && replayed.beliefs > 2, "{replayed}");
+    // At least the first belief and the Region -> Waterways update (asserted below); how many
+    // more depends on how many clues the drones report at 20x over real sockets, which load
+    // changes (14 clues and 2 belief values seen under CI load, 18 and more on a quiet box).
+    assert!(replayed.events > 20 && replayed.beliefs >= 2, "{replayed}");
 
     // 1. Found, by a camera detection of the person (ground truth), within the limit.
     let (clue, _) = o.found.clone().expect("the person is found");
