@@ -897,7 +897,7 @@ impl MissionControl {
             .into_iter()
             .filter_map(|(timer, at)| Some((timer, at?)))
             .min_by_key(|(_, at)| *at)
-            .unwrap_or((MissionTimer::Coverage, self.coverage_due()))
+            .unwrap_or_else(|| (MissionTimer::Coverage, self.coverage_due()))
     }
 
     /// [`MissionTimer::Coverage`]'s deadline, which is always set.

@@ -517,7 +517,11 @@ impl<'g> Matcher<'g> {
             // complete top-level number that no byte can extend is the end (found by the
             // `grammar` fuzz target: `-0.000000` was a dead end, not a document).
             [Frame::Num(n)] => {
-                self.num_complete(n) && (0..=255u8).all(|b| self.num_push(n, b).is_none())
+                // Only a digit, `.` or `-` can extend a number (`num_push`).
+                self.num_complete(n)
+                    && b"0123456789.-"
+                        .iter()
+                        .all(|&b| self.num_push(n, b).is_none())
             }
             _ => false,
         }
