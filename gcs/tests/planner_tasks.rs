@@ -670,3 +670,119 @@ fn a_relevant_clue_draws_the_search_in_its_direction_of_travel() {
     );
     assert!(why1 && !why0);
 }
+
+/// Mean bearing (degrees from north, clockwise) of an area task's vertices from the LKP.
+fn bearing_of(lkp: LatLon, t: &TaskAssignment) -> Option<f64> {
+    let TaskKind::AreaSweep { area, .. } = &t.kind else {
+        return None;
+    };
+    let n = area.exterior.len() as f64;
+    let lat = area.exterior.iter().map(|q| q.lat).sum::<f64>() / n;
+    let lon = area.exterior.iter().map(|q| q.lon).sum::<f64>() / n;
+    let (dn, de) = (lat - lkp.lat, (lon - lkp.lon) * lkp.lat.to_radians().cos());
+    Some(de.atan2(dn).to_degrees().rem_euclid(360.0))
+}
+
+/// A drone flying a Region cell a new relevant clue made unlikely (off its bearing, or short
+/// of it), not yet half done, is taken off it and sent to a cell beyond the clue (preempting),
+/// with the reason; a drone already past half of its cell keeps it.
+#[test]
+fn a_relevant_clue_sends_drones_off_tasks_it_made_unlikely() {
+    let (mut p, b) = planner();
+    let lkp = b.lkp.latlon();
+    p.handle(
+        PlannerInput::BeliefChanged(belief(0.0, 0.0, 0.0, 0.0, 1.0)),
+        MissionTime::ZERO,
+    );
+    let first = drain(&mut p);
+    // The clue lies opposite the drones' first cells: due south-west of the bulk of them.
+    let west = first
+        .iter()
+        .filter_map(|t| bearing_of(lkp, t))
+        .filter(|b| (180.0..360.0).contains(b))
+        .count();
+    let clue_bearing = if west * 2 > first.len() { 90.0 } else { 270.0 };
+    // One drone is past half of its cell; the rest have just started.
+    let mut past_half = None;
+    for (k, t) in first.iter().enumerate() {
+        let progress = if k == 0 { 0.7 } else { 0.1 };
+        if k == 0 {
+            past_half = Some(t.clone());
+        }
+        p.handle(
+            PlannerInput::TaskStatus(cairn_proto::TaskStatus {
+                task: t.task.clone(),
+                drone: t.drone.clone(),
+                state: TaskState::Active,
+                progress,
+                area_covered_m2: 0.0,
+                distance_flown_m: 0.0,
+            }),
+            MissionTime::ZERO,
+        );
+    }
+    p.handle(
+        PlannerInput::ClueAt {
+            at: lkp.destination(clue_bearing, 500.0),
+            strength: 1.0,
+            label: "red backpack (uav-2:c1)".into(),
+        },
+        MissionTime::from_secs_f64(60.0),
+    );
+    let mut taken = Vec::new();
+    while let Some(c) = p.poll_cancellation() {
+        taken.push(c);
+    }
+    let moved = drain(&mut p);
+    assert!(!taken.is_empty(), "no drone was moved");
+    let kept = past_half.unwrap();
+    assert!(
+        taken.iter().all(|c| c.task != kept.task),
+        "the drone past half of its cell was moved: {taken:?}"
+    );
+    for c in &taken {
+        assert!(c.reason.contains("relevant clue"), "{}", c.reason);
+    }
+    assert_eq!(moved.len(), taken.len());
+    for t in &moved {
+        assert!(t.preempt, "{t:?}");
+        assert!(
+            t.rationale
+                .contains("direction of travel shown by red backpack")
+        );
+        let off = (bearing_of(lkp, t).unwrap() - clue_bearing).abs();
+        assert!(
+            off.min(360.0 - off) < 45.0,
+            "sent {off:.0}° off the clue's bearing"
+        );
+    }
+}
+
+/// The same object reported again (another drone, a few metres off) is one clue: the plan is
+/// exactly as after the first report, not more certain.
+#[test]
+fn a_clue_reported_twice_counts_once() {
+    let run = |reports: usize| {
+        let (mut p, b) = planner();
+        let lkp = b.lkp.latlon();
+        for k in 0..reports {
+            p.handle(
+                PlannerInput::ClueAt {
+                    at: lkp.destination(90.0, 600.0 + 8.0 * k as f64),
+                    strength: 1.0,
+                    label: format!("pink hat (uav-{}:c1)", k + 1),
+                },
+                MissionTime::ZERO,
+            );
+        }
+        p.handle(
+            PlannerInput::BeliefChanged(belief(0.2, 0.2, 0.2, 0.2, 0.2)),
+            MissionTime::ZERO,
+        );
+        drain(&mut p)
+            .into_iter()
+            .map(|t| (t.drone, t.kind))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run(1), run(3));
+}

@@ -34,6 +34,7 @@
 
 pub mod map;
 pub mod tasks;
+pub mod travel;
 
 use cairn_proto::{
     ApprovalId, DroneId, GeoPoint, MissionBriefing, MissionTime, Strategy, StrategyDistribution,
@@ -203,7 +204,8 @@ pub enum PlannerInput {
     /// direction of travel (Koester, *Lost Person Behavior*, 2008: clues establish direction
     /// of travel; the subject is more likely beyond the clue than behind it). Tasks in the
     /// sector from the LKP through the clue, from near the clue outwards, and round the clue
-    /// itself are worth more in the auction; `strength` 1 for high relevance, 0.5 for medium.
+    /// itself are worth more in the auction ([`travel`]: a likelihood over where the subject
+    /// is); `strength` 1 for high relevance, 0.5 for medium.
     ClueAt {
         at: cairn_proto::LatLon,
         strength: f64,
@@ -295,12 +297,17 @@ struct Task {
     resumed: bool,
     /// Where the task is, for the direction of travel: its area's, line's or orbit's middle.
     anchor: Xy,
+    /// What the relevant clues multiply the task's value by ([`travel::factors`]; 1 without
+    /// clues, and for tasks not built from a strategy).
+    travel: f64,
 }
 
-/// How much more a task in a clue's direction of travel is worth, at full strength.
-const TRAVEL_BOOST: f64 = 3.0;
-/// A task this close to a relevant clue is round it.
-const TRAVEL_NEAR_M: f64 = 150.0;
+/// Relevant clues closer than this are one object reported again.
+const SAME_CLUE_M: f64 = 30.0;
+/// A drone's task worth less than this after a clue is given up for one beyond the clue...
+const REFOCUS_BELOW: f64 = 0.5;
+/// ...when that one is worth at least this factor more than before the clue.
+const REFOCUS_TO: f64 = 2.0;
 
 /// The middle of a task's ground: an area's vertex mean, a line's middle point, an orbit's
 /// centre (the start otherwise).
@@ -494,6 +501,7 @@ impl GlobalPlanner {
             progress: 0.0,
             attempts: 0,
             resumed: false,
+            travel: 1.0,
         });
         self.tasks.len() - 1
     }
@@ -513,6 +521,9 @@ impl GlobalPlanner {
             PlannerInput::BeliefChanged(b) => {
                 if let Some(n) = b.normalized() {
                     self.belief = n;
+                    if !self.clues.is_empty() {
+                        self.reweigh_for_travel();
+                    }
                     self.rebalance();
                 }
             }
@@ -567,12 +578,21 @@ impl GlobalPlanner {
                 label,
             } => {
                 let xy = self.plane.xy(at);
-                if strength.is_finite() && strength > 0.0 {
+                // The same object seen again (by another drone, or on another pass) is one
+                // clue: counting it twice would count its evidence twice.
+                let again = self.clues.iter_mut().find(|c| dist(c.xy, xy) < SAME_CLUE_M);
+                if let Some(c) = again {
+                    c.strength = c.strength.max(strength.min(1.0));
+                    self.reweigh_for_travel();
+                } else if strength.is_finite() && strength > 0.0 {
                     self.clues.push(TravelClue {
                         xy,
                         strength: strength.min(1.0),
                         label,
                     });
+                    self.reweigh_for_travel();
+                    self.rebalance();
+                    self.refocus();
                 }
             }
             PlannerInput::Tick => {}
@@ -693,9 +713,29 @@ impl GlobalPlanner {
                 t.c.strategy == s && matches!(t.phase, Phase::Pending | Phase::Assigned(_))
             })
         };
+        // A strategy's share is its belief times how much of its probability the clues leave
+        // it (1 without clues: each strategy's task weights sum to 1).
+        let mut mass = [0.0; 5];
+        let mut weight = [0.0; 5];
+        for t in self.tasks.iter().filter(|t| t.planned) {
+            mass[t.c.strategy.index()] += t.c.weight * t.travel;
+            weight[t.c.strategy.index()] += t.c.weight;
+        }
         let mut share: Vec<f64> = Strategy::ALL
             .iter()
-            .map(|s| if open(*s) { self.belief.get(*s) } else { 0.0 })
+            .map(|s| {
+                let i = s.index();
+                let left = if weight[i] > 0.0 {
+                    mass[i] / weight[i]
+                } else {
+                    1.0
+                };
+                if open(*s) {
+                    self.belief.get(*s) * left
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let total: f64 = share.iter().sum();
         if total <= 0.0 {
@@ -760,7 +800,7 @@ impl GlobalPlanner {
                 })
                 .map(|(k, _)| k);
             let Some(k) = victim else { break };
-            let Some((next, _)) = self.best_task(k, &q, true) else {
+            let Some((next, _)) = self.best_task(k, &q, true, 0.0) else {
                 break;
             };
             if self.tasks[next].c.strategy.index() == s_over {
@@ -817,40 +857,80 @@ impl GlobalPlanner {
             1.0
         };
         let resumed = if t.resumed { 2.0 } else { 1.0 };
-        let travel = self.travel(t).map_or(1.0, |(b, _)| b);
-        Some(value * resumed * travel / (self.minutes(transit) + self.minutes(t.c.length_m) + 0.5))
+        Some(
+            value * resumed * t.travel / (self.minutes(transit) + self.minutes(t.c.length_m) + 0.5),
+        )
     }
 
-    /// The direction-of-travel factor of a task and the clue that gives it: tasks round a
-    /// relevant clue, or beyond it in a ±30° sector from the LKP through it, count up to
-    /// [`TRAVEL_BOOST`] times more (scaled by the clue's strength); the strongest clue wins.
-    fn travel(&self, t: &Task) -> Option<(f64, &TravelClue)> {
-        let p = t.anchor;
-        let (dp, bp) = (p[0].hypot(p[1]), p[1].atan2(p[0]));
-        self.clues
+    /// Recomputes every strategy task's direction-of-travel factor from all relevant clues so
+    /// far, against the current belief.
+    fn reweigh_for_travel(&mut self) {
+        let planned: Vec<usize> = (0..self.tasks.len())
+            .filter(|&i| self.tasks[i].planned)
+            .collect();
+        let anchors: Vec<Xy> = planned.iter().map(|&i| self.tasks[i].anchor).collect();
+        let prior: Vec<f64> = planned
             .iter()
-            .filter_map(|c| {
-                let dc = c.xy[0].hypot(c.xy[1]);
-                let near = dist(p, c.xy) < TRAVEL_NEAR_M;
-                let mut off = (bp - c.xy[1].atan2(c.xy[0])).abs();
-                if off > std::f64::consts::PI {
-                    off = std::f64::consts::TAU - off;
-                }
-                let beyond = dc > TRAVEL_NEAR_M && dp > 0.7 * dc && off < 30f64.to_radians();
-                (near || beyond).then_some((1.0 + (TRAVEL_BOOST - 1.0) * c.strength, c))
-            })
-            .max_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|&i| self.belief.get(self.tasks[i].c.strategy) * self.tasks[i].c.weight)
+            .collect();
+        let clues: Vec<(Xy, f64)> = self.clues.iter().map(|c| (c.xy, c.strength)).collect();
+        let f = travel::factors(&anchors, &prior, &clues);
+        for (&i, fi) in planned.iter().zip(f) {
+            self.tasks[i].travel = fi;
+        }
+    }
+
+    /// After a clue: a drone on a strategy task the clue made unlikely, not yet half flown,
+    /// takes the best task beyond the clue instead (a drone keeps its task otherwise, since
+    /// reshuffling costs transit).
+    fn refocus(&mut self) {
+        let q = self.quotas();
+        for k in 0..self.drones.len() {
+            let d = &self.drones[k];
+            let Some(i) = d.task else { continue };
+            let t = &self.tasks[i];
+            if !d.online
+                || d.returning
+                || !t.planned
+                || t.progress >= 0.5
+                || t.travel >= REFOCUS_BELOW
+            {
+                continue;
+            }
+            let Some((j, _)) = self.best_task(k, &q, true, REFOCUS_TO) else {
+                continue;
+            };
+            let drone = self.drones[k].id.clone();
+            self.drones[k].task = None;
+            let reason = format!(
+                "a relevant clue makes this task x{:.2} as likely; drone sent beyond the clue",
+                self.tasks[i].travel
+            );
+            self.requeue(i, drone, reason);
+            self.assign(k, j, true);
+        }
     }
 
     /// Drone `k`'s best task: the highest bid among pending strategy tasks, restricted to
     /// strategies below quota when `restrict` and any such strategy has tasks.
-    fn best_task(&self, k: usize, q: &[usize; 5], restrict: bool) -> Option<(usize, f64)> {
+    /// Only tasks whose direction-of-travel factor is at least `min_travel` are bid on.
+    fn best_task(
+        &self,
+        k: usize,
+        q: &[usize; 5],
+        restrict: bool,
+        min_travel: f64,
+    ) -> Option<(usize, f64)> {
         let b = self.busy();
         let any_under = (0..5).any(|s| b[s] < q[s] && self.has_pending(Strategy::ALL[s]));
         let d = &self.drones[k];
         let mut best: Option<(usize, f64)> = None;
         for (i, t) in self.tasks.iter().enumerate() {
-            if t.phase != Phase::Pending || !t.planned || self.belief.get(t.c.strategy) <= 0.0 {
+            if t.phase != Phase::Pending
+                || !t.planned
+                || self.belief.get(t.c.strategy) <= 0.0
+                || t.travel < min_travel
+            {
                 continue;
             }
             if restrict && any_under && b[t.c.strategy.index()] >= q[t.c.strategy.index()] {
@@ -873,12 +953,12 @@ impl GlobalPlanner {
         t.resumed = false;
         let mut rationale = t.c.rationale.clone();
         let t = &self.tasks[i];
-        if t.planned
-            && let Some((b, c)) = self.travel(t)
-        {
+        if t.planned && (t.travel - 1.0).abs() > 0.05 {
+            let shown_by: Vec<&str> = self.clues.iter().map(|c| c.label.as_str()).collect();
             rationale.push_str(&format!(
-                "; weighted x{b:.1} for the direction of travel shown by {}",
-                c.label
+                "; weighted x{:.1} for the direction of travel shown by {}",
+                t.travel,
+                shown_by.join(", ")
             ));
         }
         self.assignments.push_back(TaskAssignment {
@@ -937,7 +1017,7 @@ impl GlobalPlanner {
             let mut best: Option<(usize, usize, f64)> = None;
             for restrict in [true, false] {
                 for &k in &idle {
-                    if let Some((i, v)) = self.best_task(k, &q, restrict)
+                    if let Some((i, v)) = self.best_task(k, &q, restrict, 0.0)
                         && best.is_none_or(|(_, _, bv)| v > bv)
                     {
                         best = Some((k, i, v));

@@ -131,6 +131,8 @@ pub struct Fleet {
     pub detections: u64,
     /// When the person was first in a detection (any drone), if ever.
     pub person_first_seen: Option<MissionTime>,
+    /// When a camera first detected a relevant clue, if ever (any drone).
+    pub relevant_clue_first_seen: Option<MissionTime>,
     ever_airborne: bool,
     /// Envelope refusals, per drone.
     pub refusals: RefusalTracker,
@@ -322,6 +324,7 @@ impl Fleet {
             planner: PlannerCounts::default(),
             detections: 0,
             person_first_seen: None,
+            relevant_clue_first_seen: None,
             ever_airborne: false,
             refusals: RefusalTracker::new(n),
             swap: battery_swap,
@@ -474,6 +477,11 @@ impl Fleet {
                 };
                 if seen == Seen::Person && self.person_first_seen.is_none() {
                     self.person_first_seen = Some(now);
+                }
+                if seen == (Seen::Clue { relevant: true })
+                    && self.relevant_clue_first_seen.is_none()
+                {
+                    self.relevant_clue_first_seen = Some(now);
                 }
                 self.truth_of.insert(clue.clone(), seen);
                 let report = d.to_clue_report(clue, self.drones[i].clone(), now);

@@ -160,6 +160,8 @@ pub struct MissionResult {
     pub false_find: bool,
     /// When a camera first detected the person, if ever (any drone).
     pub person_first_seen_s: Option<f64>,
+    /// When a camera first detected a relevant clue, if ever (any drone).
+    pub relevant_clue_first_seen_s: Option<f64>,
     /// Horizontal distance flown by all drones, km (simulator truth).
     pub distance_km: f64,
     pub human_interventions: u64,
@@ -285,6 +287,7 @@ pub fn fly(
         time_to_find_s: if o.false_find { None } else { found_at },
         false_find: o.false_find,
         person_first_seen_s: fleet.person_first_seen.map(|t| t.as_secs_f64()),
+        relevant_clue_first_seen_s: fleet.relevant_clue_first_seen.map(|t| t.as_secs_f64()),
         distance_km: fleet.distance_m.iter().sum::<f64>() / 1000.0,
         human_interventions: o.human_interventions,
         safety_violations: fleet.breaches.len(),
