@@ -312,6 +312,11 @@ pub fn age_compatible(owner: &str, subject: AgeClass) -> bool {
     }
 }
 
+/// What an owner's age fitting the subject's adds: a child's object for a lost child is rare
+/// enough to count; an adult's, for an adult, may be any visitor's.
+const OWNER_CHILD: f64 = 1.0;
+const OWNER_ADULT: f64 = 0.5;
+
 /// Hours after which an old, weathered object may still be the subject's.
 const OLD_AFTER_HOURS: f64 = 24.0 * 7.0;
 
@@ -371,13 +376,31 @@ pub fn judge(
             ),
         ));
     }
-    if let Some(o) = owner
-        && !age_compatible(o, age)
-    {
-        factors.push(Factor::veto(
-            "owner",
-            format!("belongs to an {o}, the subject is a {}", age_word(age)),
-        ));
+    if let Some(o) = owner {
+        if !age_compatible(o, age) {
+            factors.push(Factor::veto(
+                "owner",
+                format!("belongs to an {o}, the subject is a {}", age_word(age)),
+            ));
+        } else if !belongings.is_empty() {
+            // The family described what the subject had: an object that is none of it is
+            // not theirs for fitting their age (a toddler's cup near a lost 8-year-old).
+        } else if o == "child" {
+            // Nothing described to match against: the owner's age is the evidence left.
+            // Children's things are rare in the back country, so a child's counts for a
+            // lost child; an adult's may be any visitor's.
+            factors.push(Factor::add(
+                "owner",
+                OWNER_CHILD,
+                format!("a child's, and the subject is a {}", age_word(age)),
+            ));
+        } else {
+            factors.push(Factor::add(
+                "owner",
+                OWNER_ADULT,
+                format!("an {o}'s, as the subject is {}", age_word(age)),
+            ));
+        }
     }
     // Whose size or age the description says it is ("a toddler's", "adult-size").
     let ages = f.subject_age_range();
