@@ -4,9 +4,10 @@
 //! travel"): a subject's clue lies on the way from the LKP to where the subject is now, so the
 //! subject is beyond the clue, not behind it or off to the side. The model: for a subject at
 //! `p`, the route from the LKP runs roughly straight to `p`, a clue dropped on it lies between
-//! the LKP and `p`, and the route meanders sideways with a spread that grows with the distance
-//! walked (σ = [`MEANDER_FRACTION`] × |p| + [`MEANDER_BASE_M`], trails and terrain bend real
-//! routes). The clue speaks to the direction and to "beyond", not to how far: the distance is
+//! the LKP and `p`, and the route meanders sideways (trails and terrain bend real routes), most
+//! half-way and least near its two ends, which are pinned: the spread at distance `a` along is
+//! a Brownian bridge's, σ = 4 [`MEANDER_FRACTION`] a (|p| − a) / |p| + [`MEANDER_BASE_M`], so
+//! [`MEANDER_FRACTION`] × |p| half-way. The clue speaks to the direction and to "beyond", not to how far: the distance is
 //! the prior's (the ISRID rings already in each task's weight). A clue judged relevant with strength `s` is the
 //! subject's with probability [`TRUST`] × `s`, and otherwise tells nothing, so each task's
 //! prior value is multiplied by the mixture `(1 - q) + q · ℓ(clue | task) / E[ℓ]`, whose mean
@@ -14,11 +15,11 @@
 
 use super::tasks::Xy;
 
-/// Sideways spread of a route, as a fraction of the distance from the LKP.
+/// Sideways spread of a route half-way, as a fraction of the distance from the LKP.
 pub const MEANDER_FRACTION: f64 = 0.2;
-/// Sideways spread of a route at the LKP, metres (GPS error, jitter of the clue's position,
-/// the task's own extent).
-pub const MEANDER_BASE_M: f64 = 50.0;
+/// Sideways spread of a route at its ends, metres (the clue's position error, the first
+/// steps from the LKP in any direction).
+pub const MEANDER_BASE_M: f64 = 25.0;
 /// How far a task's middle may lie before the clue (or behind the LKP) and still hold the
 /// subject, metres: a task is hundreds of metres wide, its middle is only a proxy.
 pub const EDGE_M: f64 = 120.0;
@@ -31,7 +32,11 @@ pub fn likelihood(clue: Xy, p: Xy) -> f64 {
     let u = [p[0] / r, p[1] / r];
     let along = clue[0] * u[0] + clue[1] * u[1];
     let side = clue[0] * u[1] - clue[1] * u[0];
-    let sigma = MEANDER_FRACTION * r + MEANDER_BASE_M;
+    // A route pinned at both ends (the LKP and the subject) wanders most half-way: the
+    // spread at distance `a` along it is a Brownian bridge's, a (r - a) / r, scaled so that
+    // half-way it is MEANDER_FRACTION × r.
+    let a = along.clamp(0.0, r);
+    let sigma = 4.0 * MEANDER_FRACTION * a * (r - a) / r + MEANDER_BASE_M;
     let lateral = (-(side * side) / (2.0 * sigma * sigma)).exp();
     let outside = if along < 0.0 {
         -along
@@ -81,6 +86,15 @@ mod tests {
         assert!(beyond > 10.0 * aside, "{beyond} vs aside {aside}");
         assert!(beyond > 1e3 * opposite, "{beyond} vs opposite {opposite}");
         assert!(beyond > 5.0 * behind, "{beyond} vs behind {behind}");
+    }
+
+    #[test]
+    fn a_clue_near_the_lkp_still_shows_the_direction() {
+        // The route is pinned at the LKP, so it has not wandered far by the first 150 m.
+        let clue = [0.0, 150.0];
+        let ahead = likelihood(clue, [0.0, 900.0]);
+        let quarter = likelihood(clue, [900.0, 0.0]);
+        assert!(ahead > 5.0 * quarter, "{ahead} vs {quarter}");
     }
 
     #[test]
