@@ -312,10 +312,10 @@ pub fn age_compatible(owner: &str, subject: AgeClass) -> bool {
     }
 }
 
-/// What an owner's age fitting the subject's adds: a child's object for a lost child is rare
-/// enough to count; an adult's, for an adult, may be any visitor's.
-const OWNER_CHILD: f64 = 1.0;
-const OWNER_ADULT: f64 = 0.5;
+/// What an owner's age fitting the subject's adds when the briefing describes nothing to
+/// match the clue against: with a fresh condition and the 50 % ring, enough for "possibly
+/// relevant" (medium), not for acting without the clue's other evidence.
+const OWNER_FITS: f64 = 1.0;
 
 /// Hours after which an old, weathered object may still be the subject's.
 const OLD_AFTER_HOURS: f64 = 24.0 * 7.0;
@@ -385,20 +385,21 @@ pub fn judge(
         } else if !belongings.is_empty() {
             // The family described what the subject had: an object that is none of it is
             // not theirs for fitting their age (a toddler's cup near a lost 8-year-old).
-        } else if o == "child" {
-            // Nothing described to match against: the owner's age is the evidence left.
-            // Children's things are rare in the back country, so a child's counts for a
-            // lost child; an adult's may be any visitor's.
-            factors.push(Factor::add(
-                "owner",
-                OWNER_CHILD,
-                format!("a child's, and the subject is a {}", age_word(age)),
-            ));
         } else {
+            // Nothing described to match against: the owner's age is the evidence left, and
+            // a clue is the subject's until shown otherwise (NASAR 2005, clue awareness).
             factors.push(Factor::add(
                 "owner",
-                OWNER_ADULT,
-                format!("an {o}'s, as the subject is {}", age_word(age)),
+                OWNER_FITS,
+                format!(
+                    "{} {o}'s, and the subject is a {}",
+                    if o.starts_with(['a', 'e', 'i', 'o', 'u']) {
+                        "an"
+                    } else {
+                        "a"
+                    },
+                    age_word(age)
+                ),
             ));
         }
     }
