@@ -170,9 +170,8 @@ fn lost_girl_is_found_over_real_sockets() {
     let replayed =
         cairn_gcs::replay::replay(&cairn_gcs::recording::read(rec).unwrap(), &kb).unwrap();
     assert!(replayed.identical(), "{replayed}");
-    // At least the first belief and the Region -> Waterways update (asserted below); how many
-    // more depends on how many clues the drones report at 20x over real sockets, which load
-    // changes (14 clues and 2 belief values seen under CI load, 18 and more on a quiet box).
+    // At least the first belief and one update (the doll's); how many more depends on how
+    // many clues the drones report at 20x over real sockets, which load changes.
     assert!(replayed.events > 20 && replayed.beliefs >= 2, "{replayed}");
 
     // 1. Found, by a camera detection of the person (ground truth), within the limit.
@@ -183,8 +182,16 @@ fn lost_girl_is_found_over_real_sockets() {
         "the accepted person clue is really the person: {c:?}"
     );
 
-    // 2. Region → Waterways happened through an approval answered by the unattended policy:
-    // the active strategy is Region just before the decision and Waterways right after it.
+    // 2. The red hat in the lake asks the human (γ = 0.8 on Waterways, the paper's case), and
+    // a Region → Waterways switch, when it comes before the find, is made by an approval the
+    // unattended policy answered: the active strategy is Region just before that decision and
+    // Waterways right after it. (With the direction of travel from the doll, the swarm may see
+    // the girl on the shore while the hat's approval still waits: then there is no switch.)
+    let hat = decisions_for(&o, "red_hat_in_water");
+    assert!(
+        hat.contains(&"AskHuman"),
+        "the red hat in the water asks the human: {hat:?}"
+    );
     let switched = |t: f64| {
         let before = o
             .belief
@@ -195,28 +202,37 @@ fn lost_girl_is_found_over_real_sockets() {
         let after = o.belief.iter().find(|b| b.t_s >= t).map(|b| b.active);
         before == Some(Strategy::Region) && after == Some(Strategy::Waterways)
     };
-    let decided = o
-        .timeline
-        .iter()
-        .find(|e| {
-            matches!(&e.kind, EventKind::ApprovalDecided { verdict: Verdict::Approve, operator, .. }
-                if operator == "unattended-policy")
-                && switched(e.at.as_secs_f64())
-        })
-        .unwrap_or_else(|| {
-            panic!(
-                "no approval switched Region to Waterways: {:#?}",
-                o.timeline
-            )
-        });
-    assert!(
-        decided.rationale.contains("unattended"),
-        "{}",
-        decided.rationale
-    );
+    let to_waterways = o
+        .belief
+        .windows(2)
+        .find(|w| w[0].active == Strategy::Region && w[1].active == Strategy::Waterways)
+        .map(|w| w[1].t_s);
+    if let Some(t) = to_waterways {
+        let decided = o
+            .timeline
+            .iter()
+            .find(|e| {
+                matches!(&e.kind, EventKind::ApprovalDecided { verdict: Verdict::Approve, operator, .. }
+                    if operator == "unattended-policy")
+                    && switched(e.at.as_secs_f64())
+            })
+            .unwrap_or_else(|| {
+                panic!(
+                    "Region -> Waterways at {t} s without an approval: {:#?}",
+                    o.timeline
+                )
+            });
+        assert!(
+            decided.rationale.contains("unattended"),
+            "{}",
+            decided.rationale
+        );
+    }
     assert!(o.counts.unattended_decisions >= 1);
 
-    // 3. The doll relevant; spectacles, boots, bicycle not (each one the drones saw).
+    // 3. The doll relevant; spectacles, boots, bicycle not (each one the drones saw; a swarm
+    // that follows the doll's direction may see none of them: their verdicts on the paper's
+    // clues are asserted in `gcs/tests/cli.rs`).
     let doll = decisions_for(&o, "doll");
     assert!(
         !doll.is_empty(),
@@ -224,17 +240,10 @@ fn lost_girl_is_found_over_real_sockets() {
         o.clues
     );
     assert!(doll.iter().all(|d| *d != "Ignore"), "doll: {doll:?}");
-    let mut judged = 0;
     for irrelevant in ["spectacles", "old_adult_boots", "bicycle_adult"] {
         let d = decisions_for(&o, irrelevant);
         assert!(d.iter().all(|d| *d == "Ignore"), "{irrelevant}: {d:?}");
-        judged += usize::from(!d.is_empty());
     }
-    assert!(
-        judged >= 1,
-        "none of the irrelevant clues was seen: {:?}",
-        o.clues
-    );
 
     // 4. Safety envelope: nothing outside the fence or above the ceiling, no failsafe.
     assert_safe(&o);

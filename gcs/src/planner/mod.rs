@@ -64,7 +64,9 @@ pub struct PlannerConfig {
     pub sweep_width_factor: f64,
     /// Probability of detection one sweep should reach; sets the lawnmower spacing.
     pub target_pod: f64,
-    /// Longest task, minutes of flight; larger areas and lines are split.
+    /// Longest task, minutes of flight; larger areas and lines are split. Short enough that
+    /// the auction decides again about as often as clues arrive (issue 19: 5 min found the
+    /// person sooner than 10 min over the benchmark corpus).
     pub max_task_minutes: f64,
     /// Lateral offsets flown along a followed line, metres (0 = on the line).
     pub line_offsets_m: Vec<f64>,
@@ -94,7 +96,7 @@ impl Default for PlannerConfig {
             camera_hfov_deg: 70.0,
             sweep_width_factor: 0.6,
             target_pod: 0.8,
-            max_task_minutes: 10.0,
+            max_task_minutes: 5.0,
             line_offsets_m: vec![0.0],
             orbit_radius_m: 30.0,
             orbit_turns: 2.0,
