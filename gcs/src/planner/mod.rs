@@ -579,19 +579,28 @@ impl GlobalPlanner {
                 strength,
                 label,
             } => {
-                let xy = self.plane.xy(at);
+                if !(strength.is_finite() && strength > 0.0) {
+                    return self.allocate();
+                }
+                let (xy, strength) = (self.plane.xy(at), strength.min(1.0));
                 // The same object seen again (by another drone, or on another pass) is one
                 // clue: counting it twice would count its evidence twice.
-                let again = self.clues.iter_mut().find(|c| dist(c.xy, xy) < SAME_CLUE_M);
-                if let Some(c) = again {
-                    c.strength = c.strength.max(strength.min(1.0));
-                    self.reweigh_for_travel();
-                } else if strength.is_finite() && strength > 0.0 {
-                    self.clues.push(TravelClue {
-                        xy,
-                        strength: strength.min(1.0),
-                        label,
-                    });
+                let changed = match self.clues.iter_mut().find(|c| dist(c.xy, xy) < SAME_CLUE_M) {
+                    Some(c) if strength > c.strength => {
+                        c.strength = strength;
+                        true
+                    }
+                    Some(_) => false,
+                    None => {
+                        self.clues.push(TravelClue {
+                            xy,
+                            strength,
+                            label,
+                        });
+                        true
+                    }
+                };
+                if changed {
                     self.reweigh_for_travel();
                     self.rebalance();
                     self.refocus();
